@@ -1,0 +1,1 @@
+"""Transports to the DSP/DAQ board and the wire protocol they speak."""

@@ -1,0 +1,88 @@
+"""The driver interface every transport implements, and its error hierarchy."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+
+class DriverError(Exception):
+    """Base of every error a driver raises."""
+
+
+class DriverInitError(DriverError):
+    """The transport could not be opened or configured."""
+
+
+class DriverIOError(DriverError):
+    """The link failed while running (device unplugged, EIO, bus off)."""
+
+
+class ProtocolError(DriverError):
+    """A frame could not be decoded (bad CRC, bad length, unknown id)."""
+
+
+# Fault bits reported by the device (the DSP, or the loopback plant) in Feedback.device_faults.
+FAULT_WATCHDOG = 1 << 0      # no valid command within the device's watchdog time
+FAULT_END_STOP = 1 << 1      # piston at a mechanical end stop
+FAULT_SENSOR = 1 << 2        # encoder fault reported by the device
+FAULT_OVERCURRENT = 1 << 3   # commanded current above the valve rating
+
+
+@dataclass(slots=True)
+class Feedback:
+    """Newest encoder feedback; mutated in place by the driver each cycle."""
+
+    position_m: float = float("nan")
+    seq: int = -1                 # device sequence number of the frame
+    device_time_s: float = 0.0    # device timestamp
+    age_s: float = float("inf")   # host time since the frame arrived
+    device_faults: int = 0
+    fresh: bool = False           # a new frame arrived since the previous read()
+
+
+@dataclass(slots=True)
+class DriverStatus:
+    """Counters a driver keeps for the supervisor and `rtctl ctl status`."""
+
+    name: str = ""
+    open: bool = False
+    frames_rx: int = 0
+    frames_tx: int = 0
+    crc_errors: int = 0
+    decode_errors: int = 0
+    last_error: str = ""
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Driver(ABC):
+    """open / read feedback / write valve current / close, and a status."""
+
+    name: str = "driver"
+
+    @abstractmethod
+    def open(self) -> None:
+        """Open the transport; raises DriverInitError."""
+
+    @abstractmethod
+    def read(self) -> Feedback:
+        """Non-blocking: newest feedback (the same object each call); raises DriverIOError."""
+
+    @abstractmethod
+    def write(self, current_a: float, enable: bool) -> None:
+        """Send the valve-current command; raises DriverIOError."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the transport; never raises."""
+
+    @abstractmethod
+    def status(self) -> DriverStatus:
+        """Counters and state of the link."""
+
+    def __enter__(self) -> "Driver":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,1 @@
+"""One module per `rtctl` subcommand: each has `add_parser(subparsers)` and `main(args) -> int`."""

@@ -1,0 +1,26 @@
+"""`rtctl check-config FILE`: validate a config (and optionally a scenario) and say so."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check-config", help="validate a config file (exit 2 with one line if it is bad)")
+    p.add_argument("file", help="config YAML")
+    p.add_argument("--scenario", help="also validate this scenario (name or path)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.config import load_config
+    from rtctl.scenario import load_scenario
+
+    config = load_config(args.file)
+    msg = (f"{args.file}: ok ({config.loop.rate_hz:g} Hz, controllers: {', '.join(config.controllers)}, "
+           f"driver: {config.driver.name})")
+    if args.scenario:
+        scenario = load_scenario(args.scenario, config.plant.stroke_m)
+        msg += f"; scenario {scenario.name}: ok"
+    print(msg)
+    return 0

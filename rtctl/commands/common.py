@@ -1,0 +1,62 @@
+"""Arguments and output shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from rtctl.controllers import CONTROLLER_NAMES
+
+
+def add_config_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="config YAML (default: configs/testbed.yaml)")
+
+
+def add_rate_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rate-hz", type=positive_float, help="loop rate (default: the config's loop.rate_hz)")
+
+
+def add_controller_arg(p: argparse.ArgumentParser, default: str | None = "pid") -> None:
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=default,
+                   help=f"controller (default: {default})")
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
+    return value
+
+
+def load(args: argparse.Namespace):
+    """The config named by --config (or the default)."""
+    from rtctl.config import default_config_path, load_config
+
+    return load_config(args.config or default_config_path())
+
+
+def dump_json(obj: Any) -> str:
+    """JSON with NaN/inf as null, so every consumer can parse it."""
+    def clean(x: Any) -> Any:
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, Mapping):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(obj), indent=None, sort_keys=False)
+
+
+def format_value(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}" if math.isfinite(v) else "-"
+    return str(v)

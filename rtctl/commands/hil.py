@@ -1,0 +1,51 @@
+"""`rtctl hil`: close the loop on the built-in loopback plant and report the paper's metrics."""
+
+from __future__ import annotations
+
+import argparse
+
+from rtctl.commands.common import (add_config_arg, add_controller_arg, add_rate_arg, dump_json,
+                                   format_value, load, positive_float)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("hil", help="run a scenario on the simulated plant (loopback HIL)")
+    add_controller_arg(p)
+    p.add_argument("--scenario", default="step", help="scenario name in configs/scenarios/ or a YAML path")
+    add_config_arg(p)
+    add_rate_arg(p)
+    p.add_argument("--duration", type=positive_float, help="seconds (default: the scenario's)")
+    p.add_argument("--realtime", action="store_true", help="run against the wall clock instead of simulated time")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.add_argument("--log", metavar="CSV", help="write one row per cycle")
+    p.add_argument("--plot", metavar="PNG", help="plot reference, position, error and current")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.cli import EXIT_FAULT, error
+    from rtctl.scenario import load_scenario
+    from rtctl.session import run_hil
+    from rtctl.telemetry import write_csv
+
+    config = load(args)
+    scenario = load_scenario(args.scenario, config.plant.stroke_m)
+    run = run_hil(config, scenario, args.controller, rate_hz=args.rate_hz, duration_s=args.duration,
+                  realtime=args.realtime)
+    if args.log:
+        write_csv(args.log, run.recorder.columns, run.recorder.rows())
+    if args.plot:
+        from rtctl.plotting import plot_runs
+        plot_runs([run], args.plot)
+    summary = run.summary()
+    if args.json:
+        print(dump_json(summary))
+    else:
+        print(f"{run.controller} on {scenario.name} ({run.rate_hz:g} Hz, {scenario.description})")
+        for key, value in summary.items():
+            if key not in ("controller", "scenario", "rate_hz"):
+                print(f"  {key:24s} {format_value(value)}")
+    if run.result.fault is not None:
+        error(f"fault at cycle {run.result.fault_cycle}: {run.result.fault}; valve set to the safe current")
+        return EXIT_FAULT
+    return 0

@@ -1,0 +1,182 @@
+"""The rtctl config file: YAML with engineering units in the key names -> frozen SI objects.
+
+Conversion to SI happens here, once. Any problem raises `ConfigError` with one line
+naming the file, the key and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from hil.params import EncoderParams, HydraulicParams
+from rtctl.schema import ConfigError, Reader, load_yaml
+
+__all__ = ["Config", "ConfigError", "LoopConfig", "LimitsConfig", "DriverConfig", "load_config",
+           "default_config_path", "configs_dir"]
+
+MM = 1e-3
+MA = 1e-3
+BAR = 1e5
+L_MIN = 1e-3 / 60.0
+MS = 1e-3
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    rate_hz: float
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsConfig:
+    current_limit_a: float
+    safe_current_a: float
+
+
+@dataclass(frozen=True, slots=True)
+class DriverConfig:
+    """Which transport, and its options passed through to the driver (see docs/protocol.md)."""
+
+    name: str = "loopback"
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    source: str
+    loop: LoopConfig
+    limits: LimitsConfig
+    plant: HydraulicParams         # the simulated truth
+    model: HydraulicParams         # the controllers' nominal model
+    encoder: EncoderParams
+    controllers: Mapping[str, Any]  # controller name -> its frozen gains object
+    driver: DriverConfig
+    raw: Mapping[str, Any] = field(repr=False, default_factory=dict)  # the parsed YAML, for sections read elsewhere
+
+
+# key -> (SI scale, bounds as Reader.number kwargs, HydraulicParams field or None if derived)
+_HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
+    "piston_area_m2": (1.0, {"gt": 0.0}),
+    "rated_flow_l_min": (L_MIN, {"gt": 0.0}),
+    "discharge_coeff": (1.0, {"gt": 0.0, "le": 1.0}),
+    "supply_pressure_bar": (BAR, {"gt": 0.0}),
+    "density_kg_m3": (1.0, {"gt": 0.0}),
+    "total_volume_m3": (1.0, {"gt": 0.0}),
+    "mass_kg": (1.0, {"gt": 0.0}),
+    "stroke_mm": (MM, {"gt": 0.0}),
+    "bulk_modulus_pa": (1.0, {"gt": 0.0}),
+    "leakage_m5_per_n_s": (1.0, {"ge": 0.0}),
+    "damping_n_s_per_m": (1.0, {"ge": 0.0}),
+    "spring_n_per_m": (1.0, {"ge": 0.0}),
+    "rated_current_ma": (MA, {"gt": 0.0}),
+    "spool_stroke_at_rated_mm": (MM, {"gt": 0.0}),
+    "spool_time_constant_ms": (MS, {"gt": 0.0}),
+}
+
+
+def _read_hydraulics(r: Reader, fallback: Mapping[str, float] | None) -> dict[str, float]:
+    """SI values of every hydraulic key; keys absent from `r` take `fallback` (already SI)."""
+    out: dict[str, float] = {}
+    for key, (scale, bounds) in _HYDRAULIC_KEYS.items():
+        if fallback is not None and not r.has(key):
+            out[key] = fallback[key]
+        else:
+            out[key] = r.number(key, **bounds) * scale
+    r.done()
+    return out
+
+
+def _hydraulic_params(v: Mapping[str, float]) -> HydraulicParams:
+    """Derive w and Kv so that rated current gives the rated flow at P_L = 0."""
+    xv_rated = v["spool_stroke_at_rated_mm"]
+    w = v["rated_flow_l_min"] / (v["discharge_coeff"] * xv_rated
+                                 * math.sqrt(v["supply_pressure_bar"] / v["density_kg_m3"]))
+    return HydraulicParams(
+        piston_area_m2=v["piston_area_m2"], discharge_coeff=v["discharge_coeff"],
+        area_gradient_m=w, spool_gain_m_per_a=xv_rated / v["rated_current_ma"],
+        supply_pressure_pa=v["supply_pressure_bar"], density_kg_m3=v["density_kg_m3"],
+        total_volume_m3=v["total_volume_m3"], mass_kg=v["mass_kg"],
+        bulk_modulus_pa=v["bulk_modulus_pa"], leakage_m5_per_n_s=v["leakage_m5_per_n_s"],
+        damping_n_s_per_m=v["damping_n_s_per_m"], spring_n_per_m=v["spring_n_per_m"],
+        rated_current_a=v["rated_current_ma"], spool_time_constant_s=v["spool_time_constant_ms"],
+        stroke_m=v["stroke_mm"])
+
+
+def _driver(r: Reader) -> DriverConfig:
+    from drivers.registry import DRIVER_NAMES
+
+    name = r.string("type", "loopback", choices=DRIVER_NAMES)
+    options = {k: v for k, v in r.data.items() if k != "type"}
+    for k, v in options.items():
+        r.raw(k)
+        if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
+            raise r.error(k, f"must be a string, number or boolean, got {v!r}")
+    return DriverConfig(name, MappingProxyType(options))
+
+
+def parse_config(data: Mapping[str, Any], source: str) -> Config:
+    """Validate a parsed YAML mapping and convert it to SI."""
+    from rtctl.controllers import parse_controller_section
+
+    top = Reader(source, data)
+    loop_r = top.section("loop", required=True)
+    loop = LoopConfig(rate_hz=loop_r.number("rate_hz", gt=0.0, le=100_000.0))
+    loop_r.done()
+
+    plant_values = _read_hydraulics(top.section("plant", required=True), None)
+    model_values = _read_hydraulics(top.section("model"), plant_values)
+    plant = _hydraulic_params(plant_values)
+    model = _hydraulic_params(model_values)
+
+    lim_r = top.section("limits", required=True)
+    limit = lim_r.number("current_limit_ma", gt=0.0) * MA
+    safe = lim_r.number("safe_current_ma", 0.0) * MA
+    if abs(safe) > limit:
+        raise lim_r.error("safe_current_ma", f"must lie within +-current_limit_ma ({limit / MA:g})")
+    lim_r.done()
+    limits = LimitsConfig(current_limit_a=limit, safe_current_a=safe)
+
+    enc_r = top.section("encoder", required=True)
+    encoder = EncoderParams(
+        resolution_m=enc_r.number("resolution_mm", gt=0.0) * MM,
+        noise_std_m=enc_r.number("noise_std_mm", 0.0, ge=0.0) * MM,
+        delay_samples=enc_r.integer("delay_samples", 0, ge=0, le=1000),
+        seed=enc_r.integer("seed", 0))
+    enc_r.done()
+
+    ctl_r = top.section("controllers", required=True)
+    controllers = {name: parse_controller_section(name, ctl_r.section(name))
+                   for name in list(ctl_r.data)}
+    driver = _driver(top.section("driver"))
+    # Sections owned by other modules are validated where they are used, but must be named here.
+    for name in ("daemon", "safety", "telemetry"):
+        top.raw(name, None)
+    top.done()
+    return Config(source=source, loop=loop, limits=limits, plant=plant, model=model,
+                  encoder=encoder, controllers=MappingProxyType(controllers), driver=driver,
+                  raw=MappingProxyType(dict(data)))
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a config file."""
+    return parse_config(load_yaml(path), str(path))
+
+
+def configs_dir() -> Path:
+    """The project's `configs/` folder (beside the packages in a source checkout)."""
+    return Path(__file__).resolve().parent.parent / "configs"
+
+
+def default_config_path() -> Path:
+    return configs_dir() / "testbed.yaml"
+
+
+__all__ += ["parse_config", "MM", "MA", "BAR", "MS"]

@@ -1,0 +1,36 @@
+"""The interface every controller implements. Pure math: no I/O, no clock."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+from rtctl.reference import RefSample
+
+
+class Controller(ABC):
+    """Position controller: reference + measured position -> valve current (A).
+
+    The loop owns time: `update` runs once per cycle with the loop period `dt_s`
+    and never gates on its own clock.
+    """
+
+    name: ClassVar[str]
+    # Names (with units) of the internal terms exposed for logging, in the order
+    # `terms()` returns them.
+    term_names: ClassVar[tuple[str, ...]] = ()
+
+    @abstractmethod
+    def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
+        """Bumpless start from the measured position `y_m` and the current `u_a` now applied."""
+
+    @abstractmethod
+    def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
+        """One cycle: returns the valve-current command in A (before the loop's limits).
+
+        `u_last_a` is the current actually applied during the last period (after limits).
+        """
+
+    def terms(self) -> tuple[float, ...]:
+        """Current values of the terms named in `term_names`."""
+        return ()

@@ -1,0 +1,88 @@
+"""PID baseline (MODEL.md 3.1) on normalised signals, so the paper's gains apply as printed.
+
+Error and measurement are fractions of full stroke, the output a fraction of
+rated current: with P = 2, I = 0.5 /s, D = 0.1 s a full-stroke error asks for
+twice the rated current.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from rtctl.controllers.base import Controller
+from rtctl.reference import RefSample
+
+
+class PID(Controller):
+    """Parallel PID: derivative on measurement through a first-order filter, anti-windup, bumpless.
+
+    The integral term used at cycle k holds the errors of cycles before k
+    (forward Euler), so `reset` makes the next output exactly the current applied.
+    Anti-windup: the integrator moves towards saturation only until the output
+    reaches the current limit, never beyond, and its own magnitude stays within
+    the limit (as simple-pid clamps it).
+    """
+
+    name: ClassVar[str] = "pid"
+    term_names: ClassVar[tuple[str, ...]] = ("pid_p", "pid_i", "pid_d")  # fractions of rated current
+
+    def __init__(self, kp: float, ki_per_s: float, kd_s: float, derivative_filter_s: float,
+                 stroke_m: float, rated_current_a: float, current_limit_a: float) -> None:
+        if min(kp, ki_per_s, kd_s, derivative_filter_s) < 0.0:
+            raise ValueError("PID gains and the derivative filter time must be >= 0")
+        if stroke_m <= 0.0 or rated_current_a <= 0.0 or current_limit_a <= 0.0:
+            raise ValueError("stroke_m, rated_current_a and current_limit_a must be > 0")
+        self.kp, self.ki_per_s, self.kd_s = kp, ki_per_s, kd_s
+        self.derivative_filter_s = derivative_filter_s
+        self.stroke_m, self.rated_current_a = stroke_m, rated_current_a
+        self.current_limit_a = current_limit_a
+        self._inv_stroke = 1.0 / stroke_m
+        self._lim = current_limit_a / rated_current_a   # output limit, fraction of rated
+        self._i = 0.0            # integral term for the next output
+        self._d = 0.0            # filtered derivative term
+        self._y_prev = math.nan  # last normalised measurement; NaN until reset/first update
+        self._p_out = self._i_out = self._d_out = 0.0
+
+    def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
+        """Seed the state so that the next output, for unchanged inputs, is `u_a`."""
+        e = (ref.x_m - y_m) * self._inv_stroke
+        lim = self._lim
+        self._y_prev = y_m * self._inv_stroke
+        self._d = 0.0
+        self._i = min(max(u_a / self.rated_current_a - self.kp * e, -lim), lim)
+        self._p_out, self._i_out, self._d_out = self.kp * e, self._i, 0.0
+
+    def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
+        """One cycle; `u_last_a` is not needed (the anti-windup uses the PID's own limit)."""
+        if not dt_s > 0.0:
+            raise ValueError("dt_s must be > 0")
+        inv = self._inv_stroke
+        y = y_m * inv
+        e = (ref.x_m - y_m) * inv
+        if self._y_prev != self._y_prev:  # NaN: first call without reset
+            self._y_prev = y
+        p = self.kp * e
+        # Derivative of -y through 1/(Tf s + 1), exact for y linear within the period.
+        tf = self.derivative_filter_s
+        alpha = math.exp(-dt_s / tf) if tf > 0.0 else 0.0
+        d = alpha * self._d - self.kd_s * (1.0 - alpha) * (y - self._y_prev) / dt_s
+        i = self._i
+        u = p + i + d
+        lim = self._lim
+
+        # Integrate for the next cycle without driving the output further into saturation.
+        i_next = i + self.ki_per_s * e * dt_s
+        if i_next > i:
+            i_next = min(i_next, max(i, lim - p - d))
+        elif i_next < i:
+            i_next = max(i_next, min(i, -lim - p - d))
+        self._i = min(max(i_next, -lim), lim)
+
+        self._d = d
+        self._y_prev = y
+        self._p_out, self._i_out, self._d_out = p, i, d
+        return min(max(u, -lim), lim) * self.rated_current_a
+
+    def terms(self) -> tuple[float, ...]:
+        return (self._p_out, self._i_out, self._d_out)
