@@ -27,4 +27,8 @@ def driver_class(name: str) -> type[Driver]:
 
 def make_driver(name: str, **options: Any) -> Driver:
     """Instantiate the backend `name` with its options (from the config's `driver:` section)."""
-    return driver_class(name)(**options)
+    cls = driver_class(name)
+    try:
+        return cls(**options)
+    except TypeError as exc:  # an unknown or missing option in the config's driver: section
+        raise DriverInitError(f"driver {name!r}: {exc}".replace(f"{cls.__name__}.__init__() ", "")) from None

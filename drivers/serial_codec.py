@@ -37,6 +37,11 @@ def crc16(data: bytes | bytearray | memoryview) -> int:
 def encode_frame(cmd_id: int, payload: bytes | bytearray | memoryview) -> bytes:
     """A complete wire frame, delimiter included; ProtocolError if the payload is invalid."""
     protocol.check(cmd_id, payload)
+    return frame(cmd_id, payload)
+
+
+def frame(cmd_id: int, payload: bytes | bytearray | memoryview) -> bytes:
+    """A complete wire frame of an already valid payload (the cycle's path: no check)."""
     raw = bytearray((cmd_id,))
     raw += payload
     crc = crc16(raw)

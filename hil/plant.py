@@ -69,7 +69,7 @@ class Plant:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
         self._dt = -1.0
-        self._n = 1
+        self._n = 0
         self._h = 0.0
         self._e_half = 0.0
         self._e_full = 0.0
@@ -167,7 +167,7 @@ class Plant:
 
     @property
     def substeps_per_step(self) -> int:
-        """RK4 sub-steps used by the last step() (depends on its dt_s)."""
+        """RK4 sub-steps per step() at the last dt_s (0 before the first step)."""
         return self._n
 
     # ------------------------------------------------------------------- step
@@ -180,7 +180,7 @@ class Plant:
         i = current_a if current_a < i_max else i_max
         if i < -i_max:
             i = -i_max
-        xt = self._kv * i                 # spool target
+        xt = self._kv * i    # spool target; the lag tau_v is MODEL.md's, the paper omits it
         ps = self._ps
         cq = self._cq
         cpap = self._cpap

@@ -1,13 +1,20 @@
-"""Clocks the control loop runs on: simulated (steps) or monotonic wall time (sleeps)."""
+"""Clocks the control loop runs on (simulated steps or monotonic wall time), and timing histograms."""
 
 from __future__ import annotations
 
+import math
 import time
 from abc import ABC, abstractmethod
+from array import array
+from collections.abc import Callable
+
+import numpy as np
 
 
 class Clock(ABC):
     """Absolute-deadline scheduling. Times are seconds on the clock's own time base."""
+
+    realtime: bool = False  # True when deadlines are wall-clock instants other threads share
 
     @abstractmethod
     def now(self) -> float:
@@ -33,21 +40,112 @@ class SimClock(Clock):
 
 
 class MonotonicClock(Clock):
-    """time.monotonic: sleep to shortly before the deadline, then spin for the rest.
+    """CLOCK_MONOTONIC: sleep to `spin_s` before the deadline, then spin for the rest.
 
     Sleeping the whole way costs the scheduler's wake-up latency; spinning the whole way
-    burns a core and is throttled under SCHED_FIFO. `spin_s` is the bounded spin.
+    burns a core and is throttled under SCHED_FIFO. `spin_s` bounds the spin (it is
+    also the margin that absorbs a late wake-up or a wait for the interpreter lock).
+    `time.sleep` is clock_nanosleep on CLOCK_MONOTONIC in CPython >= 3.11.
+    `sleep_overshoot_s` is how late the last sleep returned (the raw OS wake-up
+    latency, what cyclictest measures), NaN when the cycle left no time to sleep.
     """
 
-    def __init__(self, spin_s: float = 200e-6) -> None:
+    realtime = True
+
+    def __init__(self, spin_s: float = 200e-6, *, now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not spin_s >= 0.0:
+            raise ValueError("spin_s must be >= 0")
         self.spin_s = spin_s
+        self.sleep_overshoot_s = math.nan
+        self._now = now
+        self._sleep = sleep
 
     def now(self) -> float:
-        return time.monotonic()
+        return self._now()
 
     def sleep_until(self, deadline_s: float) -> None:
-        remaining = deadline_s - time.monotonic()
-        if remaining > self.spin_s:
-            time.sleep(remaining - self.spin_s)
-        while time.monotonic() < deadline_s:
+        now = self._now
+        wake = deadline_s - self.spin_s
+        remaining = wake - now()
+        if remaining > 0.0:
+            self._sleep(remaining)
+            self.sleep_overshoot_s = now() - wake
+        else:
+            self.sleep_overshoot_s = math.nan
+        while now() < deadline_s:
             pass
+
+
+class TimingHistogram:
+    """Durations in fixed bins (1 us by default) with an overflow bin, the exact max and a count.
+
+    `add` is cheap enough for every cycle and allocates nothing; percentiles are read
+    from another thread (a count may be off by one while the loop writes).
+    Percentiles follow cyclictest's convention: a value is reported as its bin's lower
+    edge (truncated to the resolution); one in the overflow bin as the exact max.
+    """
+
+    def __init__(self, max_s: float = 0.02, resolution_s: float = 1e-6) -> None:
+        if not (resolution_s > 0.0 and max_s > resolution_s):
+            raise ValueError("need max_s > resolution_s > 0")
+        self.resolution_s = resolution_s
+        self.n_bins = int(math.ceil(max_s / resolution_s))
+        self._inv = 1.0 / resolution_s
+        self._bins = array("q", bytes(8 * (self.n_bins + 1)))  # last bin: overflow
+        self.count = 0
+        self.max_s = 0.0
+
+    def reset(self) -> None:
+        for i in range(len(self._bins)):
+            self._bins[i] = 0
+        self.count = 0
+        self.max_s = 0.0
+
+    def add(self, x_s: float) -> None:
+        """Count one duration (negative values count as 0, NaN is ignored)."""
+        if x_s != x_s:
+            return
+        i = int(x_s * self._inv) if x_s > 0.0 else 0
+        if i > self.n_bins:
+            i = self.n_bins
+        self._bins[i] += 1
+        self.count += 1
+        if x_s > self.max_s:
+            self.max_s = x_s
+
+    @property
+    def overflows(self) -> int:
+        return self._bins[self.n_bins]
+
+    def counts(self) -> np.ndarray:
+        """A copy of the bins (the last one is the overflow bin)."""
+        return np.array(self._bins, dtype=np.int64)
+
+    def percentile(self, q: float) -> float:
+        """The q-quantile (0 < q <= 1) in seconds; NaN when empty."""
+        return percentile_from_counts(self.counts(), q, self.resolution_s, self.max_s)
+
+    def summary_us(self) -> dict[str, float]:
+        """p50/p99/p99.9/max in microseconds, and the count (for status and benchmarks)."""
+        c = self.counts()
+        out = {name: percentile_from_counts(c, q, self.resolution_s, self.max_s) * 1e6
+               for name, q in (("p50", 0.5), ("p99", 0.99), ("p99.9", 0.999))}
+        out["max"] = self.max_s * 1e6 if self.count else math.nan
+        out["count"] = int(c.sum())
+        return out
+
+
+def percentile_from_counts(counts: np.ndarray, q: float, resolution_s: float,
+                           max_s: float = math.nan) -> float:
+    """Quantile of a histogram whose bin i holds values in [i, i+1) x resolution; the last bin
+    is the overflow bin, reported as `max_s`."""
+    if not 0.0 < q <= 1.0:
+        raise ValueError("q must be in (0, 1]")
+    total = int(counts.sum())
+    if total == 0:
+        return math.nan
+    i = int(np.searchsorted(np.cumsum(counts), q * total, side="left"))
+    if i >= len(counts) - 1:
+        return max_s
+    return i * resolution_s

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -26,11 +27,12 @@ class RefSample:
     j_m_s3: float = 0.0     # x3d'
 
 
-class Reference:
+class Reference(ABC):
     """A reference trajectory. Subclasses fill `out` in place; `reset` rewinds any state."""
 
+    @abstractmethod
     def sample(self, t_s: float, out: RefSample) -> None:
-        raise NotImplementedError
+        """Fill `out` with x_d and its derivatives at `t_s` (once per period: no allocation)."""
 
     def reset(self) -> None:
         """Rewind internal state (stateless generators have none)."""
@@ -65,7 +67,7 @@ def min_snap_duration_s(distance_m: float, v_max_m_s: float) -> float:
 
 
 class MinSnapStep(Reference):
-    """Move from x0 to x1 starting at t0 along a 7th-order polynomial (zero v, a, j at both ends)."""
+    """Move from x0 to x1 from t0 on along a 7th-order polynomial (zero v, a, j at both ends)."""
 
     def __init__(self, x0_m: float, x1_m: float, t0_s: float, duration_s: float) -> None:
         if duration_s <= 0.0:
@@ -192,6 +194,8 @@ class PrefilterStep(Reference):
 
     def sample(self, t_s: float, out: RefSample) -> None:
         k = math.floor((t_s - self.t0_s) / self.dt_s + 0.5)
+        if k < self._k:
+            self.reset()
         f, x1, dt = self._f, self.x1_m, self.dt_s
         while self._k < k:
             f.step(x1, 0.0, dt)
@@ -241,10 +245,10 @@ class Sine(Reference):
 # --- set-points joined by min-snap segments -----------------------------------------------
 
 class Setpoints(Reference):
-    """At times_s[i] the set-point becomes positions_m[i], reached by a min-snap move of transition_s.
+    """At times_s[i] the set-point becomes positions_m[i], reached by a min-snap move.
 
-    The reference starts at positions_m[0]; consecutive times must be at least
-    `transition_s` apart so moves never overlap.
+    Each move lasts `transition_s`. The reference starts at positions_m[0];
+    consecutive times must be at least `transition_s` apart so moves never overlap.
     """
 
     def __init__(self, times_s: Sequence[float], positions_m: Sequence[float],

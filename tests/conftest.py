@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -13,11 +14,17 @@ ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 
 
-@pytest.fixture(scope="session")
-def testbed_config():
+@functools.cache
+def shipped_config():
+    """The shipped configs/testbed.yaml, loaded by the project's loader (SI)."""
     from rtctl.config import load_config
 
     return load_config(CONFIGS / "testbed.yaml")
+
+
+@pytest.fixture(scope="session")
+def testbed_config():
+    return shipped_config()
 
 
 def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -9,11 +10,12 @@ import yaml
 
 from conftest import CONFIGS, run_cli
 from rtctl.config import load_config, parse_config
-from rtctl.schema import ConfigError
+from rtctl.schema import ConfigError, load_yaml
 
 
 def base() -> dict:
-    return yaml.safe_load((CONFIGS / "testbed.yaml").read_text())
+    """The shipped config as a fresh, mutable mapping (read by the project's own YAML loader)."""
+    return copy.deepcopy(dict(load_yaml(CONFIGS / "testbed.yaml")))
 
 
 def test_testbed_loads_in_si(testbed_config):

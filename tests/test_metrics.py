@@ -185,3 +185,19 @@ def test_bad_input_raises():
         tracking_metrics(t, z, z, z, t_from_s=1.0)    # a single sample in the window
     with pytest.raises(ValueError):
         tracking_metrics(t[::-1], z, z, z)
+
+
+def test_steady_state_error_averages_the_final_window():
+    dt = 1e-3
+    t = np.arange(0.0, 3.0 + dt / 2, dt)
+    ripple = 0.004 * np.sin(2 * math.pi * 10.0 * t + 0.3)      # whole periods in any 0.1 s
+    y = np.minimum(t, 0.99) + np.where(t > 2.0, ripple, 0.0)
+    y[t > 2.8] += 0.002                                         # last 0.2 s sits higher
+    kw = dict(t_step_s=0.0, y0_m=0.0, target_m=1.0, resolution_m=1e-3)
+    r, u = np.ones_like(t), np.zeros_like(t)
+    m = step_metrics(t, y, r, u, **kw)                          # default window 0.5 s
+    expected = 1.0 - np.mean(y[t >= 2.5 - 1e-9])
+    assert m.steady_state_error_m == pytest.approx(expected, rel=1e-12)
+    assert m.steady_state_error_m == pytest.approx(0.01 - 0.002 * 0.2 / 0.5, abs=2e-4)
+    m2 = step_metrics(t, y, r, u, final_window_s=0.2, **kw)
+    assert m2.steady_state_error_m == pytest.approx(0.008, abs=2e-4)

@@ -7,40 +7,14 @@ import math
 
 import pytest
 
+from conftest import shipped_config
 from hil.params import HydraulicParams
 from hil.plant import Plant
 
 DT = 1e-3
 
 
-def _testbed_params() -> HydraulicParams:
-    """configs/testbed.yaml `plant`, converted to SI by hand."""
-    ps = 100.01e5
-    rho = 901.0
-    cd = 0.61
-    q_rated = 6.70e-3 / 60.0
-    xv_rated = 0.4e-3
-    i_rated = 0.020
-    return HydraulicParams(
-        piston_area_m2=7.07e-4,
-        discharge_coeff=cd,
-        area_gradient_m=q_rated / (cd * xv_rated * math.sqrt(ps / rho)),
-        spool_gain_m_per_a=xv_rated / i_rated,
-        supply_pressure_pa=ps,
-        density_kg_m3=rho,
-        total_volume_m3=5.30e-5,
-        mass_kg=3.37,
-        bulk_modulus_pa=7e8,
-        leakage_m5_per_n_s=2e-12,
-        damping_n_s_per_m=300.0,
-        spring_n_per_m=1000.0,
-        rated_current_a=i_rated,
-        spool_time_constant_s=2e-3,
-        stroke_m=0.075,
-    )
-
-
-P = _testbed_params()
+P = shipped_config().plant
 
 
 def run(plant: Plant, current_a: float, force_n: float, duration_s: float) -> list[tuple]:

@@ -8,10 +8,32 @@ twice the rated current.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import ClassVar
 
+from hil.params import HydraulicParams
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
+from rtctl.schema import Reader
+
+
+@dataclass(frozen=True, slots=True)
+class PIDGains:
+    """PID gains on normalised signals (error / stroke -> fraction of rated current)."""
+
+    kp: float
+    ki_per_s: float
+    kd_s: float
+    derivative_filter_s: float
+
+
+def parse_pid_gains(r: Reader) -> PIDGains:
+    """Validate the `controllers.pid` section: kp, ki (1/s), kd (s), derivative_filter_ms."""
+    g = PIDGains(kp=r.number("kp", ge=0.0), ki_per_s=r.number("ki", ge=0.0),
+                 kd_s=r.number("kd", ge=0.0),
+                 derivative_filter_s=r.number("derivative_filter_ms", ge=0.0) * 1e-3)
+    r.done()
+    return g
 
 
 class PID(Controller):
@@ -25,7 +47,8 @@ class PID(Controller):
     """
 
     name: ClassVar[str] = "pid"
-    term_names: ClassVar[tuple[str, ...]] = ("pid_p", "pid_i", "pid_d")  # fractions of rated current
+    # each term as a fraction of rated current
+    term_names: ClassVar[tuple[str, ...]] = ("pid_p", "pid_i", "pid_d")
 
     def __init__(self, kp: float, ki_per_s: float, kd_s: float, derivative_filter_s: float,
                  stroke_m: float, rated_current_a: float, current_limit_a: float) -> None:
@@ -43,6 +66,14 @@ class PID(Controller):
         self._d = 0.0            # filtered derivative term
         self._y_prev = math.nan  # last normalised measurement; NaN until reset/first update
         self._p_out = self._i_out = self._d_out = 0.0
+        self._alpha_dt = math.nan          # dt for which the filter pole `_alpha` was computed
+        self._alpha = 0.0
+
+    @classmethod
+    def from_gains(cls, gains: PIDGains, model: HydraulicParams, current_limit_a: float) -> PID:
+        """Build from configured gains; stroke and rated current come from the nominal model."""
+        return cls(gains.kp, gains.ki_per_s, gains.kd_s, gains.derivative_filter_s,
+                   model.stroke_m, model.rated_current_a, current_limit_a)
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
         """Seed the state so that the next output, for unchanged inputs, is `u_a`."""
@@ -64,8 +95,11 @@ class PID(Controller):
             self._y_prev = y
         p = self.kp * e
         # Derivative of -y through 1/(Tf s + 1), exact for y linear within the period.
-        tf = self.derivative_filter_s
-        alpha = math.exp(-dt_s / tf) if tf > 0.0 else 0.0
+        if dt_s != self._alpha_dt:
+            tf = self.derivative_filter_s
+            self._alpha = math.exp(-dt_s / tf) if tf > 0.0 else 0.0
+            self._alpha_dt = dt_s
+        alpha = self._alpha
         d = alpha * self._d - self.kd_s * (1.0 - alpha) * (y - self._y_prev) / dt_s
         i = self._i
         u = p + i + d

@@ -1,0 +1,560 @@
+"""Virtual DSP: the simulated servo behind the real wire protocol, in its own real-time loop.
+
+    python -m hil.dsp --transport serial --port pty          # makes a pty, prints its path
+    python -m hil.dsp --transport serial --port /dev/ttyUSB0 --baud 921600
+    python -m hil.dsp --transport slcan --port pty           # an slcan adapter on a pty
+    python -m hil.dsp --transport can --interface socketcan --channel vcan0
+
+The loop runs on absolute deadlines of time.monotonic at `--loop-rate-hz`: it
+drains the link, applies the last valid command (zero-order hold), steps the
+plant one period, and sends FEEDBACK every 1/feedback-rate and HEARTBEAT every
+1/heartbeat-rate. Its watchdog: while ENABLED, no valid new command for
+`--watchdog-ms` puts the valve at the safe current, latches FAULT_WATCHDOG and
+enters SAFE_FAULT, which only a command with enable = 0 (then enable = 1) leaves.
+
+Events (ready, state changes, exit) are printed as one `dsp: key=value ...` line each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import math
+import os
+import signal
+import sys
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from drivers import can_codec, protocol, serial_codec, slcan_device
+from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG, DriverError,
+                          ProtocolError)
+from hil.disturbance import Disturbance
+from hil.encoder import Encoder
+from hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from hil.plant import Plant
+
+FW_VERSION = (0, 1, 0)
+# At most this many plant periods are integrated in one tick after a late wake-up.
+MAX_CATCH_UP = 50
+
+_FB = protocol.FEEDBACK
+_F_POS, _F_SEQ, _F_ECHO, _F_FAULTS, _F_TIME = (
+    _FB.field(n) for n in ("position", "seq", "cmd_seq", "faults", "time"))
+_HB = protocol.HEARTBEAT
+_H_STATE, _H_FAULTS, _H_OK, _H_ERR, _H_TRIPS = (
+    _HB.field(n) for n in ("state", "faults", "rx_ok", "rx_errors", "watchdog_trips"))
+_C = protocol.COMMAND
+_C_SEQ, _C_EN, _C_CUR = (_C.field(n) for n in ("seq", "enable", "current"))
+
+
+@dataclass(frozen=True, slots=True)
+class DspSettings:
+    """The DSP's own configuration (its 'firmware' parameters)."""
+
+    node_id: int = 1
+    loop_rate_hz: float = 1000.0
+    feedback_rate_hz: float = 1000.0
+    heartbeat_rate_hz: float = 10.0
+    watchdog_s: float = 0.1
+    safe_current_a: float = 0.0
+    x0_m: float = 0.0
+
+
+class DspCore:
+    """Device logic without I/O or clock: state machine, watchdog, plant, frame schedule.
+
+    `send(cmd_id, payload)` transmits; `receive()` takes valid frames, `tick(now_s)`
+    advances the plant to `now_s` and sends what is due.
+    """
+
+    def __init__(self, plant: HydraulicParams, encoder: EncoderParams, settings: DspSettings,
+                 send: Callable[[int, bytes], None], *, disturbance: DisturbanceParams | None = None,
+                 on_event: Callable[[str], None] | None = None) -> None:
+        s = settings
+        if not (s.loop_rate_hz > 0 and 0 < s.feedback_rate_hz <= s.loop_rate_hz
+                and 0 < s.heartbeat_rate_hz <= s.loop_rate_hz and s.watchdog_s > 0):
+            raise ValueError("rates must be > 0 and at most the loop rate; watchdog must be > 0")
+        self.settings = s
+        self.params = plant
+        self.encoder_params = encoder
+        self.period_s = 1.0 / s.loop_rate_hz
+        self._fb_div = max(1, round(s.loop_rate_hz / s.feedback_rate_hz))
+        self._hb_div = max(1, round(s.loop_rate_hz / s.heartbeat_rate_hz))
+        self.plant = Plant(plant, s.x0_m)
+        self.encoder = Encoder(encoder)
+        self.disturbance = Disturbance(disturbance or DisturbanceParams(), self.period_s)
+        self.send = send
+        self.on_event = on_event or (lambda line: None)
+        self.state = protocol.STATE_IDLE
+        self.latched = 0
+        self.live_faults = 0
+        self.current_a = s.safe_current_a
+        self.rx_ok = 0
+        self.rx_errors = 0
+        self.watchdog_trips = 0
+        self.overruns = 0
+        self.repeats = 0
+        self.cmd_seq = 0
+        self.fb_seq = 0
+        self._last_seq = -1
+        self._last_cmd_s = -math.inf
+        self._t0 = 0.0
+        self._k = 0
+        self._next_fb = 0
+        self._next_hb = 0
+        self._started = False
+
+    @property
+    def faults(self) -> int:
+        return self.latched | self.live_faults
+
+    @property
+    def uptime_s(self) -> float:
+        return self._k * self.period_s
+
+    def start(self, now_s: float) -> None:
+        self._t0 = now_s
+        self._k = 0
+        self._started = True
+        self.on_event(f"event=start t_mono={now_s:.6f}")
+
+    # -- receive ------------------------------------------------------------------------
+    def receive(self, cmd_id: int, payload: bytes, now_s: float) -> None:
+        """One valid frame addressed to this node."""
+        self.rx_ok += 1
+        if cmd_id == protocol.CMD_COMMAND:
+            self._command(int.from_bytes(payload, "little"), now_s)
+        elif cmd_id == protocol.CMD_VERSION_REQUEST:
+            self.send(protocol.CMD_FW_VERSION, protocol.FW_VERSION.encode(
+                protocol=protocol.PROTOCOL_VERSION, fw_major=FW_VERSION[0], fw_minor=FW_VERSION[1],
+                fw_patch=FW_VERSION[2], uptime=round(self.uptime_s, 3) % 4294967.0))
+        elif cmd_id == protocol.CMD_PARAM_READ:
+            pid = protocol.PARAM_READ.decode(payload)["param_id"]
+            self.send(protocol.CMD_PARAM_VALUE, protocol.PARAM_VALUE.encode(
+                param_id=pid, value=self.param(int(pid))))
+        # DSP-to-host messages from another DSP on the link are ignored.
+
+    def rx_error(self, n: int = 1) -> None:
+        self.rx_errors += n
+
+    def param(self, pid: int) -> float:
+        s = self.settings
+        return {
+            protocol.PARAM_ENCODER_RESOLUTION_M: self.encoder_params.resolution_m,
+            protocol.PARAM_WATCHDOG_S: s.watchdog_s,
+            protocol.PARAM_FEEDBACK_RATE_HZ: s.loop_rate_hz / self._fb_div,
+            protocol.PARAM_HEARTBEAT_RATE_HZ: s.loop_rate_hz / self._hb_div,
+            protocol.PARAM_SAFE_CURRENT_A: s.safe_current_a,
+            protocol.PARAM_RATED_CURRENT_A: self.params.rated_current_a,
+            protocol.PARAM_LOOP_RATE_HZ: s.loop_rate_hz,
+            protocol.PARAM_STROKE_M: self.params.stroke_m,
+            protocol.PARAM_NODE_ID: float(s.node_id),
+        }.get(pid, math.nan)
+
+    def _command(self, w: int, now_s: float) -> None:
+        seq = _C_SEQ.raw(w)
+        enable = _C_EN.raw(w) == 1
+        current = _C_CUR.value(w)
+        if seq == self._last_seq:
+            self.repeats += 1           # a repeated frame is not a sign of a live host
+        else:
+            self._last_cmd_s = now_s
+        self._last_seq = seq
+        self.cmd_seq = seq
+        old = self.state
+        new = old
+        if old == protocol.STATE_SAFE_FAULT:
+            if not enable:
+                self.latched = 0
+                new = protocol.STATE_IDLE
+        elif old == protocol.STATE_IDLE:
+            if enable:
+                new = protocol.STATE_ENABLED
+        elif not enable:
+            new = protocol.STATE_IDLE
+        self.live_faults &= ~FAULT_OVERCURRENT
+        if new == protocol.STATE_ENABLED:
+            rated = self.params.rated_current_a
+            if abs(current) > rated:
+                self.live_faults |= FAULT_OVERCURRENT
+                current = math.copysign(rated, current)
+            self.current_a = current
+        else:
+            self.current_a = self.settings.safe_current_a
+        if new != old:
+            reason = "enable" if new == protocol.STATE_ENABLED else (
+                "fault_cleared_by_enable=0" if old == protocol.STATE_SAFE_FAULT else "disable")
+            self._set_state(new, now_s, reason)
+
+    def _set_state(self, state: int, now_s: float, reason: str) -> None:
+        """Enter `state` (current_a already set) and report it."""
+        self.state = state
+        self.on_event(f"event=state state={protocol.STATE_NAMES[state]} reason={reason} "
+                      f"t_mono={now_s:.6f} last_cmd_mono={self._last_cmd_s:.6f} "
+                      f"current_a={self.current_a:.6g} faults={self.faults}")
+
+    # -- tick ---------------------------------------------------------------------------
+    def tick(self, now_s: float) -> None:
+        """Watchdog, then integrate the plant up to now_s, then send what is due."""
+        if self.state == protocol.STATE_ENABLED and now_s - self._last_cmd_s > self.settings.watchdog_s:
+            self.current_a = self.settings.safe_current_a
+            self.latched |= FAULT_WATCHDOG
+            self.watchdog_trips += 1
+            self.live_faults &= ~FAULT_OVERCURRENT
+            self._set_state(protocol.STATE_SAFE_FAULT, now_s, "watchdog")
+        target = math.floor((now_s - self._t0) / self.period_s + 1e-6) + 1
+        steps = target - self._k
+        if steps > MAX_CATCH_UP:
+            self.overruns += 1
+            self._k = target - MAX_CATCH_UP
+            steps = MAX_CATCH_UP
+        elif steps > 1:
+            self.overruns += 1
+        dt = self.period_s
+        plant = self.plant
+        for _ in range(steps):
+            force = self.disturbance.force_n(self._k * dt)
+            plant.step(self.current_a, force, dt)
+            self._k += 1
+        if plant.at_end_stop:
+            self.live_faults |= FAULT_END_STOP
+        else:
+            self.live_faults &= ~FAULT_END_STOP
+        if self._k >= self._next_fb:
+            self._next_fb = max(self._next_fb + self._fb_div, self._k)
+            self._send_feedback(now_s)
+        if self._k >= self._next_hb:
+            self._next_hb = max(self._next_hb + self._hb_div, self._k)
+            self.send_heartbeat()
+
+    def _send_feedback(self, now_s: float) -> None:
+        counts = self.encoder.sample_counts(self.plant.x_m)
+        t_raw = int((now_s - self._t0) / _F_TIME.scale) & _F_TIME.mask
+        w = ((counts & _F_POS.mask) << _F_POS.start | (self.fb_seq & _F_SEQ.mask) << _F_SEQ.start
+             | self.cmd_seq << _F_ECHO.start | (self.faults & _F_FAULTS.mask) << _F_FAULTS.start
+             | t_raw << _F_TIME.start)
+        self.fb_seq = (self.fb_seq + 1) & _F_SEQ.mask
+        self.send(protocol.CMD_FEEDBACK, w.to_bytes(_FB.length, "little"))
+
+    def send_heartbeat(self) -> None:
+        w = (self.state << _H_STATE.start | (self.faults & 0xFF) << _H_FAULTS.start
+             | (self.rx_ok & _H_OK.mask) << _H_OK.start | (self.rx_errors & _H_ERR.mask) << _H_ERR.start
+             | (self.watchdog_trips & _H_TRIPS.mask) << _H_TRIPS.start)
+        self.send(protocol.CMD_HEARTBEAT, w.to_bytes(_HB.length, "little"))
+
+
+# --- DSP-side links ---------------------------------------------------------------------
+
+class _FdPort:
+    """A non-blocking file descriptor (the master of a pty the DSP made itself)."""
+
+    def __init__(self, fd: int, keep_fd: int | None = None) -> None:
+        os.set_blocking(fd, False)
+        self.fd = fd
+        self._keep = keep_fd    # the slave, held open so the pty stays raw between host sessions
+        self.tx_dropped = 0
+
+    def read(self) -> bytes:
+        try:
+            return os.read(self.fd, 4096)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO:      # no process has the other end open
+                return b""
+            raise
+
+    def write(self, data: bytes) -> None:
+        try:
+            n = os.write(self.fd, data)
+        except (BlockingIOError, OSError):
+            n = 0
+        if n < len(data):
+            self.tx_dropped += 1            # a UART does not wait for a reader either
+
+    def close(self) -> None:
+        for fd in (self.fd, self._keep):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+
+class _PyserialPort:
+    """A serial device or pyserial URL, non-blocking both ways."""
+
+    def __init__(self, port: str, baud: int) -> None:
+        import serial
+
+        self._ser = serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=0)
+        fd = getattr(self._ser, "fd", None)
+        self._fd = fd if isinstance(fd, int) else -1
+        self.tx_dropped = 0
+
+    def read(self) -> bytes:
+        n = self._ser.in_waiting
+        return self._ser.read(n) if n else b""
+
+    def write(self, data: bytes) -> None:
+        if self._fd >= 0:     # pyserial's non-blocking write spins on EAGAIN
+            try:
+                n = os.write(self._fd, data)
+            except BlockingIOError:
+                n = 0
+        else:
+            n = self._ser.write(data) or 0
+        if n < len(data):
+            self.tx_dropped += 1
+
+    def close(self) -> None:
+        self._ser.close()
+
+
+def open_port(port: str, baud: int) -> tuple[_FdPort | _PyserialPort, str]:
+    """(port, path for the host). `pty` makes a pseudo-terminal pair in raw mode."""
+    if port == "pty":
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        return _FdPort(master, keep_fd=slave), os.ttyname(slave)
+    return _PyserialPort(port, baud), port
+
+
+class SerialLink:
+    """COBS/CRC frames over a byte port."""
+
+    kind = "serial"
+
+    def __init__(self, port: _FdPort | _PyserialPort, path: str) -> None:
+        self.port = port
+        self.path = path
+        self._core: DspCore | None = None
+        self._now = 0.0
+        self._errors_seen = 0
+        self._decoder = serial_codec.FrameDecoder(self._frame)
+
+    def _frame(self, cmd_id: int, payload: bytes) -> None:
+        self._core.receive(cmd_id, payload, self._now)
+
+    def poll(self, core: DspCore, now_s: float) -> None:
+        self._core = core
+        self._now = now_s
+        data = self.port.read()
+        if data:
+            d = self._decoder
+            d.feed(data)
+            errors = d.crc_errors + d.decode_errors
+            if errors != self._errors_seen:
+                core.rx_error(errors - self._errors_seen)
+                self._errors_seen = errors
+
+    def send(self, cmd_id: int, payload: bytes) -> None:
+        self.port.write(serial_codec.frame(cmd_id, payload))
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class SlcanLink:
+    """An slcan adapter's device end: CAN frames as ASCII lines over a byte port."""
+
+    kind = "slcan"
+
+    def __init__(self, port: _FdPort | _PyserialPort, path: str, node_id: int) -> None:
+        self.port = port
+        self.path = path
+        self.node_id = node_id
+        self._core: DspCore | None = None
+        self._now = 0.0
+        self.device = slcan_device.SlcanDevice(self._frame)
+
+    def _frame(self, arb: int, data: bytes, extended: bool, remote: bool) -> None:
+        try:
+            node, cmd_id, payload = can_codec.decode(arb, data, is_extended_id=extended,
+                                                     is_remote_frame=remote)
+        except ProtocolError:
+            if extended or arb >> protocol.NODE_SHIFT == self.node_id:
+                self._core.rx_error()
+            return
+        if node == self.node_id:
+            self._core.receive(cmd_id, payload, self._now)
+
+    def poll(self, core: DspCore, now_s: float) -> None:
+        self._core = core
+        self._now = now_s
+        data = self.port.read()
+        if data:
+            reply = self.device.feed(data)
+            if reply:
+                self.port.write(reply)
+
+    def send(self, cmd_id: int, payload: bytes) -> None:
+        if self.device.is_open:     # a closed adapter forwards nothing
+            self.port.write(slcan_device.encode_frame(protocol.can_id(self.node_id, cmd_id), payload))
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class CanLink:
+    """A python-can bus (socketcan, virtual, pcan, ...)."""
+
+    kind = "can"
+
+    def __init__(self, interface: str, channel: str, bitrate: int | None, node_id: int) -> None:
+        import can
+
+        kwargs = {} if bitrate is None else {"bitrate": bitrate}
+        self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        self.path = f"{interface}:{channel}"
+        self.node_id = node_id
+        self._msgs = {m.cmd_id: can.Message(arbitration_id=protocol.can_id(node_id, m.cmd_id),
+                                            is_extended_id=False, data=bytearray(m.length))
+                      for m in protocol.MESSAGES if m.sender == "DSP"}
+
+    def poll(self, core: DspCore, now_s: float) -> None:
+        for _ in range(256):
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                return
+            if msg.is_error_frame:
+                continue
+            try:
+                node, cmd_id, payload = can_codec.decode(
+                    msg.arbitration_id, msg.data, is_extended_id=msg.is_extended_id,
+                    is_remote_frame=msg.is_remote_frame, is_fd=msg.is_fd)
+            except ProtocolError:
+                if msg.arbitration_id >> protocol.NODE_SHIFT == self.node_id:
+                    core.rx_error()
+                continue
+            if node == self.node_id:
+                core.receive(cmd_id, payload, now_s)
+
+    def send(self, cmd_id: int, payload: bytes) -> None:
+        msg = self._msgs[cmd_id]
+        msg.data[:] = payload
+        try:
+            self.bus.send(msg, timeout=0.0)
+        except Exception:  # no ACK / full queue: a DSP drops the frame and goes on
+            pass
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+Link = SerialLink | SlcanLink | CanLink
+
+
+def run(core: DspCore, link: Link, stop: threading.Event, duration_s: float | None = None) -> None:
+    """The real-time loop on absolute deadlines; skip-ahead (no burst) after an overrun."""
+    core.send = link.send
+    period = core.period_s
+    clock = time.monotonic
+    t0 = clock()
+    core.start(t0)
+    end = math.inf if duration_s is None else t0 + duration_s
+    deadline = t0
+    while not stop.is_set():
+        now = clock()
+        if now >= end:
+            break
+        link.poll(core, now)
+        core.tick(now)
+        deadline += period
+        now = clock()
+        if now > deadline:
+            deadline += math.ceil((now - deadline) / period) * period   # skip ahead
+        delay = deadline - now
+        if delay > 0:
+            time.sleep(delay)
+
+
+# --- command line -----------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m hil.dsp", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", help="rtctl config (plant, encoder, limits, driver); default testbed.yaml")
+    ap.add_argument("--transport", choices=("serial", "slcan", "can"), required=True)
+    ap.add_argument("--port", help="serial/slcan: device path, pyserial URL, or 'pty' to make one")
+    ap.add_argument("--baud", type=int, help="serial/slcan baud rate (default: config or 921600)")
+    ap.add_argument("--interface", help="can: python-can interface (default: config or socketcan)")
+    ap.add_argument("--channel", help="can: python-can channel (vcan0, can0, ...)")
+    ap.add_argument("--bitrate", type=int, help="can: bit rate (default: config's)")
+    ap.add_argument("--node-id", type=int, help="CAN node id (default: config's driver.node_id or 1)")
+    ap.add_argument("--loop-rate-hz", type=float, default=1000.0, help="plant step rate")
+    ap.add_argument("--feedback-rate-hz", type=float, help="default: the config's loop.rate_hz")
+    ap.add_argument("--heartbeat-rate-hz", type=float, default=10.0)
+    ap.add_argument("--watchdog-ms", type=float, default=100.0)
+    ap.add_argument("--x0-mm", type=float, default=0.0, help="initial piston position")
+    ap.add_argument("--force-n", type=float, default=0.0, help="constant disturbance force")
+    ap.add_argument("--duration-s", type=float, help="stop after this long (default: run until signalled)")
+    return ap
+
+
+def _setup(args: argparse.Namespace) -> tuple[DspCore, Link]:
+    from rtctl.config import default_config_path, load_config
+
+    cfg = load_config(args.config or default_config_path())
+    opts = dict(cfg.driver.options)
+    node_id = args.node_id if args.node_id is not None else int(opts.get("node_id", 1))
+    settings = DspSettings(
+        node_id=node_id, loop_rate_hz=args.loop_rate_hz,
+        feedback_rate_hz=args.feedback_rate_hz or min(cfg.loop.rate_hz, args.loop_rate_hz),
+        heartbeat_rate_hz=args.heartbeat_rate_hz, watchdog_s=args.watchdog_ms * 1e-3,
+        safe_current_a=cfg.limits.safe_current_a, x0_m=args.x0_mm * 1e-3)
+    if args.transport == "can":
+        channel = args.channel or opts.get("channel")
+        if not channel:
+            raise ValueError("--channel is required for --transport can")
+        link: Link = CanLink(args.interface or str(opts.get("interface", "socketcan")), str(channel),
+                             args.bitrate or opts.get("bitrate"), node_id)
+    else:
+        if not args.port:
+            raise ValueError(f"--port is required for --transport {args.transport}")
+        port, path = open_port(args.port, args.baud or int(opts.get("baud", 921600)))
+        link = SerialLink(port, path) if args.transport == "serial" else SlcanLink(port, path, node_id)
+    core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
+                   disturbance=DisturbanceParams(constant_n=args.force_n), on_event=_print_event)
+    return core, link
+
+
+def _print_event(line: str) -> None:
+    print(f"dsp: {line}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        core, link = _setup(args)
+    except Exception as exc:  # config, port or bus errors: one line, no traceback
+        text = str(exc).strip().splitlines()
+        print(f"dsp: error: {text[0] if text else type(exc).__name__}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    s = core.settings
+    _print_event(f"event=ready transport={link.kind} port={link.path} node={s.node_id} "
+                 f"loop_hz={s.loop_rate_hz:g} feedback_hz={core.param(protocol.PARAM_FEEDBACK_RATE_HZ):g} "
+                 f"heartbeat_hz={core.param(protocol.PARAM_HEARTBEAT_RATE_HZ):g} "
+                 f"watchdog_s={s.watchdog_s:g}")
+    code = 0
+    try:
+        run(core, link, stop, args.duration_s)
+    except (OSError, DriverError, ValueError) as exc:
+        text = str(exc).strip().splitlines()
+        print(f"dsp: error: {text[0] if text else type(exc).__name__}", file=sys.stderr)
+        code = 1
+    finally:
+        link.close()
+    _print_event(f"event=exit rx_ok={core.rx_ok} rx_errors={core.rx_errors} "
+                 f"watchdog_trips={core.watchdog_trips} overruns={core.overruns}")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,221 @@
+"""Reproducible tuning study and loop-rate checks for smc-sob / smc-sdob.
+
+    python -m rtctl.tuning [--config PATH] [--quick]
+
+runs the paper's step and tracking scenarios on the loopback plant for the configured gains and
+for the variations that justify them (switching term, observer variant and sub-steps, c3, the
+DOB bandwidth), and prints one line per case. Off-line code: numpy and scipy are fine here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.loopback import LoopbackDriver
+from hil.params import EncoderParams, HydraulicParams
+from rtctl.clock import SimClock
+from rtctl.config import LimitsConfig
+from rtctl.controllers.base import Controller
+from rtctl.dob import ChenDOB
+from rtctl.loop import ControlLoop
+from rtctl.model import ThirdOrderModel, third_order_model
+from rtctl.observers import ObserverGains, SlidingModeObserver
+from rtctl.scenario import Scenario, make_reference
+from rtctl.session import evaluate
+from rtctl.telemetry import ArrayRecorder
+
+__all__ = ["CaseResult", "run_case", "CoupledCheck", "coupled_observer_check", "exact_zoh",
+           "main"]
+
+
+@dataclass
+class CaseResult:
+    """Metrics (engineering units) of one closed-loop run, with its log."""
+
+    metrics: dict[str, Any]
+    end_stop_hits: int
+    fault: str | None
+    recorder: ArrayRecorder
+
+
+def run_case(controller: Controller, plant: HydraulicParams, encoder: EncoderParams,
+             scenario: Scenario, rate_hz: float, current_limit_a: float) -> CaseResult:
+    """One scenario in lockstep on the loopback plant, through the real control loop."""
+    period = 1.0 / rate_hz
+    driver = LoopbackDriver(plant, encoder, period, scenario.disturbance,
+                            scenario.initial_position_m)
+    reference = make_reference(scenario.reference, period)
+    rec = ArrayRecorder(int(round(scenario.duration_s * rate_hz)) + 1, controller.term_names)
+    limits = LimitsConfig(current_limit_a=current_limit_a, safe_current_a=0.0)
+    loop = ControlLoop(driver, controller, reference, SimClock(), period_s=period, limits=limits,
+                       recorder=rec, truth=driver.truth)
+    driver.open()
+    try:
+        res = loop.run(scenario.duration_s)
+    finally:
+        driver.close()
+    return CaseResult(evaluate(scenario, rec, encoder.resolution_m), driver.plant.end_stop_hits,
+                      res.fault, rec)
+
+
+# --- loop-rate check of the coupled state observer + DOB on the nominal linear model --------
+
+def exact_zoh(model: ThirdOrderModel, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH transition (Phi, Gamma) of the third-order model, inputs (k_u u + d)."""
+    from scipy.linalg import expm
+
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-model.a1, -model.a2, -model.a3]])
+    m = np.zeros((4, 4))
+    m[:3, :3] = a
+    m[2, 3] = 1.0
+    e = expm(m * dt_s)
+    return e[:3, :3], e[:3, 3]
+
+
+@dataclass
+class CoupledCheck:
+    """Outcome of `coupled_observer_check`: the estimation errors after the transient."""
+
+    converged: bool
+    e1_max_m: float          # over the last half of the run
+    e2_rms_m_s: float
+    d_err_rms_m_s3: float    # NaN without a DOB
+    d_err_final_m_s3: float
+
+
+def coupled_observer_check(model: ThirdOrderModel, gains: ObserverGains, dob_bandwidth_rad_s:
+                           float | None, dt_s: float, *, d_of_t=lambda t: -5000.0,
+                           u_of_t=lambda t: 0.0, x0: tuple[float, float, float] = (0.04, 0.0, 0.0),
+                           seed_error_m: float = 1e-3, resolution_m: float = 1e-5,
+                           duration_s: float = 1.0) -> CoupledCheck:
+    """Run the observer (+ DOB) at the loop rate on the exact-ZOH nominal model with a known d.
+
+    The observer starts `seed_error_m` off; the errors must settle to the quantisation level.
+    `converged` asks e1 within 3 counts and, with a DOB, |d - d^| within 10 % of max |d|
+    (or 200 m/s^3) over the last half.
+    """
+    phi, gam = exact_zoh(model, dt_s)
+    dob = ChenDOB(dob_bandwidth_rad_s) if dob_bandwidth_rad_s is not None else None
+    obs = SlidingModeObserver(model, gains, dob)
+    x = np.array(x0, dtype=float)
+    q = resolution_m
+    n = int(round(duration_s / dt_s))
+    obs.reset(round((x[0] + seed_error_m) / q) * q)
+    e1, e2, de, ds = [], [], [], []
+    u_prev = 0.0
+    for k in range(n):
+        t = k * dt_s
+        u = u_of_t(t)
+        x = phi @ x + gam * (model.k_u * u + d_of_t(t + 0.5 * dt_s))
+        y = math.floor(x[0] / q + 0.5) * q
+        obs.step(y, u, dt_s)
+        u_prev = u
+        if not all(math.isfinite(v) for v in (obs.x1, obs.x2, obs.x3, obs.d_hat)):
+            return CoupledCheck(False, math.inf, math.inf, math.inf, math.inf)
+        e1.append(x[0] - obs.x1)
+        e2.append(x[1] - obs.x2)
+        d_true = d_of_t(t + dt_s)
+        de.append(d_true - obs.d_hat)
+        ds.append(abs(d_true))
+    del u_prev
+    half = n // 2
+    e1m = float(np.max(np.abs(e1[half:])))
+    e2r = float(np.sqrt(np.mean(np.square(e2[half:]))))
+    if dob is None:
+        return CoupledCheck(e1m <= 3 * q, e1m, e2r, math.nan, math.nan)
+    der = float(np.sqrt(np.mean(np.square(de[half:]))))
+    ok_d = float(np.max(np.abs(de[half:]))) <= max(0.1 * max(ds), 200.0)
+    return CoupledCheck(e1m <= 3 * q and ok_d, e1m, e2r, der, float(de[-1]))
+
+
+# --- the study ------------------------------------------------------------------------------
+
+_STEP_KEYS = ("rise_time_s", "steady_state_error_mm", "max_abs_error_mm", "sum_abs_du_ma")
+_TRACK_KEYS = ("max_abs_error_mm", "rms_error_mm", "sum_abs_du_ma")
+
+
+def _variants(base: Mapping[str, Any], name: str, quick: bool) -> Iterable[tuple[str, dict]]:
+    """(label, config section) pairs: the configured section, then one change at a time."""
+    def changed(**kw: Any) -> dict:
+        out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in base.items()}
+        for k, v in kw.items():
+            if isinstance(v, Mapping):
+                out[k] = {**out.get(k, {}), **v}
+            else:
+                out[k] = v
+        return out
+
+    yield "configured", changed()
+    yield "switching sign", changed(switching="sign")
+    yield "switching implicit", changed(switching="implicit")
+    if quick:
+        return
+    obs = base.get("observer", {})
+    yield "observer 1 sub-step", changed(observer={"substeps": 1})
+    yield "observer without valve lag", changed(observer={"model_valve_lag": False})
+    if obs.get("variant", "levant") == "levant" and "lipschitz_m_s3" in obs:
+        lip = float(obs["lipschitz_m_s3"])
+        yield f"observer L x0.3 ({0.3 * lip:.3g})", changed(observer={"lipschitz_m_s3": 0.3 * lip})
+        yield f"observer L x3 ({3 * lip:.3g})", changed(observer={"lipschitz_m_s3": 3 * lip})
+    c3 = float(base["c3_1_s"])
+    yield f"c3 x0.5 ({0.5 * c3:g} 1/s)", changed(c3_1_s=0.5 * c3)
+    yield f"c3 x2 ({2 * c3:g} 1/s)", changed(c3_1_s=2 * c3)
+    if name == "smc-sdob":
+        kd = float(base["dob"]["bandwidth_rad_s"])
+        yield f"DOB kd x0.5 ({0.5 * kd:g} rad/s)", changed(dob={"bandwidth_rad_s": 0.5 * kd})
+        yield f"DOB kd x2 ({2 * kd:g} rad/s)", changed(dob={"bandwidth_rad_s": 2 * kd})
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "  n/a "
+    return f"{v:7.4g}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rtctl.config import default_config_path
+    from rtctl.controllers.smc import make_smc
+    from rtctl.scenario import load_scenario
+    from rtctl.schema import load_yaml
+
+    ap = argparse.ArgumentParser(prog="python -m rtctl.tuning", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(default_config_path()))
+    ap.add_argument("--quick", action="store_true", help="configured gains and switching terms only")
+    ap.add_argument("--rate-hz", type=float, default=None)
+    args = ap.parse_args(argv)
+
+    from rtctl.config import parse_config
+    data = load_yaml(args.config)
+    cfg = parse_config(data, args.config)
+    rate = args.rate_hz or cfg.loop.rate_hz
+    limit = cfg.limits.current_limit_a
+    scenarios = [load_scenario(n, cfg.plant.stroke_m) for n in ("step", "tracking")]
+    m = third_order_model(cfg.model)
+    print(f"nominal model: a1 = {m.a1:.4g} 1/s^3, a2 = {m.a2:.4g} 1/s^2, a3 = {m.a3:.4g} 1/s, "
+          f"k_u = {m.k_u:.4g} m/s^3/A; omega_h = {m.omega_h_rad_s:.4g} rad/s, "
+          f"Nyquist = {math.pi * rate:.4g} rad/s at {rate:g} Hz")
+    print(f"{'controller / case':44s} | step: rise_s  sse_mm  maxe_mm  sumdu_mA | "
+          f"track: maxe_mm  rms_mm  sumdu_mA | hits")
+    for name in ("smc-sob", "smc-sdob"):
+        base = data["controllers"][name]
+        for label, section in _variants(base, name, args.quick):
+            cells = []
+            hits = 0
+            for sc in scenarios:
+                ctl = make_smc(name, cfg.model, section, 1.0 / rate, limit)
+                r = run_case(ctl, cfg.plant, cfg.encoder, sc, rate, limit)
+                hits += r.end_stop_hits + (1000 if r.fault else 0)
+                keys = _STEP_KEYS if sc.step is not None else _TRACK_KEYS
+                cells.append(" ".join(_fmt(r.metrics.get(k)) for k in keys))
+            print(f"{name + ' / ' + label:44s} | {cells[0]} | {cells[1]} | {hits}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,76 @@
+"""The fixed-rate loop: lockstep determinism, overrun skip-ahead, faults to the safe current."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from conftest import shipped_config
+from drivers.loopback import LoopbackDriver
+from rtctl.clock import SimClock
+from rtctl.controllers import make_controller
+from rtctl.loop import ControlLoop
+from rtctl.reference import MinSnapStep
+from rtctl.telemetry import ArrayRecorder
+
+DT = 1e-3
+
+
+class SlowCycles(SimClock):
+    """Simulated time in which chosen cycles take `cost_s` of compute (the clock moves on read)."""
+
+    def __init__(self, slow: dict[int, float]) -> None:
+        super().__init__()
+        self.slow = slow
+        self.calls = 0
+
+    def now(self) -> float:
+        cost = self.slow.get(self.calls, 0.0)
+        self.calls += 1
+        self._t += cost
+        return self._t
+
+
+def _loop(clock, controller="pid", recorder=None):
+    cfg = shipped_config()
+    drv = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, 0.02)
+    drv.open()
+    ctl = make_controller(controller, cfg, DT)
+    ref = MinSnapStep(0.02, 0.03, 0.05, 0.2)
+    return ControlLoop(drv, ctl, ref, clock, period_s=DT, limits=cfg.limits, recorder=recorder,
+                       truth=drv.truth), drv
+
+
+def test_lockstep_runs_are_identical():
+    runs = []
+    for _ in range(2):
+        rec = ArrayRecorder(1000, ("pid_p", "pid_i", "pid_d"))
+        loop, _ = _loop(SimClock(), recorder=rec)
+        res = loop.run(1.0)
+        assert res.cycles == 1000 and res.overruns == 0 and res.fault is None
+        runs.append(rec.rows().copy())
+    assert np.array_equal(runs[0], runs[1])
+    assert abs(runs[0][-1, 3] - 0.03) < 2e-3  # tracked the step
+
+
+def test_overrun_is_counted_and_skipped_not_caught_up():
+    # now() is called once per cycle after the write; cycle 10 takes 3.5 periods.
+    clock = SlowCycles({11: 3.5 * DT})
+    rec = ArrayRecorder(200, ("pid_p", "pid_i", "pid_d"))
+    loop, _ = _loop(clock, recorder=rec)
+    res = loop.run(0.1)
+    assert res.overruns == 3
+    assert res.cycles == 100 - 3
+    t = rec.column("t_s")
+    gaps = np.diff(t)
+    # one gap of 4 periods where the missed slots were skipped, every other gap one period
+    assert np.isclose(gaps.max(), 4 * DT) and np.sum(~np.isclose(gaps, DT)) == 1
+
+
+def test_non_finite_feedback_faults_to_safe_current():
+    loop, drv = _loop(SimClock())
+    drv.feedback.position_m = math.nan
+    res = loop.run(0.1)
+    assert res.fault is not None and "no valid encoder position" in res.fault and res.fault_cycle == 0
+    assert loop.u_a == shipped_config().limits.safe_current_a
