@@ -49,3 +49,32 @@ controllers:
     ki: 0.5                          # 1/s
     kd: 0.1                          # s
     derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement
+
+# Limits on the command and plausibility checks on the feedback (rtctl/safety.py). A failed
+# check latches a fault: the valve goes to limits.safe_current_ma at once and stays there
+# until `rtctl ctl reset`. Figures are for the 1 kHz loop and the plant above.
+safety:
+  # --- output limits ---
+  current_slew_ma_per_ms: 20.0       # a full reversal (-20 -> +20 mA) takes 2 ms, the spool time
+                                     # constant: the valve cannot follow faster, a controller glitch
+                                     # is not passed on as one full-scale bang
+  soft_stroke_min_mm: 1.5            # no current towards an end stop inside the last 1.5 mm: from the
+  soft_stroke_max_mm: 73.5           # rated 0.158 m/s the piston needs ~0.45 mm to stop (spool lag)
+                                     # plus 0.16 mm for one period of reaction, so ~2.5x margin; the
+                                     # tracking scenario (2.5-72.5 mm) stays outside the zones
+  # --- input checks ---
+  stale_periods: 3                   # no new frame for more than 3 periods, or 3 repeats of the same
+                                     # sequence number: one or two missed frames pass, a dead link not
+  jump_margin: 2.0                   # an encoder step above 2 x (rated speed x elapsed time) is a
+  jump_extra_counts: 3               # miscount: an assisting load raises the flow to at most sqrt(2)
+                                     # x rated; 3 counts cover quantisation and a little noise
+                                     # (0.35 mm per 1 ms period with these values)
+  position_margin_mm: 0.5            # a reading beyond [-0.5, 75.5] mm is physically impossible
+  freeze_current_ma: 6.0             # at 30 % of rated current the piston moves ~47 mm/s, i.e.
+  freeze_ms: 30.0                    # ~1.4 mm (140 counts) in 30 ms: not one count in that time
+                                     # means the encoder (or the piston) is stuck
+  heartbeat_timeout_ms: 350.0        # the DSP sends a heartbeat every 100 ms: three lost in a row
+  overrun_trip_periods: 5            # 5 consecutive missed periods (5 ms without control, <= 0.8 mm
+                                     # of travel at rated speed) is a burst, not jitter
+  device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
+                                     # (end_stop is reported, but the soft limits handle it)

@@ -106,17 +106,18 @@ class CanDriver(ProtocolDriver):
         wall = time.time()
         node = self.node_id
         st = self._status
+        pending = self._pending
         for _ in range(MAX_DRAIN):
             try:
                 msg = bus.recv(0.0)
+                if msg is None:
+                    if pending is None or not pending.in_waiting:
+                        break
+                    continue
             except Exception as exc:  # CanOperationError, OSError, serial errors of slcan
                 text = f"{self._describe()}: receive failed: {_one_line(exc)}"
                 st.last_error = text
                 raise DriverIOError(text) from None
-            if msg is None:
-                if self._pending is None or not self._pending.in_waiting:
-                    break
-                continue
             if msg.is_error_frame:
                 st.decode_errors += 1
                 continue

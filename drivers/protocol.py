@@ -6,6 +6,8 @@ payload of at most 8 bytes, so the same payload rides in a classic CAN frame
 and units live here only; `configs/rtctl.dbc` is generated from these tables
 (`python -m drivers.can_codec --write-dbc configs/rtctl.dbc`) and a test checks
 that the shipped file matches. docs/protocol.md describes the same in prose.
+The last section, `ProtocolDriver`, is the host's side of the protocol shared by
+the serial and CAN drivers (handshake, feedback bookkeeping, command sequencing).
 
 Physical value = raw * scale + offset.
 """
@@ -422,6 +424,9 @@ class ProtocolDriver(Driver):
         if self._handshake_on:
             try:
                 self._handshake()
+            except DriverIOError as exc:        # the link failed while opening
+                self.close()
+                raise DriverInitError(str(exc)) from None
             except DriverError:
                 self.close()
                 raise
@@ -544,6 +549,16 @@ class ProtocolDriver(Driver):
         else:           # a host-to-DSP message: another host on the link
             self._status.frames_rx -= 1
             self.foreign_frames += 1
+
+    @property
+    def cmd_seq(self) -> int:
+        """Sequence number of the last command sent."""
+        return self._cmd_seq
+
+    @property
+    def echo_seq(self) -> int:
+        """Command sequence number echoed by the newest feedback (-1 before any)."""
+        return self._last_echo
 
     def request_param(self, param_id: int, timeout_s: float = 0.5) -> float:
         """Read a DSP parameter (blocking; not for the cycle). DriverIOError on timeout."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from drivers import serial_codec
-from drivers.base import DriverInitError, DriverIOError
+from drivers.base import DriverInitError, DriverIOError, DriverStatus
 from drivers.protocol import ProtocolDriver, _is_num, _option
 
 
@@ -114,7 +114,7 @@ class SerialDriver(ProtocolDriver):
     def _frame(self, cmd_id: int, payload: bytes) -> None:
         self._on_message(cmd_id, payload, self._rx_s)
 
-    def status(self):  # type: ignore[override]
+    def status(self) -> DriverStatus:
         st = super().status()
         st.extra["low_latency"] = 1.0 if self.low_latency else 0.0
         st.extra["dropped_bytes"] = float(self._decoder.dropped_bytes)

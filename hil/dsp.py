@@ -106,7 +106,6 @@ class DspCore:
         self._k = 0
         self._next_fb = 0
         self._next_hb = 0
-        self._started = False
 
     @property
     def faults(self) -> int:
@@ -119,7 +118,8 @@ class DspCore:
     def start(self, now_s: float) -> None:
         self._t0 = now_s
         self._k = 0
-        self._started = True
+        self._next_fb = 1          # the first tick sends both
+        self._next_hb = 1
         self.on_event(f"event=start t_mono={now_s:.6f}")
 
     # -- receive ------------------------------------------------------------------------
@@ -493,6 +493,17 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--force-n", type=float, default=0.0, help="constant disturbance force")
     ap.add_argument("--duration-s", type=float, help="stop after this long (default: run until signalled)")
     return ap
+
+
+def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None = None,
+              config_path: str | None = None, **kw: object) -> DspCore:
+    """A DspCore with the plant and encoder of an rtctl config (default: testbed.yaml)."""
+    from rtctl.config import default_config_path, load_config
+
+    cfg = load_config(config_path or default_config_path())
+    s = settings or DspSettings(feedback_rate_hz=min(cfg.loop.rate_hz, 1000.0),
+                                safe_current_a=cfg.limits.safe_current_a)
+    return DspCore(cfg.plant, cfg.encoder, s, send, **kw)  # type: ignore[arg-type]
 
 
 def _setup(args: argparse.Namespace) -> tuple[DspCore, Link]:

@@ -21,8 +21,9 @@ class Clock(ABC):
         """Current time on this clock."""
 
     @abstractmethod
-    def sleep_until(self, deadline_s: float) -> None:
-        """Return at (or as soon as possible after) `deadline_s`; never before it."""
+    def sleep_until(self, deadline_s: float) -> float:
+        """Return at (or as soon as possible after) `deadline_s`, never before it, with the
+        clock time at which it returned (the wake-up instant)."""
 
 
 class SimClock(Clock):
@@ -34,9 +35,10 @@ class SimClock(Clock):
     def now(self) -> float:
         return self._t
 
-    def sleep_until(self, deadline_s: float) -> None:
+    def sleep_until(self, deadline_s: float) -> float:
         if deadline_s > self._t:
             self._t = deadline_s
+        return self._t
 
 
 class MonotonicClock(Clock):
@@ -64,17 +66,19 @@ class MonotonicClock(Clock):
     def now(self) -> float:
         return self._now()
 
-    def sleep_until(self, deadline_s: float) -> None:
+    def sleep_until(self, deadline_s: float) -> float:
         now = self._now
         wake = deadline_s - self.spin_s
-        remaining = wake - now()
-        if remaining > 0.0:
-            self._sleep(remaining)
-            self.sleep_overshoot_s = now() - wake
+        t = now()
+        if wake - t > 0.0:
+            self._sleep(wake - t)
+            t = now()
+            self.sleep_overshoot_s = t - wake
         else:
             self.sleep_overshoot_s = math.nan
-        while now() < deadline_s:
-            pass
+        while t < deadline_s:
+            t = now()
+        return t
 
 
 class TimingHistogram:

@@ -165,9 +165,35 @@ def parse_config(data: Mapping[str, Any], source: str) -> Config:
                   raw=MappingProxyType(dict(data)))
 
 
+def _merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
+    """`overlay` on top of `base`: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for key, value in overlay.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The file's mapping, on top of the file its `extends:` key names (relative to it)."""
+    data = dict(load_yaml(path))
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: extends: must be a file name, got {parent!r}")
+    base_path = (path.parent / parent).resolve()
+    if base_path in seen:
+        raise ConfigError(f"{path}: extends: {parent} includes itself")
+    return _merge(_load_with_extends(base_path, (*seen, base_path)), data)
+
+
 def load_config(path: str | Path) -> Config:
-    """Load and validate a config file."""
-    return parse_config(load_yaml(path), str(path))
+    """Load and validate a config file (and the file it `extends:`, if any)."""
+    p = Path(path)
+    return parse_config(_load_with_extends(p, (p.resolve(),)), str(path))
 
 
 def configs_dir() -> Path:

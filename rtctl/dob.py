@@ -43,7 +43,3 @@ class ChenDOB:
         d = self.psi + kd * q_hat_next
         self.d_hat = d
         return d
-
-    def stable_step_s(self) -> float:
-        """Largest explicit-Euler step for which psi's own dynamics stay stable (h kd < 2)."""
-        return 2.0 / self.kd

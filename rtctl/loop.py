@@ -1,25 +1,59 @@
-"""The fixed-rate control loop: one code path for HIL, faster-than-real-time and the test bed.
+"""The fixed-rate control loop: one code path for the daemon, HIL in real time and faster than real time.
 
-    driver.read() -> checks -> controller.update() -> limits -> driver.write() -> record -> sleep
+    driver.read() -> checks -> reference -> supervisor commit (stop / reset / reference / switch / arm)
+      -> controller.update() (fallback on failure) -> limits -> driver.write() -> record -> sleep
 
-Only the driver and the clock differ between modes. Deadlines are absolute; a cycle that
-finishes late counts the periods it missed as overruns and skips them (no catch-up burst).
+Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
+are absolute; a cycle that finishes late counts the periods it missed as overruns and
+skips them (no catch-up burst). Each cycle's wake-up latency (woken minus deadline) and
+compute time (woken to command written) go into histograms; the clock's `sleep_until`
+reports the wake-up instant, so the loop reads the clock once more per cycle, after
+the write, and once after the record for the overrun check. The cycle allocates no
+lists, dicts or strings except on the fault path.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import sys
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
-from drivers.base import Driver, DriverError
-from rtctl.clock import Clock
+from drivers.base import Driver, DriverError, Feedback
+from rtctl.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
+from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor, controller_id
 from rtctl.telemetry import ArrayRecorder
 
 Truth = Callable[[], tuple[float, float]]
+# A feedback check: None when the feedback is acceptable, else the fault's one-line cause.
+Check = Callable[[Feedback, float], "str | None"]
+
+_FOREVER = sys.maxsize
+_NO_TERMS: tuple[float, ...] = ()
+
+
+def finite_position(fb: Feedback, t_s: float) -> str | None:
+    """The encoder position must be a finite number."""
+    y = fb.position_m
+    if y - y == 0.0:
+        return None
+    return f"feedback: no valid encoder position ({y})"
+
+
+DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
+
+
+class Sink(Protocol):
+    """A per-cycle telemetry consumer that must not block (rtctl.telemetry_writer.TelemetryRing)."""
+
+    def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
+               u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
+               latency_s: float, compute_s: float, terms: Sequence[float]) -> None: ...
 
 
 @dataclass(slots=True)
@@ -33,98 +67,245 @@ class LoopResult:
 
 
 class ControlLoop:
-    """Runs `controller` on `driver` at a fixed period on `clock`."""
+    """Runs `controller` on `driver` at a fixed period on `clock`, under `supervisor`.
+
+    Without a supervisor the loop arms at start, ends at a fault and has no fallback
+    (a HIL run). `checks` are the feedback checks run each cycle right after the read,
+    in order; an object with a `reset()` method is reset when a fault is reset.
+    `recorder` takes the HIL columns of the initial controller; `sink` takes every
+    cycle plus the final safe command (the daemon's telemetry ring).
+    """
 
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
                  *, period_s: float, limits: LimitsConfig, recorder: ArrayRecorder | None = None,
-                 truth: Truth | None = None) -> None:
+                 truth: Truth | None = None, supervisor: Supervisor | None = None,
+                 checks: Sequence[Check] | None = None, sink: Sink | None = None) -> None:
+        if not period_s > 0.0:
+            raise ValueError("period_s must be > 0")
         self.driver = driver
         self.controller = controller
+        self.ctl_id = controller_id(controller.name)
         self.reference = reference
         self.clock = clock
         self.period_s = period_s
         self.limits = limits
         self.recorder = recorder
         self.truth = truth
+        self.supervisor = supervisor if supervisor is not None else Supervisor(stop_on_fault=True)
+        self.checks: tuple[Check, ...] = tuple(checks) if checks is not None else DEFAULT_CHECKS
+        self.sink = sink
         self.ref = RefSample()
         self.result = LoopResult()
         self.u_a = limits.safe_current_a
+        self.y_m = math.nan
+        self.t_s = 0.0
+        self.latency = TimingHistogram()   # wake-up latency: woken minus deadline
+        self.compute = TimingHistogram()   # woken to command written
+        self.overshoot = TimingHistogram() # how late the OS ended the clock's sleep (before its spin)
+        self.running = False
+        self.t0_s = math.nan               # clock time of cycle 0's deadline
+        self.sleep_deadline_s = 0.0        # deadline being slept towards; 0 while computing
+        self.last_cycle_end_s = math.nan   # clock time when the last cycle finished
+        self._rec_controller = controller
+        self._rec_nan_terms = (math.nan,) * len(controller.term_names)
 
-    def _safe(self) -> None:
-        """Valve to the safe current, disabled. Never raises."""
+    def set_controller(self, controller: Controller) -> None:
+        """Make `controller` active (the supervisor calls this between read and update)."""
+        self.controller = controller
+        self.ctl_id = controller_id(controller.name)
+
+    def _fault(self, cycle: int, t_s: float, cause: str) -> None:
+        self.supervisor.latch(cycle, t_s, cause)
+        self.result.fault = cause
+        self.result.fault_cycle = cycle
+
+    def _finish(self, t_s: float, x_true_m: float, force_n: float) -> None:
+        """Valve to the safe current, disabled, and that command recorded. Never raises."""
+        sup = self.supervisor
+        if sup.state != FAULT:
+            sup.state = STOPPING
         self.u_a = self.limits.safe_current_a
         try:
             self.driver.write(self.u_a, False)
         except DriverError:
             pass
-
-    def _fault(self, cycle: int, cause: str) -> None:
-        self._safe()
-        self.result.fault = cause
-        self.result.fault_cycle = cycle
+        if self.sink is not None:
+            self.sink.record(t_s, self.ref, self.y_m, x_true_m, force_n, math.nan, self.u_a,
+                             self.ctl_id, sup.state, self.result.overruns, math.nan, math.nan, _NO_TERMS)
 
     def run(self, duration_s: float) -> LoopResult:
-        """Run for `duration_s` of loop time: round(duration / period) periods."""
-        n_slots = int(round(duration_s / self.period_s))
+        """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
         period = self.period_s
+        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / period))
         limit = self.limits.current_limit_a
+        safe = self.limits.safe_current_a
         ref = self.ref
         res = self.result
         rec = self.recorder
+        sink = self.sink
         truth = self.truth
-        ctl = self.controller
         drv = self.driver
+        sup = self.supervisor
+        checks = self.checks
+        clock = self.clock
+        now = clock.now
+        lat_hist = self.latency
+        cmp_hist = self.compute
+        os_hist = self.overshoot
+        os_clock = clock if hasattr(clock, "sleep_overshoot_s") else None
+        isfinite = math.isfinite
         nan = math.nan
+        x_true = force = nan
 
-        try:
-            fb = drv.read()
-        except DriverError as exc:
-            self._fault(0, f"link: {exc}")
-            return res
-        if not math.isfinite(fb.position_m):
-            self._fault(0, "feedback: no valid encoder position at start")
-            return res
-        self.reference.sample(0.0, ref)
-        ctl.reset(ref, fb.position_m, self.u_a)
-
-        t0 = self.clock.now()
+        sup.request_arm()
+        ctl = self.controller
+        reference = self.reference
+        self.running = True
+        t0 = now()
+        self.t0_s = t0
+        t = 0.0
         j = 0  # index of the scheduled slot; skipped slots advance it without a cycle
         k = 0
-        while j < n_slots:
-            t = j * period
-            try:
-                fb = drv.read()
-            except DriverError as exc:
-                self._fault(k, f"link: {exc}")
-                break
-            y = fb.position_m
-            if not math.isfinite(y):
-                self._fault(k, f"feedback: non-finite encoder position ({y})")
-                break
-            self.reference.sample(t, ref)
-            u_cmd = ctl.update(ref, y, self.u_a, period)
-            if not math.isfinite(u_cmd):
-                self._fault(k, f"controller {ctl.name}: non-finite output ({u_cmd})")
-                break
-            u = limit if u_cmd > limit else (-limit if u_cmd < -limit else u_cmd)
-            try:
-                drv.write(u, True)
-            except DriverError as exc:
-                self._fault(k, f"link: {exc}")
-                break
-            self.u_a = u
-            if rec is not None:
-                x_true, force = truth() if truth is not None else (nan, nan)
-                rec.record(t, ref, y, x_true, force, u_cmd, u, ctl.terms())
-            k += 1
-            j += 1
-            late = self.clock.now() - (t0 + j * period)
-            if late > 0.0:
-                missed = int(late // period) + 1
-                res.overruns += missed
-                j += missed
-            self.clock.sleep_until(t0 + j * period)
+        wake = t0
+        try:
+            while j < n_slots:
+                lat = wake - (t0 + j * period)
+                lat_hist.add(lat)
+                t = j * period
+                self.t_s = t
+                cause = None
+                try:
+                    fb = drv.read()
+                    y = fb.position_m
+                    # --- feedback checks: the one place where feedback is judged ---
+                    for check in checks:
+                        cause = check(fb, t)
+                        if cause is not None:
+                            break
+                except DriverError as exc:
+                    y = nan
+                    cause = f"link: {exc}"
+                self.y_m = y
+                reference.sample(t, ref)
+                if cause is not None and sup.state != FAULT:
+                    self._fault(k, t, cause)
+                    if sup.stop_on_fault:
+                        break
+                if sup.pending:
+                    sup.commit(self, k, t, y)
+                    ctl = self.controller
+                    reference = self.reference
+                    if sup.state == STOPPING:
+                        break
+
+                state = sup.state
+                u_cmd = nan
+                terms = _NO_TERMS
+                if state == ARMED or state == RUNNING:
+                    try:
+                        u_cmd = ctl.update(ref, y, self.u_a, period)
+                        failure = None if isfinite(u_cmd) else u_cmd
+                    except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
+                        failure = exc
+                    if failure is not None:
+                        u_cmd = sup.controller_failed(self, k, t, y, failure)
+                        ctl = self.controller
+                        if sup.state == FAULT:
+                            res.fault = sup.fault
+                            res.fault_cycle = k
+                            if sup.stop_on_fault:
+                                break
+                    state = sup.state
+                    if state != FAULT:
+                        terms = ctl.terms()
+                if state == ARMED or state == RUNNING:
+                    u = limit if u_cmd > limit else (-limit if u_cmd < -limit else u_cmd)
+                    enable = True
+                else:
+                    u = safe
+                    enable = False
+                try:
+                    drv.write(u, enable)
+                except DriverError as exc:
+                    if sup.state != FAULT:
+                        self._fault(k, t, f"link: {exc}")
+                        if sup.stop_on_fault:
+                            break
+                else:
+                    self.u_a = u
+                    if state == ARMED:
+                        sup.state = RUNNING
+                compute = now() - wake
+                cmp_hist.add(compute)
+
+                if truth is not None:
+                    x_true, force = truth()
+                if rec is not None:
+                    rec.record(t, ref, y, x_true, force, u_cmd, u,
+                               terms if ctl is self._rec_controller and terms else self._rec_nan_terms)
+                if sink is not None:
+                    sink.record(t, ref, y, x_true, force, u_cmd, u, self.ctl_id, state, res.overruns,
+                                lat, compute, terms)
+                k += 1
+                res.cycles = k
+                j += 1
+                end = now()
+                self.last_cycle_end_s = end
+                late = end - (t0 + j * period)
+                if late > 0.0:
+                    missed = int(late // period) + 1
+                    res.overruns += missed
+                    j += missed
+                deadline = t0 + j * period
+                self.sleep_deadline_s = deadline
+                wake = clock.sleep_until(deadline)
+                self.sleep_deadline_s = 0.0
+                if wake is None:  # a Clock that does not report its wake-up time
+                    wake = now()
+                if os_clock is not None:
+                    os_hist.add(os_clock.sleep_overshoot_s)
+            else:
+                t = j * period
+        except BaseException:
+            res.cycles = k
+            self._finish(t, x_true, force)  # valve safe even when an error escapes the cycle
+            raise
+        finally:
+            self.running = False
+            self.sleep_deadline_s = 0.0
         res.cycles = k
-        if res.fault is None:
-            self._safe()
+        self._finish(t, x_true, force)
         return res
+
+
+class SlackGate:
+    """Lets a non-real-time thread run a short burst while the loop sleeps.
+
+    A Python thread that holds the interpreter lock when the loop wakes delays it.
+    `wait(budget_s)` returns when the loop has just gone to sleep with at least
+    `budget_s` before its sleep ends (the spin margin is not counted as free), or at
+    once when the loop is not running on a wall clock, or after `max_wait_s` (a
+    starving helper must still make progress).
+    """
+
+    def __init__(self, loop: ControlLoop, *, max_wait_s: float = 0.05) -> None:
+        self.loop = loop
+        self.max_wait_s = max_wait_s
+
+    def wait(self, budget_s: float) -> None:
+        loop = self.loop
+        clock = loop.clock
+        if not clock.realtime:
+            return
+        spin = getattr(clock, "spin_s", 0.0)
+        give_up = time.monotonic() + self.max_wait_s
+        while loop.running:
+            now = time.monotonic()
+            deadline = loop.sleep_deadline_s
+            if deadline > 0.0 and deadline - spin - now >= budget_s:
+                return
+            if now >= give_up:
+                return
+            # Busy, or too little time left: look again just after the next cycle should be done.
+            nap = deadline - now + 0.2 * loop.period_s if deadline > 0.0 else 0.1 * loop.period_s
+            time.sleep(min(max(nap, 20e-6), give_up - now))

@@ -80,25 +80,30 @@ def exact_zoh(model: ThirdOrderModel, dt_s: float) -> tuple[np.ndarray, np.ndarr
 
 @dataclass
 class CoupledCheck:
-    """Outcome of `coupled_observer_check`: the estimation errors after the transient."""
+    """Outcome of `coupled_observer_check`, over the last half of the run."""
 
-    converged: bool
-    e1_max_m: float          # over the last half of the run
+    stable: bool             # finite, |e1| within 10 counts, max |d - d^| within 2 max |d|
+    accurate: bool           # stable, |e1| within 3 counts, RMS |d - d^| below 25 % of max |d|
+    e1_max_m: float
     e2_rms_m_s: float
     d_err_rms_m_s3: float    # NaN without a DOB
-    d_err_final_m_s3: float
+    d_err_max_m_s3: float
 
 
-def coupled_observer_check(model: ThirdOrderModel, gains: ObserverGains, dob_bandwidth_rad_s:
-                           float | None, dt_s: float, *, d_of_t=lambda t: -5000.0,
-                           u_of_t=lambda t: 0.0, x0: tuple[float, float, float] = (0.04, 0.0, 0.0),
-                           seed_error_m: float = 1e-3, resolution_m: float = 1e-5,
-                           duration_s: float = 1.0) -> CoupledCheck:
+def coupled_observer_check(model: ThirdOrderModel, gains: ObserverGains,
+                           dob_bandwidth_rad_s: float | None, dt_s: float, *,
+                           d_of_t=lambda t: -5000.0 - 2500.0 * math.sin(2 * math.pi * 0.3 * t),
+                           u_of_t=lambda t: 2e-3 * math.sin(2 * math.pi * 0.5 * t),
+                           x0: tuple[float, float, float] = (0.04, 0.0, 0.0),
+                           seed_error_m: float = 5e-5, seed_error_m_s: float = 0.01,
+                           resolution_m: float = 1e-5, duration_s: float = 2.0) -> CoupledCheck:
     """Run the observer (+ DOB) at the loop rate on the exact-ZOH nominal model with a known d.
 
-    The observer starts `seed_error_m` off; the errors must settle to the quantisation level.
-    `converged` asks e1 within 3 counts and, with a DOB, |d - d^| within 10 % of max |d|
-    (or 200 m/s^3) over the last half.
+    The coupled pair is a feedback loop (the DOB integrates kd * z3, the observer's model uses
+    d^): it stays on its sliding mode only while kd is slow against the observer. The observer
+    starts `seed_error_m` and `seed_error_m_s` off (a position error costs a2 times as much in
+    xi3, which only the mu3 term removes: keep it to a few counts, as a seed at the measured y
+    is) and y is quantised to `resolution_m`.
     """
     phi, gam = exact_zoh(model, dt_s)
     dob = ChenDOB(dob_bandwidth_rad_s) if dob_bandwidth_rad_s is not None else None
@@ -106,32 +111,32 @@ def coupled_observer_check(model: ThirdOrderModel, gains: ObserverGains, dob_ban
     x = np.array(x0, dtype=float)
     q = resolution_m
     n = int(round(duration_s / dt_s))
-    obs.reset(round((x[0] + seed_error_m) / q) * q)
-    e1, e2, de, ds = [], [], [], []
-    u_prev = 0.0
+    obs.reset(round((x[0] + seed_error_m) / q) * q, x[1] + seed_error_m_s)
+    e1 = np.zeros(n)
+    e2 = np.zeros(n)
+    de = np.zeros(n)
+    d_max = 0.0
     for k in range(n):
         t = k * dt_s
         u = u_of_t(t)
         x = phi @ x + gam * (model.k_u * u + d_of_t(t + 0.5 * dt_s))
-        y = math.floor(x[0] / q + 0.5) * q
-        obs.step(y, u, dt_s)
-        u_prev = u
-        if not all(math.isfinite(v) for v in (obs.x1, obs.x2, obs.x3, obs.d_hat)):
-            return CoupledCheck(False, math.inf, math.inf, math.inf, math.inf)
-        e1.append(x[0] - obs.x1)
-        e2.append(x[1] - obs.x2)
+        obs.step(math.floor(x[0] / q + 0.5) * q, u, dt_s)
+        if not all(math.isfinite(v) for v in (obs.x1, obs.x2, obs.d_hat)):
+            return CoupledCheck(False, False, math.inf, math.inf, math.inf, math.inf)
         d_true = d_of_t(t + dt_s)
-        de.append(d_true - obs.d_hat)
-        ds.append(abs(d_true))
-    del u_prev
-    half = n // 2
-    e1m = float(np.max(np.abs(e1[half:])))
-    e2r = float(np.sqrt(np.mean(np.square(e2[half:]))))
+        d_max = max(d_max, abs(d_true))
+        e1[k] = x[0] - obs.x1
+        e2[k] = x[1] - obs.x2
+        de[k] = d_true - obs.d_hat
+    h = n // 2
+    e1m = float(np.max(np.abs(e1[h:])))
+    e2r = float(np.sqrt(np.mean(e2[h:] ** 2)))
     if dob is None:
-        return CoupledCheck(e1m <= 3 * q, e1m, e2r, math.nan, math.nan)
-    der = float(np.sqrt(np.mean(np.square(de[half:]))))
-    ok_d = float(np.max(np.abs(de[half:]))) <= max(0.1 * max(ds), 200.0)
-    return CoupledCheck(e1m <= 3 * q and ok_d, e1m, e2r, der, float(de[-1]))
+        return CoupledCheck(e1m <= 10 * q, e1m <= 3 * q, e1m, e2r, math.nan, math.nan)
+    der = float(np.sqrt(np.mean(de[h:] ** 2)))
+    dem = float(np.max(np.abs(de[h:])))
+    stable = e1m <= 10 * q and dem <= 2.0 * d_max
+    return CoupledCheck(stable, stable and e1m <= 3 * q and der <= 0.25 * d_max, e1m, e2r, der, dem)
 
 
 # --- the study ------------------------------------------------------------------------------

@@ -111,3 +111,16 @@ def test_scenario_errors(tmp_path):
                                    "evaluation": {"kind": "tracking"}}))
     with pytest.raises(ConfigError, match="initial_position_mm: must lie within the stroke"):
         load_scenario(str(bad), 0.075)
+
+
+def test_extends_merges_sections_and_rejects_cycles(tmp_path):
+    child = tmp_path / "child.yaml"
+    child.write_text(f"extends: {CONFIGS / 'testbed.yaml'}\nloop:\n  rate_hz: 2000\nplant:\n  mass_kg: 4.0\n")
+    cfg = load_config(child)
+    assert cfg.loop.rate_hz == 2000 and cfg.plant.mass_kg == 4.0
+    assert cfg.plant.piston_area_m2 == pytest.approx(7.07e-4)  # the rest of plant: from the base
+    loop_a, loop_b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    loop_a.write_text("extends: b.yaml\n")
+    loop_b.write_text("extends: a.yaml\n")
+    with pytest.raises(ConfigError, match="includes itself"):
+        load_config(loop_a)

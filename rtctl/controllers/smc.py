@@ -114,8 +114,8 @@ class SmcSOb(Controller):
                                        nominal.spool_time_constant_s)
         self.s = 0.0
         self.u_sw = 0.0
-        self.u_off = 0.0
-        self.u = 0.0
+        self.u_off = 0.0     # bumpless offset applied in the last update, A
+        self._off = 0.0      # offset for the next update
 
     def _make_dob(self) -> ChenDOB | None:
         return None
@@ -165,25 +165,25 @@ class SmcSOb(Controller):
         self.obs.reset(y_m, ref.v_m_s, ref.a_m_s2, 0.0, u_a)
         u0 = self._law(ref, self.dt_s)
         self._bumpless(u0, u_a)
-        self.u = u_a
 
     def _bumpless(self, u0: float, u_a: float) -> None:
         # No DOB to seed: a decaying offset makes the first output equal u_a.
-        self.u_off = u_a - u0
+        self._off = u_a - u0
 
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
         self.obs.step(y_m, u_last_a, dt_s)
         u = self._law(ref, dt_s)
-        off = self.u_off
+        off = self._off
+        self.u_off = off
         if off != 0.0:
-            self.u_off = off * math.exp(-dt_s / self.cfg.bumpless_tau_s)
             u += off
+            off *= math.exp(-dt_s / self.cfg.bumpless_tau_s)
+            self._off = off if abs(off) > 1e-12 else 0.0
         lim = self.limit
         if u > lim:
             u = lim
         elif u < -lim:
             u = -lim
-        self.u = u
         return u
 
     def terms(self) -> tuple[float, ...]:
@@ -201,10 +201,18 @@ class SmcSDOb(SmcSOb):
         return ChenDOB(self.cfg.dob_bandwidth_rad_s)
 
     def _bumpless(self, u0: float, u_a: float) -> None:
-        # Seed d^ so that the first output equals u_a; the DOB then relaxes to the true d.
+        # Seed d^ so that the first output equals u_a, but only within the observer's margin
+        # mu3 - C_h: a larger d - d^ than mu3 can absorb would drive the coupled pair off its
+        # sliding mode. The rest of the mismatch goes to the decaying offset, as for smc-sob.
+        g = self.cfg.observer
+        margin = max(g.mu3 - g.disturbance_bound_m_s3, 0.0)
         d0 = (u0 - u_a) * self.model.k_u
+        if d0 > margin:
+            d0 = margin
+        elif d0 < -margin:
+            d0 = -margin
         self.obs.set_d_hat(d0)
-        self.u_off = 0.0
+        self._off = u_a - (u0 - d0 * self.inv_ku)
 
 
 def make_smc(name: str, nominal: HydraulicParams, cfg: Mapping[str, Any] | SmcConfig,

@@ -1,0 +1,46 @@
+"""`scripts/bench`: every performance figure of the project, measured in one run.
+
+Each section reports medians over repeats and ratios against a baseline measured in the
+same run. Usage: python -m rtctl.bench [SECTION ...] [--json FILE]; sections: see SECTIONS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+from typing import Any
+
+# section -> (module, function); each function returns a JSON-able dict.
+SECTIONS: dict[str, tuple[str, str]] = {
+    "hil": ("rtctl.bench_hil", "bench_hil"),
+    "controllers": ("rtctl.bench_controllers", "bench_controllers"),
+    "transport": ("drivers.bench_transport", "bench_transports"),
+    "codecs": ("drivers.bench_codecs", "bench_codecs"),
+    "latency": ("rtctl.bench_latency", "bench_latency"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0])
+    parser.add_argument("sections", nargs="*", choices=[*SECTIONS, []], help="default: all")
+    parser.add_argument("--json", metavar="FILE", help="also write all results to FILE")
+    args = parser.parse_args(argv)
+    results: dict[str, Any] = {}
+    for name in args.sections or list(SECTIONS):
+        module, func = SECTIONS[name]
+        print(f"== {name}", flush=True)
+        start = time.perf_counter()
+        results[name] = getattr(importlib.import_module(module), func)()
+        print(json.dumps(results[name], indent=2, default=str), flush=True)
+        print(f"   ({time.perf_counter() - start:.1f} s)", flush=True)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(results, f, indent=2, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

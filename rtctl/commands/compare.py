@@ -1,0 +1,36 @@
+"""`rtctl compare`: the paper's experiments, all three controllers side by side."""
+
+from __future__ import annotations
+
+import argparse
+
+from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="run PID, SMC S-Ob and SMC S/D-Ob on one scenario; table beside the paper")
+    p.add_argument("--scenario", default="step", help="scenario name in configs/scenarios/ or a YAML path")
+    add_config_arg(p)
+    add_rate_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object keyed by controller")
+    p.add_argument("--out", metavar="DIR", help="write PNG figures and a Markdown report to DIR")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.cli import EXIT_FAULT
+    from rtctl.compare import as_json, run_compare, table, write_outputs
+    from rtctl.scenario import load_scenario
+
+    config = load(args)
+    scenario = load_scenario(args.scenario, config.plant.stroke_m)
+    runs = run_compare(config, scenario, rate_hz=args.rate_hz)
+    if args.json:
+        print(dump_json(as_json(runs)))
+    else:
+        first = next(iter(runs.values()))
+        print(f"{scenario.name} at {first.rate_hz:g} Hz: {scenario.description}")
+        print(table(runs))
+    if args.out:
+        write_outputs(runs, args.out, config)
+    return EXIT_FAULT if any(r.result.fault for r in runs.values()) else 0

@@ -1,0 +1,73 @@
+"""`rtctl ctl`: talk to a running `rtctl run` over its control socket (one JSON reply on stdout)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from rtctl.commands.common import add_config_arg, positive_float
+    from rtctl.controllers import CONTROLLER_NAMES
+
+    p = sub.add_parser("ctl", help="control a running daemon: status, switch, reference, stop, reset",
+                       description="Send one request to `rtctl run` and print its JSON reply. "
+                                   "Exit 0 when the daemon accepted it, 2 when it refused, 3 when unreachable.")
+    add_config_arg(p)
+    p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
+    p.add_argument("--timeout", type=positive_float, default=5.0, metavar="S", help="reply timeout (default 5 s)")
+    cmds = p.add_subparsers(dest="ctl_command", required=True, metavar="REQUEST")
+    cmds.add_parser("status", help="controller, state, cycles, overruns, latency, position, current, faults")
+    sw = cmds.add_parser("switch", help="switch the controller (bumpless)")
+    sw.add_argument("controller", choices=CONTROLLER_NAMES)
+    ref = cmds.add_parser("reference", help="go to a set-point (mm) or start a scenario")
+    ref.add_argument("position_mm", nargs="?", type=float, help="set-point in mm")
+    ref.add_argument("--scenario", help="scenario name in configs/scenarios/ or a YAML path")
+    cmds.add_parser("stop", help="valve to the safe current and stop the daemon")
+    cmds.add_parser("reset", help="clear a latched fault and re-arm, holding the current position")
+    p.set_defaults(func=main)
+
+
+def request_of(args: argparse.Namespace) -> dict:
+    """The JSON request an invocation sends."""
+    cmd = args.ctl_command
+    if cmd == "switch":
+        return {"cmd": "switch", "controller": args.controller}
+    if cmd == "reference":
+        if (args.position_mm is None) == (args.scenario is None):
+            from rtctl.control_socket import RequestError
+            raise RequestError("reference: give a set-point in mm or --scenario NAME (not both)")
+        if args.scenario is not None:
+            return {"cmd": "reference", "scenario": args.scenario}
+        return {"cmd": "reference", "position_mm": args.position_mm}
+    return {"cmd": cmd}
+
+
+def socket_path(args: argparse.Namespace) -> str:
+    if args.socket:
+        return args.socket
+    from rtctl.commands.common import load
+    from rtctl.daemon import parse_daemon_section
+
+    return parse_daemon_section(load(args)).socket_path
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.cli import EXIT_CONFIG, EXIT_LINK, error
+    from rtctl.commands.common import dump_json
+    from rtctl.control_socket import ControlSocketError, RequestError, request
+
+    try:
+        req = request_of(args)
+    except RequestError as exc:
+        error(str(exc))
+        return EXIT_CONFIG
+    try:
+        reply = request(socket_path(args), req, timeout_s=args.timeout)
+    except ControlSocketError as exc:
+        error(str(exc))
+        return EXIT_LINK
+    print(dump_json(reply))
+    if not reply.get("ok", False):
+        error(str(reply.get("error", "request refused")))
+        return EXIT_CONFIG
+    return 0

@@ -1,0 +1,46 @@
+"""`rtctl run`: the controller daemon, in real time, on a driver (loopback by default)."""
+
+from __future__ import annotations
+
+import argparse
+
+from rtctl.commands.common import add_config_arg, positive_float
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from drivers.registry import DRIVER_NAMES
+    from rtctl.controllers import CONTROLLER_NAMES
+
+    p = sub.add_parser("run", help="run the controller daemon (real time; control socket, CSV log)",
+                       description="Run the control loop in real time until SIGTERM/SIGINT, "
+                                   "`rtctl ctl stop` or --duration. Logs go to stderr.")
+    add_config_arg(p)
+    p.add_argument("--driver", choices=DRIVER_NAMES,
+                   help="transport (default: the config's driver.type; loopback when none)")
+    p.add_argument("--port", metavar="PATH", help="the driver's port (serial) or channel (can)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES,
+                   help="controller at start (default: the config's daemon.controller, else pid)")
+    p.add_argument("--log", metavar="CSV", help="write every cycle to this CSV (default: telemetry.log_path)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: run until stopped)")
+    p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
+    p.add_argument("--initial-position-mm", type=float, metavar="MM",
+                   help="loopback only: where the simulated piston starts (default: daemon.loopback_"
+                        "initial_position_mm, else mid-stroke)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+
+    from rtctl.commands.common import load
+    from rtctl.config import MM
+    from rtctl.daemon import RunOptions, run_daemon
+
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    config = load(args)
+    x0 = args.initial_position_mm * MM if args.initial_position_mm is not None else None
+    options = RunOptions(driver=args.driver, port=args.port, controller=args.controller, log_path=args.log,
+                         duration_s=args.duration, socket_path=args.socket, initial_position_m=x0)
+    return run_daemon(config, options)

@@ -1,0 +1,259 @@
+"""The daemon's control socket: a Unix stream socket (mode 0600) speaking JSON lines.
+
+Each request is one line holding a JSON object with a "cmd" key; each reply is one
+line holding a JSON object with "ok" (and "error" when not ok). Requests are parsed
+and validated here and in the handler, in this thread: a malformed request gets an
+error reply and never reaches the loop.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import selectors
+import socket
+import stat
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any
+
+log = logging.getLogger("rtctl.control")
+
+MAX_LINE_BYTES = 64 * 1024
+_MAX_PATH_BYTES = 107  # sun_path is 108 bytes including the terminating NUL
+
+Handler = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+class RequestError(Exception):
+    """A request that cannot be served; the message is the reply's one-line "error"."""
+
+
+class ControlSocketError(Exception):
+    """The socket could not be created or reached; the message is one line."""
+
+
+def _clean(x: Any) -> Any:
+    """JSON-able copy with non-finite floats as null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, Mapping):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def encode(obj: Mapping[str, Any]) -> bytes:
+    return (json.dumps(_clean(obj), allow_nan=False, separators=(",", ":")) + "\n").encode()
+
+
+def parse_request(line: bytes) -> dict[str, Any]:
+    """One request line -> its object; RequestError when it is not a JSON object with a string "cmd"."""
+    try:
+        obj = json.loads(line.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise RequestError("malformed request: not UTF-8") from None
+    except json.JSONDecodeError as exc:
+        raise RequestError(f"malformed request: invalid JSON ({exc.msg} at column {exc.colno})") from None
+    if not isinstance(obj, dict):
+        raise RequestError(f"malformed request: expected a JSON object, got {type(obj).__name__}")
+    if not isinstance(obj.get("cmd"), str):
+        raise RequestError('malformed request: needs a string "cmd"')
+    return obj
+
+
+def reply_to(line: bytes, handler: Handler) -> dict[str, Any]:
+    """The reply to one request line (never raises)."""
+    try:
+        reply = handler(parse_request(line))
+    except RequestError as exc:
+        return {"ok": False, "error": str(exc)}
+    except Exception as exc:  # noqa: BLE001 - a bug in a handler must not kill the server
+        log.exception("control request failed")
+        return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
+    return {"ok": True, **reply} if "ok" not in reply else reply
+
+
+def bind_unix(path: str) -> socket.socket:
+    """A listening socket at `path`, mode 0600; a stale socket file is replaced, a live one is an error."""
+    if len(os.fsencode(path)) > _MAX_PATH_BYTES:
+        raise ControlSocketError(f"control socket path too long ({len(os.fsencode(path))} > "
+                                 f"{_MAX_PATH_BYTES} bytes): {path}")
+    parent = os.path.dirname(path)
+    try:
+        if parent:
+            os.makedirs(parent, mode=0o700, exist_ok=True)
+        try:
+            mode = os.lstat(path).st_mode
+        except FileNotFoundError:
+            mode = None
+        if mode is not None:
+            if not stat.S_ISSOCK(mode):
+                raise ControlSocketError(f"control socket path exists and is not a socket: {path}")
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(path)
+            except OSError:
+                os.unlink(path)  # stale: nobody listens
+            else:
+                raise ControlSocketError(f"another rtctl is listening on {path}")
+            finally:
+                probe.close()
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+        old = os.umask(0o177)
+        try:
+            sock.bind(path)
+        finally:
+            os.umask(old)
+        os.chmod(path, 0o600)
+        sock.listen(8)
+    except OSError as exc:
+        raise ControlSocketError(f"cannot create the control socket {path}: {exc.strerror or exc}") from None
+    return sock
+
+
+class ControlServer:
+    """Serves JSON-line requests on a Unix socket in one thread, with `handler` building replies.
+
+    `gate` (a rtctl.loop.SlackGate) times each request into the loop's sleep.
+    """
+
+    def __init__(self, path: str, handler: Handler, *, gate: Any = None, budget_s: float = 300e-6) -> None:
+        self.path = path
+        self.handler = handler
+        self.gate = gate
+        self.budget_s = budget_s
+        self.requests = 0
+        self._sock: socket.socket | None = None
+        self._sel = selectors.DefaultSelector()
+        self._buffers: dict[socket.socket, bytearray] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._sock = bind_unix(self.path)
+        self._sock.setblocking(False)
+        self._sel.register(self._sock, selectors.EVENT_READ)
+        self._thread = threading.Thread(target=self._run, name="rtctl-control", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        for conn in list(self._buffers):
+            self._drop(conn)
+        if self._sock is not None:
+            try:
+                self._sel.unregister(self._sock)
+            except (KeyError, ValueError):
+                pass
+            self._sock.close()
+            self._sock = None
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+        self._sel.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                events = self._sel.select(timeout=0.2)
+            except OSError:
+                return
+            for key, _ in events:
+                if key.fileobj is self._sock:
+                    self._accept()
+                else:
+                    self._read(key.fileobj)  # type: ignore[arg-type]
+
+    def _accept(self) -> None:
+        assert self._sock is not None
+        try:
+            conn, _ = self._sock.accept()
+        except OSError:
+            return
+        conn.settimeout(1.0)  # replies are small; a client that does not read is dropped
+        self._buffers[conn] = bytearray()
+        self._sel.register(conn, selectors.EVENT_READ)
+
+    def _drop(self, conn: socket.socket) -> None:
+        self._buffers.pop(conn, None)
+        try:
+            self._sel.unregister(conn)
+        except (KeyError, ValueError):
+            pass
+        conn.close()
+
+    def _read(self, conn: socket.socket) -> None:
+        try:
+            data = conn.recv(4096)
+        except OSError:
+            data = b""
+        if not data:
+            self._drop(conn)
+            return
+        buf = self._buffers[conn]
+        buf += data
+        while True:
+            nl = buf.find(b"\n")
+            if nl < 0:
+                if len(buf) > MAX_LINE_BYTES:
+                    self._send(conn, {"ok": False, "error": f"request longer than {MAX_LINE_BYTES} bytes"})
+                    self._drop(conn)
+                return
+            line = bytes(buf[:nl])
+            del buf[:nl + 1]
+            if not line.strip():
+                continue
+            if self.gate is not None:
+                self.gate.wait(self.budget_s)
+            self.requests += 1
+            if not self._send(conn, reply_to(line, self.handler)):
+                self._drop(conn)
+                return
+
+    @staticmethod
+    def _send(conn: socket.socket, reply: Mapping[str, Any]) -> bool:
+        try:
+            conn.sendall(encode(reply))
+        except OSError:
+            return False
+        return True
+
+
+def request(path: str, obj: Mapping[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send one request to the daemon at `path` and return its reply (ControlSocketError if unreachable)."""
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(timeout_s)
+    try:
+        try:
+            sock.connect(path)
+        except OSError as exc:
+            raise ControlSocketError(f"cannot connect to {path}: {exc.strerror or exc} "
+                                     "(is `rtctl run` running?)") from None
+        try:
+            sock.sendall(encode(obj))
+            buf = bytearray()
+            while b"\n" not in buf:
+                chunk = sock.recv(65536)
+                if not chunk:
+                    break
+                buf += chunk
+        except OSError as exc:
+            raise ControlSocketError(f"{path}: {exc.strerror or exc}") from None
+    finally:
+        sock.close()
+    line, _, _ = bytes(buf).partition(b"\n")
+    try:
+        reply = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise ControlSocketError(f"{path}: the daemon's reply is not JSON: {line[:80]!r}") from None
+    if not isinstance(reply, dict):
+        raise ControlSocketError(f"{path}: the daemon's reply is not a JSON object")
+    return reply

@@ -1,0 +1,476 @@
+"""The controller daemon behind `rtctl run`: the control loop in real time, and its helpers.
+
+Threads: the main thread runs the loop (SCHED_FIFO etc. when configured) and takes the
+signals; "rtctl-control" serves the control socket; "rtctl-telemetry" writes the log
+and the UDP stream; "rtctl-house" logs the supervisor's events, sends the systemd
+notifications and warns about dropped records. The helpers time their work into the
+loop's sleep (SlackGate) and the interpreter's switch interval is shortened
+(`gil_switch_interval_us`), so the spin margin absorbs any wait for the interpreter lock.
+
+The loopback plant in the daemon starts at `daemon.loopback_initial_position_mm`
+(default: mid-stroke; `rtctl run --initial-position-mm`) with no disturbance. The
+daemon arms at start and holds the measured position until a reference request;
+`rtctl ctl reference --scenario NAME` plays a scenario's reference (after a min-snap
+lead-in from the current reference) and, on the loopback plant only, switches that
+scenario's disturbance on from the moment its reference starts.
+SIGTERM / SIGINT: the next cycle sends the safe current, the log is flushed, exit 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import sys
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
+from hil.disturbance import Disturbance
+from hil.params import DisturbanceParams
+from rtctl import rt_os
+from rtctl.clock import MonotonicClock
+from rtctl.config import MM, Config
+from rtctl.control_socket import ControlServer, ControlSocketError, RequestError
+from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.controllers.base import Controller
+from rtctl.loop import ControlLoop, SlackGate
+from rtctl.reference import RefSample
+from rtctl.schema import ConfigError, Reader
+from rtctl.sdnotify import Notifier
+from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
+from rtctl.telemetry_writer import TelemetryConfig, TelemetryRing, TelemetryWriter, parse_telemetry_section
+
+log = logging.getLogger("rtctl.daemon")
+
+DEFAULT_SOCKET_PATH = "/run/rtctl/rtctl.sock"
+COMMANDS = ("status", "switch", "reference", "stop", "reset")
+_DEVICE_FAULTS = ((FAULT_WATCHDOG, "device_watchdog"), (FAULT_END_STOP, "end_stop"),
+                  (FAULT_SENSOR, "sensor"), (FAULT_OVERCURRENT, "overcurrent"))
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    """The `daemon:` section (SI)."""
+
+    socket_path: str = DEFAULT_SOCKET_PATH
+    controller: str = "pid"
+    fallback_controller: str | None = "pid"
+    loopback_initial_position_m: float | None = None   # None: mid-stroke
+    setpoint_speed_m_s: float = 0.05
+    spin_s: float = 200e-6
+    gil_switch_interval_s: float = 100e-6
+    rt: rt_os.RtSettings = field(default_factory=rt_os.RtSettings)
+    watchdog_max_miss_fraction: float = 0.1
+    request_timeout_s: float = 2.0
+
+
+def parse_daemon_section(config: Config) -> DaemonConfig:
+    """Validate `daemon:` of a loaded config (absent: defaults)."""
+    r = Reader(config.source, config.raw.get("daemon"), "daemon")
+    stroke = config.model.stroke_m
+    socket_path = r.string("socket_path", DEFAULT_SOCKET_PATH)
+    controller = r.string("controller", "pid", choices=CONTROLLER_NAMES)
+    fallback = r.raw("fallback_controller", "pid")
+    if fallback in (None, "none"):
+        fallback = None
+    elif fallback not in CONTROLLER_NAMES:
+        raise r.error("fallback_controller", f"must be one of {', '.join(CONTROLLER_NAMES)} or none; "
+                                             f"got {fallback!r}")
+    x0 = None
+    if r.has("loopback_initial_position_mm"):
+        x0 = r.number("loopback_initial_position_mm", ge=0.0, le=stroke / MM) * MM
+    speed = r.number("setpoint_speed_mm_s", 50.0, gt=0.0) * MM
+    spin = r.number("spin_us", 200.0, ge=0.0) * 1e-6
+    if spin >= config.loop.period_s:
+        raise r.error("spin_us", f"must be shorter than the loop period ({config.loop.period_s * 1e6:g} us)")
+    gil = r.number("gil_switch_interval_us", 100.0, ge=10.0, le=5000.0) * 1e-6
+    prio = r.integer("sched_fifo_priority", 0, ge=0, le=99)
+    cpus = r.raw("cpu_affinity", [])
+    if not isinstance(cpus, list) or any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in cpus):
+        raise r.error("cpu_affinity", f"must be a list of CPU numbers (empty: any CPU), got {cpus!r}")
+    rt = rt_os.RtSettings(sched_fifo_priority=prio, cpu_affinity=tuple(cpus),
+                          mlockall=r.boolean("mlockall", False), gc_freeze=r.boolean("gc_freeze", True))
+    miss = r.number("watchdog_max_miss_fraction", 0.1, ge=0.0, le=1.0)
+    timeout = r.number("request_timeout_s", 2.0, gt=0.0, le=60.0)
+    r.done()
+    return DaemonConfig(socket_path=socket_path, controller=controller, fallback_controller=fallback,
+                        loopback_initial_position_m=x0, setpoint_speed_m_s=speed, spin_s=spin,
+                        gil_switch_interval_s=gil, rt=rt, watchdog_max_miss_fraction=miss,
+                        request_timeout_s=timeout)
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """What `rtctl run` may override; None keeps the config's value."""
+
+    driver: str | None = None
+    port: str | None = None
+    controller: str | None = None
+    log_path: str | None = None
+    duration_s: float | None = None
+    socket_path: str | None = None
+    initial_position_m: float | None = None
+    serve: bool = True          # False: no control socket (benchmarks)
+    rt: rt_os.RtSettings | None = None   # replaces the config's real-time settings
+    spin_s: float | None = None
+
+
+def loop_healthy(d_cycles: int, d_overruns: int, max_miss_fraction: float) -> bool:
+    """Healthy when the loop cycled since the last look and missed at most `max_miss_fraction`
+    of the deadlines in between (the watchdog is pinged only then)."""
+    if d_cycles <= 0:
+        return False
+    return d_overruns <= max_miss_fraction * (d_cycles + d_overruns)
+
+
+class _ShiftedDisturbance:
+    """A scenario's disturbance on its own time base, zero before `t0_s` (device time)."""
+
+    def __init__(self, inner: Disturbance, t0_s: float) -> None:
+        self.inner = inner
+        self.t0_s = t0_s
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def force_n(self, t_s: float) -> float:
+        return self.inner.force_n(t_s - self.t0_s) if t_s >= self.t0_s else 0.0
+
+
+class Daemon:
+    """Builds the loop and its helpers from a config; `run()` runs until stopped."""
+
+    def __init__(self, config: Config, options: RunOptions = RunOptions()) -> None:
+        self.config = config
+        self.options = options
+        cfg = parse_daemon_section(config)
+        if options.rt is not None:
+            cfg = replace(cfg, rt=options.rt)
+        if options.spin_s is not None:
+            cfg = replace(cfg, spin_s=options.spin_s)
+        self.cfg = cfg
+        self.telemetry_cfg: TelemetryConfig = parse_telemetry_section(config.raw.get("telemetry"), config.source)
+        self.period_s = config.loop.period_s
+        self.stroke_m = config.model.stroke_m
+        self.socket_path = options.socket_path or self.cfg.socket_path
+        self.driver_name = options.driver or config.driver.name
+        self.driver = self._make_driver()
+        # Build every controller once: learns which are available and their term names.
+        self.available: dict[str, tuple[str, ...]] = {}
+        self.unavailable: dict[str, str] = {}
+        first: dict[str, Controller] = {}
+        for name in CONTROLLER_NAMES:
+            try:
+                ctl = self.make_controller(name)
+            except (ConfigError, ImportError, ValueError, NotImplementedError) as exc:
+                self.unavailable[name] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                continue
+            first[name] = ctl
+            self.available[name] = tuple(ctl.term_names)
+        name = options.controller or self.cfg.controller
+        if name not in first:
+            raise ConfigError(f"controller {name!r} is not available: {self.unavailable.get(name, 'unknown')}")
+        fallback = None
+        if self.cfg.fallback_controller is not None:
+            fb_name = self.cfg.fallback_controller
+            if fb_name not in first:
+                raise ConfigError(f"{config.source}: daemon.fallback_controller: {fb_name!r} is not available: "
+                                  f"{self.unavailable.get(fb_name, 'unknown')}")
+            fallback = first[fb_name] if fb_name != name else self.make_controller(fb_name)
+        self.supervisor = Supervisor(fallback=fallback, stop_on_fault=False)
+        self.ring = TelemetryRing(self.telemetry_cfg.ring_records,
+                                  {controller_id(n): terms for n, terms in self.available.items()})
+        self.clock = MonotonicClock(self.cfg.spin_s)
+        hold = ReferenceProgram(None, self.cfg.setpoint_speed_m_s)
+        self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
+        truth = getattr(self.driver, "truth", None)
+        self.loop = ControlLoop(self.driver, first[name], hold, self.clock, period_s=self.period_s,
+                                limits=config.limits, truth=truth, supervisor=self.supervisor, sink=self.ring)
+        self.gate = SlackGate(self.loop)
+        log_path = options.log_path or self.telemetry_cfg.log_path
+        tc = self.telemetry_cfg
+        udp = (tc.udp_host, tc.udp_port) if tc.udp_enabled else None
+        self.writer = TelemetryWriter(self.ring, csv_path=log_path, udp_addr=udp,
+                                      udp_every=max(1, round(config.loop.rate_hz / tc.udp_rate_hz)),
+                                      gate=self.gate)
+        self.log_path = log_path
+        self.server = ControlServer(self.socket_path, self.handle, gate=self.gate) if options.serve else None
+        self.notifier = Notifier()
+        self._house_stop = threading.Event()
+        self._house: threading.Thread | None = None
+        self.signal: int | None = None
+        self.rt_state: rt_os.RtState | None = None
+
+    # --- construction ---------------------------------------------------------------------
+
+    def make_controller(self, name: str) -> Controller:
+        return make_controller(name, self.config, self.period_s)
+
+    def _make_driver(self) -> Driver:
+        name = self.driver_name
+        if name == "loopback":
+            from drivers.loopback import LoopbackDriver
+
+            x0 = self.options.initial_position_m
+            if x0 is None:
+                x0 = self.cfg.loopback_initial_position_m
+            if x0 is None:
+                x0 = 0.5 * self.config.plant.stroke_m
+            if not 0.0 <= x0 <= self.config.plant.stroke_m:
+                raise ConfigError(f"initial position {x0 / MM:g} mm is outside the stroke "
+                                  f"0..{self.config.plant.stroke_m / MM:g} mm")
+            return LoopbackDriver(self.config.plant, self.config.encoder, self.period_s, DisturbanceParams(), x0,
+                                  safe_current_a=self.config.limits.safe_current_a)
+        from drivers.registry import make_driver
+
+        opts = dict(self.config.driver.options) if name == self.config.driver.name else {}
+        if self.options.port is not None:
+            opts["channel" if name == "can" else "port"] = self.options.port
+        return make_driver(name, **opts)
+
+    # --- control requests (control-socket thread) --------------------------------------------
+
+    def handle(self, req: Mapping[str, Any]) -> dict[str, Any]:
+        """Validate and serve one request; RequestError for anything malformed or refused."""
+        cmd = req["cmd"]
+        if cmd == "status":
+            _only(req, ())
+            return self.status()
+        if cmd == "switch":
+            _only(req, ("controller",))
+            return self._switch(req.get("controller"))
+        if cmd == "reference":
+            _only(req, ("position_mm", "scenario"))
+            return self._reference(req)
+        if cmd == "stop":
+            _only(req, ())
+            self.supervisor.request_stop()
+            return {"state": STATE_NAMES[STOPPING]}
+        if cmd == "reset":
+            _only(req, ())
+            return self._reset()
+        raise RequestError(f"unknown cmd {cmd!r}; one of {', '.join(COMMANDS)}")
+
+    def _wait(self, request: Any, what: str) -> None:
+        if not request.wait(self.cfg.request_timeout_s):
+            raise RequestError(f"{what}: the loop did not take the request within "
+                               f"{self.cfg.request_timeout_s:g} s")
+        if request.error is not None:
+            raise RequestError(f"{what}: {request.error}")
+
+    def _check_live(self) -> None:
+        if self.supervisor.state == STOPPING or self.supervisor.stop_requested:
+            raise RequestError("the daemon is stopping")
+
+    def _switch(self, name: Any) -> dict[str, Any]:
+        if not isinstance(name, str) or name not in CONTROLLER_NAMES:
+            raise RequestError(f'switch: "controller" must be one of {", ".join(CONTROLLER_NAMES)}; got {name!r}')
+        if name not in self.available:
+            raise RequestError(f"switch: {name} is not available: {self.unavailable.get(name, '')}")
+        self._check_live()
+        try:
+            ctl = self.make_controller(name)  # built here, not in the loop
+        except (ConfigError, ValueError) as exc:
+            raise RequestError(f"switch: cannot build {name}: {exc}") from None
+        req = self.supervisor.request_switch(ctl)
+        self._wait(req, "switch")
+        return {"controller": name, "cycle": req.cycle}
+
+    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]:
+        has_pos, has_scn = "position_mm" in req, "scenario" in req
+        if has_pos == has_scn:
+            raise RequestError('reference: give exactly one of "position_mm" or "scenario"')
+        self._check_live()
+        speed = self.cfg.setpoint_speed_m_s
+        on_commit = None
+        if has_pos:
+            x = req["position_mm"]
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise RequestError(f'reference: "position_mm" must be a number, got {x!r}')
+            if not 0.0 <= x * MM <= self.stroke_m:
+                raise RequestError(f"reference: {x:g} mm is outside the stroke 0..{self.stroke_m / MM:g} mm")
+            program = ReferenceProgram(x * MM, speed)
+        else:
+            name = req["scenario"]
+            if not isinstance(name, str) or not name:
+                raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
+            from rtctl.scenario import load_scenario, make_reference
+
+            try:
+                scenario = load_scenario(name, self.stroke_m)
+                then = make_reference(scenario.reference, self.period_s)
+            except (ConfigError, ValueError) as exc:
+                raise RequestError(f"reference: {exc}") from None
+            start = RefSample()
+            then.sample(0.0, start)
+            program = ReferenceProgram(start.x_m, speed, then, label=f"scenario {scenario.name}")
+            if hasattr(self.driver, "disturbance"):
+                dist = Disturbance(scenario.disturbance, self.period_s)
+
+                def on_commit(t_s: float, loop: Any, dist: Disturbance = dist) -> None:
+                    # Runs in the loop at commit: the force starts with the scenario's reference.
+                    device_t = loop.driver.feedback.device_time_s
+                    loop.driver.disturbance = _ShiftedDisturbance(dist, device_t + program.move_s)
+        r = self.supervisor.request_reference(program, on_commit)
+        self._wait(r, "reference")
+        return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
+
+    def _reset(self) -> dict[str, Any]:
+        sup = self.supervisor
+        if sup.state != FAULT:
+            raise RequestError(f"reset: not in fault (state {STATE_NAMES[sup.state]})")
+        cleared = sup.fault
+        r = sup.request_reset(ReferenceProgram(None, self.cfg.setpoint_speed_m_s))
+        self._wait(r, "reset")
+        return {"state": STATE_NAMES[sup.state], "cleared": cleared, "cycle": r.cycle}
+
+    def status(self) -> dict[str, Any]:
+        loop, sup, w = self.loop, self.supervisor, self.writer
+        res = loop.result
+        ds = self.driver.status()
+        bits = self.driver.feedback.device_faults if hasattr(self.driver, "feedback") else 0
+        return {
+            "controller": loop.controller.name,
+            "state": STATE_NAMES[sup.state],
+            "cycles": res.cycles,
+            "overruns": res.overruns,
+            "t_s": loop.t_s,
+            "rate_hz": self.config.loop.rate_hz,
+            "latency_us": loop.latency.summary_us(),
+            "compute_us": loop.compute.summary_us(),
+            "position_mm": loop.y_m / MM,
+            "reference_mm": loop.ref.x_m / MM,
+            "current_ma": loop.u_a * 1e3,
+            "reference": getattr(loop.reference, "label", type(loop.reference).__name__),
+            "fault": sup.fault,
+            "faults": [{"t_s": t, "cycle": c, "cause": cause} for t, c, cause in list(sup.faults)],
+            "device_faults": [name for bit, name in _DEVICE_FAULTS if bits & bit],
+            "switches": sup.switches,
+            "fallbacks": sup.fallbacks,
+            "controllers": sorted(self.available, key=CONTROLLER_NAMES.index),
+            "driver": {"name": ds.name, "open": ds.open, "frames_rx": ds.frames_rx, "frames_tx": ds.frames_tx,
+                       "crc_errors": ds.crc_errors, "decode_errors": ds.decode_errors,
+                       "last_error": ds.last_error},
+            "telemetry": {"log": self.log_path, "dropped_records": self.ring.dropped,
+                          "rows_written": w.rows_written, "udp_sent": w.udp_sent,
+                          "udp_errors": w.udp_errors, "error": w.error},
+        }
+
+    # --- housekeeping thread ------------------------------------------------------------------
+
+    def _drain_events(self) -> None:
+        events = self.supervisor.events
+        while not events.empty():
+            ev = events.get_nowait()
+            level = logging.WARNING if ev.kind in ("fault", "fallback", "refused") else logging.INFO
+            log.log(level, "%s at t=%.3f s (cycle %d): %s", ev.kind, ev.t_s, ev.cycle, ev.message)
+
+    def _housekeeping(self) -> None:
+        n = self.notifier
+        interval = 0.25
+        if n.watchdog_enabled:
+            interval = min(interval, n.watchdog_interval_s / 4.0)
+        res = self.loop.result
+        last_cycles = last_overruns = 0
+        last_dropped = 0
+        ready = False
+        unhealthy_logged = False
+        while not self._house_stop.wait(interval):
+            self.gate.wait(300e-6)
+            self._drain_events()
+            cycles, overruns = res.cycles, res.overruns
+            if not ready and cycles > 0:
+                ready = True
+                n.ready(f"running {self.loop.controller.name} at {self.config.loop.rate_hz:g} Hz")
+                log.info("running: %s at %g Hz on %s", self.loop.controller.name, self.config.loop.rate_hz,
+                         self.driver_name)
+            healthy = loop_healthy(cycles - last_cycles, overruns - last_overruns,
+                                   self.cfg.watchdog_max_miss_fraction)
+            if ready and healthy:
+                n.watchdog()
+                unhealthy_logged = False
+            elif ready and self.loop.running and not unhealthy_logged:
+                log.warning("loop unhealthy (%d cycles, %d missed deadlines in %.2f s): no watchdog ping",
+                            cycles - last_cycles, overruns - last_overruns, interval)
+                unhealthy_logged = True
+            last_cycles, last_overruns = cycles, overruns
+            if self.ring.dropped != last_dropped:
+                log.warning("telemetry: %d records dropped so far (ring full)", self.ring.dropped)
+                last_dropped = self.ring.dropped
+
+    # --- run ----------------------------------------------------------------------------------
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        self.signal = signum
+        self.supervisor.request_stop()
+
+    def run(self) -> int:
+        """Run until stopped (signal, `rtctl ctl stop`, or the duration); 0 when it ended cleanly."""
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        switch_interval = sys.getswitchinterval()
+        rt_state: rt_os.RtState | None = None
+        try:
+            try:
+                self.writer.open()
+            except OSError as exc:
+                raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
+            if self.server is not None:
+                try:
+                    self.server.start()
+                except ControlSocketError as exc:
+                    raise ConfigError(str(exc)) from None
+            self.driver.open()
+            self.writer.start()
+            self._house = threading.Thread(target=self._housekeeping, name="rtctl-house", daemon=True)
+            self._house.start()
+            sys.setswitchinterval(self.cfg.gil_switch_interval_s)
+            # After the helpers started: scheduling and affinity apply to this (the loop's) thread.
+            rt_state = self.rt_state = rt_os.apply(self.cfg.rt)
+            duration = self.options.duration_s if self.options.duration_s is not None else math.inf
+            log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s",
+                     self.driver_name, self.loop.controller.name, self.config.loop.rate_hz,
+                     self.socket_path if self.server is not None else "-", self.log_path or "-")
+            try:
+                self.loop.run(duration)
+            finally:
+                if rt_state is not None:
+                    rt_os.restore(rt_state)
+                sys.setswitchinterval(switch_interval)
+            self.notifier.stopping()
+        finally:
+            self.driver.close()
+            if self.server is not None:
+                self.server.stop()
+            self.writer.stop()
+            self._house_stop.set()
+            if self._house is not None:
+                self._house.join(2.0)
+            self._drain_events()
+            self.notifier.close()
+            for s, h in previous.items():
+                signal.signal(s, h)
+        res = self.loop.result
+        lat = self.loop.latency.summary_us()
+        why = f"signal {signal.Signals(self.signal).name}" if self.signal is not None else (
+            "stop request" if self.supervisor.stop_requested else "end of duration")
+        log.info("stopped (%s): cycles=%d overruns=%d latency_p99_us=%.1f latency_max_us=%.1f "
+                 "log_rows=%d dropped_records=%d fault=%s", why, res.cycles, res.overruns, lat["p99"],
+                 lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.fault)
+        if self.ring.dropped:
+            log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
+        return 0
+
+
+def _only(req: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
+    for key in req:
+        if key != "cmd" and key not in allowed:
+            raise RequestError(f"{req['cmd']}: unknown key {key!r}"
+                               + (f"; allowed: {', '.join(allowed)}" if allowed else ""))
+
+
+def run_daemon(config: Config, options: RunOptions) -> int:
+    """`rtctl run`: build the daemon and run it."""
+    return Daemon(config, options).run()

@@ -1,0 +1,123 @@
+"""Opt-in OS settings for the real-time loop: SCHED_FIFO, CPU affinity, mlockall, frozen gc.
+
+Each setting that fails (usually: no permission) is reported once, as a warning, and
+the run carries on without it. Scheduling and affinity apply to the calling thread
+only (Linux threads are tasks), so call `apply` from the loop's thread after the
+helper threads are started: they keep the normal policy and run on any CPU.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
+
+log = logging.getLogger("rtctl.rt")
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True, slots=True)
+class RtSettings:
+    """What to ask of the OS; the defaults change nothing but the collector."""
+
+    sched_fifo_priority: int = 0             # 1..99; 0 leaves the scheduler alone
+    cpu_affinity: tuple[int, ...] = ()       # CPUs for the loop thread; () leaves it alone
+    mlockall: bool = False                   # lock current and future pages in RAM
+    gc_freeze: bool = True                   # gc.collect(); gc.freeze(); collector off during the run
+
+
+@dataclass
+class RtState:
+    """What `apply` changed, so `restore` can undo it; `messages` says what happened to each."""
+
+    applied: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    _policy: tuple[int, Any] | None = None
+    _affinity: set[int] | None = None
+    _locked: bool = False
+    _gc: tuple[bool, bool] | None = None     # (was enabled, froze)
+
+
+def _libc() -> Any:
+    return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+
+
+def apply(settings: RtSettings, *, osmod: ModuleType | Any = os, libc: Any = None) -> RtState:
+    """Apply the settings to the calling thread / process; never raises."""
+    st = RtState()
+
+    def failed(what: str, exc: BaseException | str) -> None:
+        msg = f"{what}: not applied ({exc}); carrying on without it"
+        st.failed.append(msg)
+        log.warning("%s", msg)
+
+    if settings.sched_fifo_priority:
+        try:
+            prev = (osmod.sched_getscheduler(0), osmod.sched_getparam(0))
+            osmod.sched_setscheduler(0, osmod.SCHED_FIFO, osmod.sched_param(settings.sched_fifo_priority))
+            st._policy = prev
+            st.applied.append(f"SCHED_FIFO priority {settings.sched_fifo_priority}")
+        except (OSError, AttributeError) as exc:
+            failed(f"SCHED_FIFO priority {settings.sched_fifo_priority}", exc)
+    if settings.cpu_affinity:
+        try:
+            prev_cpus = set(osmod.sched_getaffinity(0))
+            osmod.sched_setaffinity(0, set(settings.cpu_affinity))
+            st._affinity = prev_cpus
+            st.applied.append(f"CPU affinity {sorted(settings.cpu_affinity)}")
+        except (OSError, AttributeError, ValueError) as exc:
+            failed(f"CPU affinity {list(settings.cpu_affinity)}", exc)
+    if settings.mlockall:
+        try:
+            lib = libc if libc is not None else _libc()
+            if lib.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                errno = ctypes.get_errno()
+                raise OSError(errno, os.strerror(errno))
+            st._locked = True
+            st.applied.append("mlockall")
+        except (OSError, AttributeError) as exc:
+            failed("mlockall", exc)
+    if settings.gc_freeze:
+        was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        st._gc = (was_enabled, True)
+        st.applied.append("gc frozen and off")
+    for msg in st.applied:
+        log.info("real-time: %s", msg)
+    return st
+
+
+def restore(st: RtState, *, osmod: ModuleType | Any = os, libc: Any = None) -> None:
+    """Undo what `apply` changed (best effort, never raises)."""
+    if st._gc is not None:
+        was_enabled, _ = st._gc
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
+        st._gc = None
+    if st._locked:
+        try:
+            (libc if libc is not None else _libc()).munlockall()
+        except (OSError, AttributeError):
+            pass
+        st._locked = False
+    if st._affinity is not None:
+        try:
+            osmod.sched_setaffinity(0, st._affinity)
+        except OSError:
+            pass
+        st._affinity = None
+    if st._policy is not None:
+        try:
+            osmod.sched_setscheduler(0, st._policy[0], st._policy[1])
+        except OSError:
+            pass
+        st._policy = None

@@ -1,0 +1,293 @@
+"""Safety: input checks on the feedback, output limits on the command, and their config.
+
+    driver.read() -> InputChecks.check() -> controller.update() -> OutputLimits.apply() -> write
+
+Both classes run once per control period: plain floats and ints, no allocation, no
+formatting. A check returns 0 or a fault code; the cause text of a code is built only
+when a fault is reported (`InputChecks.describe`). The limits come from the config's
+`safety:` section (configs/testbed.yaml explains each value).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from hil.params import HydraulicParams
+from rtctl.config import MA, MM, MS, Config, LimitsConfig
+from rtctl.schema import Reader
+
+# Fault codes. 0 is "no fault"; the loop and the supervisor report the others.
+OK = 0
+STALE_AGE = 1       # no new feedback frame for more than stale_periods
+STALE_SEQ = 2       # frames keep arriving with the same sequence number
+NON_FINITE = 3      # position is NaN or infinite
+OUT_OF_RANGE = 4    # position outside the stroke (plus margin): impossible
+JUMP = 5            # position moved further than the rated flow allows
+FROZEN = 6          # the command demands motion and the encoder does not move
+DEVICE_FAULT = 7    # the DSP reports a fault bit
+HEARTBEAT = 8       # no DSP heartbeat within heartbeat_timeout
+OVERRUN = 9         # a burst of missed control periods
+LINK = 10           # the driver raised (EIO, device gone, bus off)
+CONTROLLER = 11     # the controller returned a non-finite current
+STOPPED = 12        # the loop was asked to stop while active (SIGTERM, ctl stop)
+
+# Short names (for tables, status and JSON) and the fixed part of each cause text.
+FAULT_KEYS: tuple[str, ...] = ("ok", "stale", "stale-seq", "non-finite", "out-of-range", "jump",
+                               "frozen", "device-fault", "heartbeat", "overrun", "link",
+                               "controller", "stopped")
+CAUSES: tuple[str, ...] = (
+    "no fault",
+    "stale feedback: no new frame",
+    "stale feedback: repeated sequence number",
+    "non-finite encoder position",
+    "encoder position out of range",
+    "encoder jump beyond the rated flow",
+    "encoder frozen while the command demands motion",
+    "DSP reports a fault",
+    "DSP heartbeat missing",
+    "overrun burst",
+    "link failure",
+    "controller returned a non-finite current",
+    "stopped",
+)
+
+DEVICE_BITS = {"watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
+               "overcurrent": FAULT_OVERCURRENT}
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """The `safety:` section in SI."""
+
+    current_slew_a_per_s: float
+    soft_stroke_min_m: float
+    soft_stroke_max_m: float
+    stale_periods: int
+    jump_margin: float
+    jump_extra_counts: int
+    position_margin_m: float
+    freeze_current_a: float
+    freeze_s: float
+    heartbeat_timeout_s: float
+    overrun_trip_periods: int
+    device_fault_mask: int
+
+
+def parse_safety(config: Config) -> SafetyConfig:
+    """Validate `config.raw["safety"]`; ConfigError with one line naming the key."""
+    r = Reader(config.source, config.raw.get("safety"), "safety")
+    if "safety" not in config.raw:
+        raise r.error(None, "missing (the limits and checks of the control loop)")
+    stroke_mm = config.model.stroke_m / MM
+    limit_ma = config.limits.current_limit_a / MA
+    slew = r.number("current_slew_ma_per_ms", gt=0.0) * MA / MS
+    lo = r.number("soft_stroke_min_mm", ge=0.0, lt=stroke_mm)
+    hi = r.number("soft_stroke_max_mm", gt=lo, le=stroke_mm)
+    stale = r.integer("stale_periods", ge=1, le=1000)
+    margin = r.number("jump_margin", ge=1.0, le=100.0)
+    extra = r.integer("jump_extra_counts", ge=0, le=1_000_000)
+    pos_margin = r.number("position_margin_mm", ge=0.0, le=stroke_mm)
+    freeze_i = r.number("freeze_current_ma", gt=0.0, le=limit_ma)
+    freeze_ms = r.number("freeze_ms", gt=0.0, le=60_000.0)
+    hb_ms = r.number("heartbeat_timeout_ms", gt=0.0, le=60_000.0)
+    overrun = r.integer("overrun_trip_periods", ge=1, le=100_000)
+    names = r.raw("device_fault_bits")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise r.error("device_fault_bits", f"must be a list of names from {', '.join(DEVICE_BITS)}"
+                                           f", got {names!r}")
+    mask = 0
+    for n in names:
+        if n not in DEVICE_BITS:
+            raise r.error("device_fault_bits", f"unknown fault bit {n!r}; choose from "
+                                               f"{', '.join(DEVICE_BITS)}")
+        mask |= DEVICE_BITS[n]
+    r.done()
+    return SafetyConfig(
+        current_slew_a_per_s=slew, soft_stroke_min_m=lo * MM, soft_stroke_max_m=hi * MM,
+        stale_periods=stale, jump_margin=margin, jump_extra_counts=extra,
+        position_margin_m=pos_margin * MM, freeze_current_a=freeze_i * MA, freeze_s=freeze_ms * MS,
+        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask)
+
+
+class InputChecks:
+    """Plausibility of each feedback sample; `check` returns OK or the first fault code found.
+
+    After a fault, `value` and `limit` hold the measured quantity and its bound (SI) for
+    `describe`. `reset` forgets the history (on arming).
+    """
+
+    def __init__(self, cfg: SafetyConfig, period_s: float, model: HydraulicParams,
+                 resolution_m: float, null_current_a: float = 0.0) -> None:
+        self.cfg = cfg
+        self.period_s = period_s
+        self._stale_s = cfg.stale_periods * period_s
+        self._stale_n = cfg.stale_periods
+        # Encoder jump: what the rated flow moves the piston per second, with margin (an
+        # assisting load can push the flow up to sqrt(2) x rated), plus a few counts for
+        # quantisation and noise.
+        self._jump_rate = cfg.jump_margin * model.max_speed_m_s
+        self._jump_extra = cfg.jump_extra_counts * resolution_m
+        self._res = resolution_m
+        self._lo = -cfg.position_margin_m
+        self._hi = model.stroke_m + cfg.position_margin_m
+        self._freeze_i = cfg.freeze_current_a
+        self._null = null_current_a
+        self._freeze_s = cfg.freeze_s
+        self._hb_s = cfg.heartbeat_timeout_s
+        self._dev_mask = cfg.device_fault_mask
+        self._overrun_n = cfg.overrun_trip_periods
+        self.value = 0.0
+        self.limit = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self._last_y = math.nan
+        self._last_t = 0.0
+        self._last_seq = -1
+        self._repeats = 0
+        self._freeze_t0 = math.nan
+        self._freeze_y = math.nan
+        self._missed = 0
+        self.code = OK
+
+    def _trip(self, code: int, value: float, limit: float) -> int:
+        self.code = code
+        self.value = value
+        self.limit = limit
+        return code
+
+    def check(self, fb: Feedback, u_last_a: float, t_s: float, heartbeat_age_s: float = 0.0) -> int:
+        """Checks on the sample read at loop time t_s, with u_last_a the current applied since the last one."""
+        if fb.age_s > self._stale_s:
+            return self._trip(STALE_AGE, fb.age_s, self._stale_s)
+        if heartbeat_age_s > self._hb_s:
+            return self._trip(HEARTBEAT, heartbeat_age_s, self._hb_s)
+        faults = fb.device_faults & self._dev_mask
+        if faults:
+            return self._trip(DEVICE_FAULT, float(faults), float(self._dev_mask))
+        y = fb.position_m
+        if not math.isfinite(y):
+            return self._trip(NON_FINITE, y, 0.0)
+        if y < self._lo or y > self._hi:
+            return self._trip(OUT_OF_RANGE, y, self._lo if y < self._lo else self._hi)
+        if fb.seq == self._last_seq:
+            if fb.fresh:
+                self._repeats += 1
+                if self._repeats >= self._stale_n:
+                    return self._trip(STALE_SEQ, float(self._repeats), float(self._stale_n))
+            return OK       # no new sample: nothing else to judge
+        self._repeats = 0
+        self._last_seq = fb.seq
+        last = self._last_y
+        if last == last:    # not NaN: there is a previous sample
+            dt = t_s - self._last_t
+            if dt < self.period_s:
+                dt = self.period_s
+            allowed = self._jump_rate * dt + self._jump_extra
+            step = y - last if y >= last else last - y
+            if step > allowed:
+                return self._trip(JUMP, step, allowed)
+        self._last_y = y
+        self._last_t = t_s
+        # Frozen encoder: a demanding command and not one count of motion for freeze_s.
+        du = u_last_a - self._null
+        if (du >= self._freeze_i or -du >= self._freeze_i) and not fb.device_faults & FAULT_END_STOP:
+            if self._freeze_t0 != self._freeze_t0:
+                self._freeze_t0 = t_s
+                self._freeze_y = y
+            elif y - self._freeze_y >= self._res or self._freeze_y - y >= self._res:
+                self._freeze_t0 = t_s
+                self._freeze_y = y
+            elif t_s - self._freeze_t0 >= self._freeze_s - 1e-9:
+                return self._trip(FROZEN, t_s - self._freeze_t0, self._freeze_s)
+        else:
+            self._freeze_t0 = math.nan
+        return OK
+
+    def timing(self, missed_periods: int) -> int:
+        """Overrun burst: `missed_periods` skipped by this cycle; consecutive late cycles add up."""
+        if missed_periods <= 0:
+            self._missed = 0
+            return OK
+        self._missed += missed_periods
+        if self._missed >= self._overrun_n:
+            return self._trip(OVERRUN, float(self._missed), float(self._overrun_n))
+        return OK
+
+    def describe(self, code: int) -> str:
+        """The one-line cause of a fault code (formats: call once, on the fault path)."""
+        base = CAUSES[code] if 0 <= code < len(CAUSES) else f"fault {code}"
+        v, lim = self.value, self.limit
+        if code == STALE_AGE:
+            return f"{base} for {v * 1e3:.3g} ms (limit {lim * 1e3:.3g} ms)"
+        if code == STALE_SEQ:
+            return f"{base} {v:.0f} times (limit {lim:.0f})"
+        if code == NON_FINITE:
+            return f"{base} ({v})"
+        if code == OUT_OF_RANGE:
+            return f"{base}: {v * 1e3:.4g} mm (limit {lim * 1e3:.4g} mm)"
+        if code == JUMP:
+            return f"{base}: {v * 1e3:.4g} mm in one sample (limit {lim * 1e3:.3g} mm)"
+        if code == FROZEN:
+            return f"{base} for {v * 1e3:.3g} ms (limit {lim * 1e3:.3g} ms)"
+        if code == DEVICE_FAULT:
+            bits = int(v)
+            names = [n for n, b in DEVICE_BITS.items() if bits & b]
+            return f"{base}: {', '.join(names) or hex(bits)}"
+        if code == HEARTBEAT:
+            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
+        if code == OVERRUN:
+            return f"{base}: {v:.0f} periods missed (limit {lim:.0f})"
+        return base
+
+
+# Bits of OutputLimits.active: which limiter changed the command this cycle.
+CLAMPED = 1 << 0
+SLEWED = 1 << 1
+SOFT_STROKE = 1 << 2
+
+
+class OutputLimits:
+    """Current clamp, slew limit and soft stroke limits on the controller's command.
+
+    The soft stroke limits keep the piston off the end stops: in the zone below
+    soft_stroke_min (above soft_stroke_max) no current that drives further towards the
+    stop passes; current that drives back out of the zone does. `null_current_a` is the
+    current that centres the spool (the config's safe current). Apply after checking that
+    the command is finite.
+    """
+
+    def __init__(self, cfg: SafetyConfig, limits: LimitsConfig, period_s: float) -> None:
+        self.limit_a = limits.current_limit_a
+        self.null_a = limits.safe_current_a
+        self.slew_step_a = cfg.current_slew_a_per_s * period_s
+        self.lo_m = cfg.soft_stroke_min_m
+        self.hi_m = cfg.soft_stroke_max_m
+        self.active = 0
+
+    def apply(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
+        """The current to send, given the command, the measured position and the last current sent."""
+        active = 0
+        lim = self.limit_a
+        u = u_cmd_a
+        if u > lim:
+            u = lim
+            active = CLAMPED
+        elif u < -lim:
+            u = -lim
+            active = CLAMPED
+        step = self.slew_step_a
+        if u > u_last_a + step:
+            u = u_last_a + step
+            active |= SLEWED
+        elif u < u_last_a - step:
+            u = u_last_a - step
+            active |= SLEWED
+        null = self.null_a
+        if (y_m >= self.hi_m and u > null) or (y_m <= self.lo_m and u < null):
+            u = null
+            active |= SOFT_STROKE
+        self.active = active
+        return u

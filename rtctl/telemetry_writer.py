@@ -1,0 +1,288 @@
+"""Telemetry off the loop's timing: a preallocated ring the loop writes, a thread that empties it.
+
+The loop's `TelemetryRing.record` copies one cycle into a flat preallocated buffer
+(a single-producer / single-consumer ring: the loop only advances `written`, the
+writer only advances `read`). When the ring is full the record is dropped and
+counted (`dropped`), never blocked on. The `TelemetryWriter` thread takes rows in
+small batches while the loop sleeps (`SlackGate`) and writes
+
+* the CSV log: the HIL log's columns (rtctl.telemetry, engineering units), then the
+  daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
+  `overruns` (cumulative), `latency_s`, `compute_s`, then the terms of every
+  controller (NaN where that controller was not the one running);
+* optionally a live stream of UDP datagrams, one JSON object each, as PlotJuggler's
+  "UDP Server" (JSON protocol) reads them: `{"timestamp": t_s, "rtctl": {column: value}}`
+  with engineering-unit names, non-finite values left out.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import socket
+import threading
+import time
+from array import array
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import IO, Any
+
+import numpy as np
+
+from rtctl.reference import RefSample
+from rtctl.schema import Reader
+from rtctl.telemetry import BASE_COLUMNS, csv_header, csv_scales, engineering_name
+
+log = logging.getLogger("rtctl.telemetry")
+
+DAEMON_COLUMNS: tuple[str, ...] = ("ctl_id", "state_id", "overruns", "latency_s", "compute_s")
+FIXED_COLUMNS: tuple[str, ...] = BASE_COLUMNS + DAEMON_COLUMNS
+N_FIXED = len(FIXED_COLUMNS)
+_CTL_ID = len(BASE_COLUMNS)  # index of ctl_id in a record
+
+PLOTJUGGLER_UDP_PORT = 9870  # PlotJuggler's UDP server default
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryConfig:
+    """The `telemetry:` section."""
+
+    log_path: str | None = None
+    ring_records: int = 16384
+    udp_enabled: bool = False
+    udp_host: str = "127.0.0.1"
+    udp_port: int = PLOTJUGGLER_UDP_PORT
+    udp_rate_hz: float = 50.0
+
+
+def parse_telemetry_section(data: Any, source: str) -> TelemetryConfig:
+    """Validate `telemetry:` (absent: defaults)."""
+    r = Reader(source, data, "telemetry")
+    log_path = r.raw("log_path", None)
+    if log_path is not None and not isinstance(log_path, str):
+        raise r.error("log_path", f"must be a path or null, got {log_path!r}")
+    ring = r.integer("ring_records", 16384, ge=64, le=10_000_000)
+    u = r.section("udp")
+    cfg = TelemetryConfig(log_path=log_path, ring_records=ring,
+                          udp_enabled=u.boolean("enabled", False),
+                          udp_host=u.string("host", "127.0.0.1"),
+                          udp_port=u.integer("port", PLOTJUGGLER_UDP_PORT, ge=1, le=65535),
+                          udp_rate_hz=u.number("rate_hz", 50.0, gt=0.0, le=10_000.0))
+    u.done()
+    r.done()
+    return cfg
+
+
+class TelemetryRing:
+    """Preallocated ring of cycle records; `record` is the loop's (non-blocking) call.
+
+    `terms_by_id` maps a ctl_id to its controller's term names; the CSV columns are the
+    fixed columns plus the union of those names, in order of first appearance.
+    """
+
+    def __init__(self, capacity: int, terms_by_id: Mapping[int, Sequence[str]]) -> None:
+        if capacity < 2:
+            raise ValueError("capacity must be >= 2")
+        names: list[str] = []
+        for terms in terms_by_id.values():
+            names.extend(n for n in terms if n not in names)
+        self.columns: tuple[str, ...] = FIXED_COLUMNS + tuple(names)
+        self.n_slots = max((len(t) for t in terms_by_id.values()), default=0)
+        self._term_cols = {cid: np.array([N_FIXED + names.index(n) for n in terms], dtype=np.intp)
+                           for cid, terms in terms_by_id.items()}
+        self.capacity = capacity
+        self.width = N_FIXED + self.n_slots
+        self._buf = array("d", bytes(8 * capacity * self.width))
+        self._view = np.frombuffer(self._buf, dtype=np.float64).reshape(capacity, self.width)
+        self.written = 0   # records published by the producer
+        self.read = 0      # records taken by the consumer
+        self.dropped = 0   # records lost because the ring was full
+
+    def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
+               u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
+               latency_s: float, compute_s: float, terms: Sequence[float]) -> None:
+        """Copy one cycle in; drop (and count) it when the ring is full. Allocates nothing."""
+        w = self.written
+        if w - self.read >= self.capacity:
+            self.dropped += 1
+            return
+        b = self._buf
+        o = (w % self.capacity) * self.width
+        b[o] = t_s
+        b[o + 1] = ref.x_m
+        b[o + 2] = ref.v_m_s
+        b[o + 3] = y_m
+        b[o + 4] = x_true_m
+        b[o + 5] = force_n
+        b[o + 6] = u_cmd_a
+        b[o + 7] = u_a
+        b[o + 8] = ctl_id
+        b[o + 9] = state
+        b[o + 10] = overruns
+        b[o + 11] = latency_s
+        b[o + 12] = compute_s
+        i = o + N_FIXED
+        end = o + self.width
+        for v in terms:
+            if i < end:
+                b[i] = v
+                i += 1
+        while i < end:
+            b[i] = math.nan
+            i += 1
+        self.written = w + 1
+
+    def available(self) -> int:
+        return self.written - self.read
+
+    def take(self, max_rows: int) -> np.ndarray:
+        """Up to `max_rows` oldest records (a copy, in ring layout), released to the producer."""
+        r = self.read
+        n = min(self.written - r, max_rows)
+        if n <= 0:
+            return self._view[:0].copy()
+        start = r % self.capacity
+        n = min(n, self.capacity - start)
+        rows = self._view[start:start + n].copy()
+        self.read = r + n
+        return rows
+
+    def expand(self, rows: np.ndarray) -> np.ndarray:
+        """Ring-layout rows -> CSV columns (SI): each controller's terms into its own columns."""
+        out = np.full((len(rows), len(self.columns)), math.nan)
+        out[:, :N_FIXED] = rows[:, :N_FIXED]
+        ids = rows[:, _CTL_ID]
+        for cid, cols in self._term_cols.items():
+            mask = ids == cid
+            if len(cols) and mask.any():
+                out[np.ix_(mask, cols)] = rows[mask, N_FIXED:N_FIXED + len(cols)]
+        return out
+
+
+class TelemetryWriter:
+    """The thread that empties a `TelemetryRing` into a CSV file and/or a UDP JSON stream.
+
+    `gate` (a rtctl.loop.SlackGate) times each batch into the loop's sleep. `stop()`
+    writes every record still in the ring, flushes and closes.
+    """
+
+    def __init__(self, ring: TelemetryRing, *, csv_path: str | os.PathLike[str] | None = None,
+                 udp_addr: tuple[str, int] | None = None, udp_every: int = 20, gate: Any = None,
+                 batch_rows: int = 16, idle_s: float = 0.02, flush_every_s: float = 1.0) -> None:
+        self.ring = ring
+        self.csv_path = csv_path
+        self.udp_addr = udp_addr
+        self.udp_every = max(1, int(udp_every))
+        self.gate = gate
+        self.batch_rows = batch_rows
+        self.idle_s = idle_s
+        self.flush_every_s = flush_every_s
+        self.rows_written = 0
+        self.udp_sent = 0
+        self.udp_errors = 0
+        self.error: str | None = None
+        self._file: IO[str] | None = None
+        self._sock: socket.socket | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._scales = csv_scales(ring.columns)
+        self._fmt = ",".join(["%.9g"] * len(ring.columns)) + "\n"
+        self._eng = [engineering_name(c)[0] for c in ring.columns]
+        self._n_seen = 0
+        self._batch_s = 200e-6  # running estimate of one batch's time, for the gate's budget
+
+    def open(self) -> None:
+        """Open the outputs (CSV header written now). Raises OSError."""
+        if self.csv_path is not None:
+            self._file = open(self.csv_path, "w", encoding="utf-8", newline="")
+            self._file.write(csv_header(self.ring.columns) + "\n")
+            self._file.flush()
+        if self.udp_addr is not None:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.setblocking(False)
+
+    def start(self) -> None:
+        """Open the outputs if not yet done and start the thread (with no output it still
+        empties the ring, so nothing counts as dropped)."""
+        if self._file is None and self._sock is None:
+            self.open()
+        self._thread = threading.Thread(target=self._run, name="rtctl-telemetry", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Write everything left, flush, close. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        self._drain()
+        self._close()
+
+    def _run(self) -> None:
+        ring = self.ring
+        last_flush = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                if ring.available() < self.batch_rows:
+                    self._stop.wait(self.idle_s)
+                    if ring.available() == 0:
+                        continue
+                if self.gate is not None:
+                    self.gate.wait(1.5 * self._batch_s + 50e-6)
+                t = time.perf_counter()
+                self._emit(ring.take(self.batch_rows))
+                self._batch_s = 0.9 * self._batch_s + 0.1 * (time.perf_counter() - t)
+                if self._file is not None and time.monotonic() - last_flush > self.flush_every_s:
+                    self._file.flush()
+                    last_flush = time.monotonic()
+        except Exception as exc:  # noqa: BLE001 - reported in status; the loop must keep running
+            self.error = f"{type(exc).__name__}: {exc}"
+            log.error("telemetry writer stopped: %s", self.error)
+
+    def _drain(self) -> None:
+        try:
+            while self.ring.available():
+                self._emit(self.ring.take(4096))
+        except Exception as exc:  # noqa: BLE001
+            self.error = f"{type(exc).__name__}: {exc}"
+            log.error("telemetry: could not write the last records: %s", self.error)
+
+    def _emit(self, rows: np.ndarray) -> None:
+        if not len(rows) or (self._file is None and self._sock is None):
+            return
+        out = self.ring.expand(rows)
+        if self._file is not None:
+            eng = out * self._scales
+            self._file.write((self._fmt * len(eng)) % tuple(eng.ravel().tolist()))
+            self.rows_written += len(eng)
+        if self._sock is not None:
+            self._stream(out)
+
+    def _stream(self, out: np.ndarray) -> None:
+        every = self.udp_every
+        first = (-self._n_seen) % every
+        self._n_seen += len(out)
+        for row in out[first::every]:
+            values = {name: v for name, v in zip(self._eng, (row * self._scales).tolist())
+                      if math.isfinite(v)}
+            msg = json.dumps({"timestamp": float(row[0]), "rtctl": values}).encode()
+            try:
+                self._sock.sendto(msg, self.udp_addr)  # type: ignore[union-attr]
+                self.udp_sent += 1
+            except OSError:
+                self.udp_errors += 1
+
+    def _close(self) -> None:
+        if self._file is not None:
+            try:
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            except OSError:
+                pass
+            self._file.close()
+            self._file = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
