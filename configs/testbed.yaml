@@ -49,6 +49,36 @@ controllers:
     ki: 0.5                          # 1/s
     kd: 0.1                          # s
     derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement
+  smc-sob:
+    # Tuned by `python -m rtctl.tuning` (one change at a time) on the documented plant at 1 kHz.
+    surface: hydraulic               # c1 = a2, c2 = a3: s ~ a2 x position error, the ~450 Hz hydraulic mode left in place (placing the poles at 100 rad/s instead goes unstable)
+    c3_1_s: 100.0                    # position-loop bandwidth, 5x below the spool's 1/tau_v = 500 rad/s; 50..200 all meet the targets, 200 doubles sum|du|
+    beta_m_s3: 1.1e4                 # ~ sup|d| (Eq. 16): 31.4 m/s^3 per N of F_d x (150 + 80 + 3 x 40 N)
+    switching: sat                   # the lowest sum|du| of sign / sat / implicit (169 vs 350 / 313 mA on the step) at equal accuracy
+    boundary_layer_m_s2: 220.0       # phi: beta/phi = 50 1/s; |s| < phi is ~28 um of position error (3 counts)
+    bumpless_tau_ms: 20.0            # decay of the start-up offset that makes the first output the current already applied
+    observer:
+      variant: levant                # homogeneous exponents 2/3, 1/3, 0 (the proven form); the paper's 1/2, 1/2, 0 does as well with matched gains
+      lipschitz_m_s3: 1.0e5          # L: without a DOB the sign term carries all of d plus the model error in motion; at 3e4 the step error peaks at 0.33 mm
+      disturbance_bound_m_s3: 3.0e4  # C_h (Eq. 21-22): |d| ~ 1.1e4 plus flow-gain and spool-lag model error during the step
+      substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
+      model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (MODEL.md 2 leaves it out): without it smc-sob fails at L = 3e4
+  smc-sdob:
+    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.tuning`).
+    surface: hydraulic               # as smc-sob
+    c3_1_s: 100.0                    # as smc-sob, so that the two differ by the DOB only
+    beta_m_s3: 3000.0                # ~ sup|d - d^|: the turbulence above kd and the 0.3 Hz swing's lag
+    switching: sat                   # lowest sum|du| (74 vs 129 / 118 mA on the step)
+    boundary_layer_m_s2: 60.0        # beta/phi = 50 1/s, as smc-sob
+    bumpless_tau_ms: 20.0            # as smc-sob (d^ takes the start-up mismatch first, within mu3 - C_h)
+    observer:
+      variant: levant                # as smc-sob
+      lipschitz_m_s3: 3.0e4          # L: with d^ in the observer's model the sign term carries only d - d^ and model error; 9e3 still works
+      disturbance_bound_m_s3: 1.0e4  # C_h: the residual d - d^ plus model error
+      substeps: 4                    # as smc-sob; ~8 us per update
+      model_valve_lag: true          # as smc-sob: margin in L (without it the loop fails at L = 9e3)
+    dob:
+      bandwidth_rad_s: 30.0          # kd: follows the 0.3 Hz swing with a 4 deg lag; the coupled pair stays stable up to kd ~ 100 and diverges at 300 (tuning.coupled_observer_check)
 
 # Limits on the command and plausibility checks on the feedback (rtctl/safety.py). A failed
 # check latches a fault: the valve goes to limits.safe_current_ma at once and stays there
@@ -78,3 +108,34 @@ safety:
                                      # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
+
+# The controller daemon (`rtctl run`, rtctl/daemon.py). It arms at start and holds the
+# measured position until `rtctl ctl reference ...`; only armed/running send a current
+# other than limits.safe_current_ma. The loopback plant starts at rest with no disturbance.
+daemon:
+  socket_path: /run/rtctl/rtctl.sock # control socket, mode 0600 (systemd: RuntimeDirectory=rtctl)
+  controller: pid                    # at start; `rtctl ctl switch` changes it bumplessly
+  fallback_controller: pid           # takes over a controller that raises or returns NaN; none: fault
+  loopback_initial_position_mm: 37.5 # loopback driver only: where the simulated piston starts
+  setpoint_speed_mm_s: 50.0          # peak speed of the min-snap move to a new set-point (rated: 158)
+  spin_us: 200                       # sleep to 200 us before each deadline, then spin: absorbs the
+                                     # OS wake-up latency and a wait for the interpreter lock
+  gil_switch_interval_us: 100        # a helper thread holding the interpreter lock yields it to the
+                                     # loop within ~100 us (default 5 ms would cost 5 periods)
+  sched_fifo_priority: 0             # 1-99 runs the loop thread SCHED_FIFO (needs CAP_SYS_NICE); 0: off
+  cpu_affinity: []                   # CPUs for the loop thread, e.g. [1] (ideally an isolated one)
+  mlockall: false                    # lock the process in RAM (needs CAP_IPC_LOCK or a memlock limit)
+  gc_freeze: true                    # gc.collect(); gc.freeze() and the collector off during the run
+  watchdog_max_miss_fraction: 0.1    # no systemd watchdog ping while the loop misses more deadlines
+  request_timeout_s: 2.0             # how long a control request waits for the loop to take it
+
+# Telemetry (rtctl/telemetry_writer.py): every cycle goes into a preallocated ring that a
+# writer thread empties; a full ring drops records and counts them (status, log).
+telemetry:
+  log_path: null                     # CSV log of every cycle (`rtctl run --log` overrides); null: none
+  ring_records: 16384                # 16 s at 1 kHz of headroom for the writer
+  udp:                               # live stream for PlotJuggler ("UDP Server", JSON, port 9870)
+    enabled: false
+    host: 127.0.0.1
+    port: 9870
+    rate_hz: 50.0                    # datagrams per second (every 20th cycle at 1 kHz)

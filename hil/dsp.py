@@ -21,17 +21,22 @@ import argparse
 import errno
 import math
 import os
+import random
 import signal
 import sys
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers import can_codec, protocol, serial_codec, slcan_device
-from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG, DriverError,
-                          ProtocolError)
+from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
+                          DriverError, ProtocolError)
+from drivers.faults import (CORRUPT as F_CORRUPT, DSP_STALL as F_DSP_STALL, FREEZE as F_FREEZE,
+                            JUMP as F_JUMP, JUMP_M, LINK_LOSS as F_LINK_LOSS, NAN as F_NAN,
+                            RX_DROP as F_RX_DROP, STALE as F_STALE, TX_DROP as F_TX_DROP,
+                            FaultSchedule, FaultSpec, parse_fault)
 from hil.disturbance import Disturbance
 from hil.encoder import Encoder
 from hil.params import DisturbanceParams, EncoderParams, HydraulicParams
@@ -449,6 +454,153 @@ class CanLink:
 Link = SerialLink | SlcanLink | CanLink
 
 
+# --- fault injection (drivers.faults), for tests and demonstrations -------------------------
+
+class _Discard:
+    """Stands in for the core while incoming frames are lost."""
+
+    def receive(self, *args: object) -> None:
+        pass
+
+    def rx_error(self, n: int = 1) -> None:
+        pass
+
+
+class _NoisyPort:
+    """A byte port that flips 1-3 bits of each chunk while `active` (line noise)."""
+
+    def __init__(self, port: _FdPort | _PyserialPort, rng: random.Random) -> None:
+        self.port = port
+        self.rng = rng
+        self.active = False
+
+    def _noise(self, data: bytes) -> bytes:
+        if not (self.active and data):
+            return data
+        b = bytearray(data)
+        for _ in range(self.rng.randint(1, 3)):
+            i = self.rng.randrange(8 * len(b))
+            b[i >> 3] ^= 1 << (i & 7)
+        return bytes(b)
+
+    def read(self) -> bytes:
+        return self._noise(self.port.read())
+
+    def write(self, data: bytes) -> None:
+        self.port.write(self._noise(data))
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class FaultyLink:
+    """A link with the faults of a `drivers.faults` schedule, timed from the DSP's first enable.
+
+    Cycle 0 is the DSP period in which the host first enabled the valve, so a spec's
+    SECONDS count from the start of control. rx-drop / tx-drop lose the frames to / from
+    the host (host's view: rx = feedback it receives); corrupt flips 1-3 bits per chunk
+    on a serial or slcan line (a CAN controller drops a frame with a bad CRC, so on a CAN
+    bus it loses the frame instead); stale re-sends the previous FEEDBACK frame; freeze,
+    jump and nan spoil the encoder reading (nan: an invalid reading, i.e. the most negative
+    count with FAULT_SENSOR set, as an encoder error is reported on the wire); link-loss
+    closes the port (the host sees EIO) for good; dsp-stall stops the whole DSP loop for
+    DURATION. `overrun` is a host-side fault and is refused here.
+    """
+
+    def __init__(self, link: Link, core: DspCore, specs: Sequence[FaultSpec], seed: int = 0) -> None:
+        for spec in specs:
+            if spec.name == "overrun":
+                raise ValueError(f"fault {spec}: an overrun is a host-side fault; inject it in the host")
+        self.link = link
+        self.core = core
+        self.kind = link.kind
+        self.path = link.path
+        self.schedule = FaultSchedule(specs, core.period_s)
+        self.rng = random.Random(seed)
+        self.noisy: _NoisyPort | None = None
+        port = getattr(link, "port", None)
+        if port is not None:
+            self.noisy = _NoisyPort(port, self.rng)
+            link.port = self.noisy
+        self._base = -1
+        self._dead = False
+        self._last_fb: bytes | None = None
+        self._frozen = 0
+        self._jump = 0
+        self._discard = _Discard()
+        self._res = core.encoder_params.resolution_m
+
+    def _step(self, now_s: float) -> int:
+        core = self.core
+        if self._base < 0:
+            if core.state != protocol.STATE_ENABLED:
+                return 0
+            self._base = round(core.uptime_s / core.period_s)
+        sched = self.schedule
+        old = sched.mask
+        mask = sched.step(round(core.uptime_s / core.period_s) - self._base)
+        for e in sched.events:
+            if sched.rising & e.bit and e.applied_cycle == sched.cycle:
+                core.on_event(f"event=inject fault={e.spec.name} cycle={sched.cycle} t_mono={now_s:.6f}")
+        ended = old & ~mask
+        if ended:
+            core.on_event(f"event=inject_end mask={ended} cycle={sched.cycle} t_mono={now_s:.6f}")
+        if self.noisy is not None:
+            self.noisy.active = bool(mask & F_CORRUPT)
+        if sched.rising & F_LINK_LOSS and not self._dead:
+            self._dead = True
+            self.link.close()
+        if sched.rising & F_DSP_STALL:
+            time.sleep(sched.duration_s(F_DSP_STALL) if math.isfinite(sched.duration_s(F_DSP_STALL))
+                       else 3600.0)
+        return mask
+
+    def poll(self, core: DspCore, now_s: float) -> None:
+        mask = self._step(now_s)
+        if self._dead:
+            return
+        if mask & F_TX_DROP or (mask & F_CORRUPT and self.noisy is None):
+            self.link.poll(self._discard, now_s)     # type: ignore[arg-type]
+        else:
+            self.link.poll(core, now_s)
+
+    def send(self, cmd_id: int, payload: bytes) -> None:
+        mask = self.schedule.mask
+        if self._dead or mask & F_RX_DROP or (mask & F_CORRUPT and self.noisy is None):
+            return
+        if cmd_id == protocol.CMD_FEEDBACK:
+            payload = self._feedback(mask, payload)
+        self.link.send(cmd_id, payload)
+
+    def _feedback(self, mask: int, payload: bytes) -> bytes:
+        if mask & F_STALE and self._last_fb is not None:
+            return self._last_fb
+        w = int.from_bytes(payload, "little")
+        counts = _F_POS.raw(w)
+        rising = self.schedule.rising
+        if rising & F_FREEZE:
+            self._frozen = counts
+        if mask & F_FREEZE:
+            counts = self._frozen
+        if rising & F_JUMP:     # towards mid-stroke, so the reading stays inside the stroke
+            n = round(JUMP_M / self._res)
+            self._jump = -n if self.core.plant.x_m > 0.5 * self.core.params.stroke_m else n
+        if mask & F_JUMP:
+            counts += self._jump
+        if mask & F_NAN:
+            counts = _F_POS.raw_min
+            w |= FAULT_SENSOR << _F_FAULTS.start
+        w = (w & ~(_F_POS.mask << _F_POS.start)) | (counts & _F_POS.mask) << _F_POS.start
+        out = w.to_bytes(_FB.length, "little")
+        self._last_fb = out
+        return out
+
+    def close(self) -> None:
+        if not self._dead:
+            self._dead = True
+            self.link.close()
+
+
 def run(core: DspCore, link: Link, stop: threading.Event, duration_s: float | None = None) -> None:
     """The real-time loop on absolute deadlines; skip-ahead (no burst) after an overrun."""
     core.send = link.send
@@ -492,7 +644,18 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--x0-mm", type=float, default=0.0, help="initial piston position")
     ap.add_argument("--force-n", type=float, default=0.0, help="constant disturbance force")
     ap.add_argument("--duration-s", type=float, help="stop after this long (default: run until signalled)")
+    ap.add_argument("--inject", metavar="FAULT@SECONDS[:DURATION]", action="append", default=[],
+                    type=_fault_arg, help="inject a fault, SECONDS after the host first enables the "
+                    "valve (repeatable; see FaultyLink)")
+    ap.add_argument("--fault-seed", type=int, default=0, help="seed of the injected bit errors")
     return ap
+
+
+def _fault_arg(text: str) -> FaultSpec:
+    try:
+        return parse_fault(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None = None,
@@ -530,6 +693,12 @@ def _setup(args: argparse.Namespace) -> tuple[DspCore, Link]:
         link = SerialLink(port, path) if args.transport == "serial" else SlcanLink(port, path, node_id)
     core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
                    disturbance=DisturbanceParams(constant_n=args.force_n), on_event=_print_event)
+    if args.inject:
+        try:
+            link = FaultyLink(link, core, args.inject, args.fault_seed)
+        except ValueError:
+            link.close()
+            raise
     return core, link
 
 

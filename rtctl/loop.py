@@ -30,14 +30,17 @@ from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor, contro
 from rtctl.telemetry import ArrayRecorder
 
 Truth = Callable[[], tuple[float, float]]
-# A feedback check: None when the feedback is acceptable, else the fault's one-line cause.
-Check = Callable[[Feedback, float], "str | None"]
+# A feedback check, called with (feedback, loop time t_s, current applied since the last read):
+# None when the feedback is acceptable, else the fault's one-line cause.
+Check = Callable[[Feedback, float, float], "str | None"]
+# A timing check, called every cycle with the periods that cycle missed (0 when on time).
+TimingCheck = Callable[[int], "str | None"]
 
 _FOREVER = sys.maxsize
 _NO_TERMS: tuple[float, ...] = ()
 
 
-def finite_position(fb: Feedback, t_s: float) -> str | None:
+def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> str | None:
     """The encoder position must be a finite number."""
     y = fb.position_m
     if y - y == 0.0:
@@ -46,6 +49,12 @@ def finite_position(fb: Feedback, t_s: float) -> str | None:
 
 
 DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
+
+
+class OutputLimits(Protocol):
+    """Shapes the controller's command into the current sent (rtctl.safety.OutputLimits fits)."""
+
+    def apply(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float: ...
 
 
 class Sink(Protocol):
@@ -70,8 +79,11 @@ class ControlLoop:
     """Runs `controller` on `driver` at a fixed period on `clock`, under `supervisor`.
 
     Without a supervisor the loop arms at start, ends at a fault and has no fallback
-    (a HIL run). `checks` are the feedback checks run each cycle right after the read,
-    in order; an object with a `reset()` method is reset when a fault is reset.
+    (a HIL run). The safety hooks, each in one place of the cycle:
+    `checks` run in order right after the read (default: the position is finite);
+    `output_limits.apply` replaces the plain clamp to +-current_limit_a;
+    `timing_check` sees the periods each cycle missed. A hook returning a cause latches
+    a fault; a check object with a `reset()` method is reset when the fault is reset.
     `recorder` takes the HIL columns of the initial controller; `sink` takes every
     cycle plus the final safe command (the daemon's telemetry ring).
     """
@@ -79,7 +91,8 @@ class ControlLoop:
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
                  *, period_s: float, limits: LimitsConfig, recorder: ArrayRecorder | None = None,
                  truth: Truth | None = None, supervisor: Supervisor | None = None,
-                 checks: Sequence[Check] | None = None, sink: Sink | None = None) -> None:
+                 checks: Sequence[Check] | None = None, output_limits: OutputLimits | None = None,
+                 timing_check: TimingCheck | None = None, sink: Sink | None = None) -> None:
         if not period_s > 0.0:
             raise ValueError("period_s must be > 0")
         self.driver = driver
@@ -93,6 +106,8 @@ class ControlLoop:
         self.truth = truth
         self.supervisor = supervisor if supervisor is not None else Supervisor(stop_on_fault=True)
         self.checks: tuple[Check, ...] = tuple(checks) if checks is not None else DEFAULT_CHECKS
+        self.output_limits = output_limits
+        self.timing_check = timing_check
         self.sink = sink
         self.ref = RefSample()
         self.result = LoopResult()
@@ -147,6 +162,8 @@ class ControlLoop:
         drv = self.driver
         sup = self.supervisor
         checks = self.checks
+        shaper = self.output_limits
+        timing_check = self.timing_check
         clock = self.clock
         now = clock.now
         lat_hist = self.latency
@@ -179,7 +196,7 @@ class ControlLoop:
                     y = fb.position_m
                     # --- feedback checks: the one place where feedback is judged ---
                     for check in checks:
-                        cause = check(fb, t)
+                        cause = check(fb, t, self.u_a)
                         if cause is not None:
                             break
                 except DriverError as exc:
@@ -219,7 +236,11 @@ class ControlLoop:
                     if state != FAULT:
                         terms = ctl.terms()
                 if state == ARMED or state == RUNNING:
-                    u = limit if u_cmd > limit else (-limit if u_cmd < -limit else u_cmd)
+                    # --- output limits: the one place where the command is shaped ---
+                    if shaper is None:
+                        u = limit if u_cmd > limit else (-limit if u_cmd < -limit else u_cmd)
+                    else:
+                        u = shaper.apply(u_cmd, y, self.u_a)
                     enable = True
                 else:
                     u = safe
@@ -252,10 +273,17 @@ class ControlLoop:
                 end = now()
                 self.last_cycle_end_s = end
                 late = end - (t0 + j * period)
+                missed = 0
                 if late > 0.0:
                     missed = int(late // period) + 1
                     res.overruns += missed
                     j += missed
+                if timing_check is not None:
+                    cause = timing_check(missed)
+                    if cause is not None and sup.state != FAULT:
+                        self._fault(k - 1, t, cause)  # the next cycle sends the safe current
+                        if sup.stop_on_fault:
+                            break
                 deadline = t0 + j * period
                 self.sleep_deadline_s = deadline
                 wake = clock.sleep_until(deadline)

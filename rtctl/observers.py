@@ -261,8 +261,8 @@ class SlidingModeObserver:
             if tau > 0.0:
                 kuu = ku * (u_a + (uf - u_a) * g_avg)
                 uf = u_a + (uf - u_a) * alpha
-            # Exact integration over h of the chain with z held, y = ya + rho t, a1 y held at ya
-            # (a1 ~ 3e4 1/s^3 contributes < 1e-9 relative).
+            # Exact integration over h of the chain with z held and y = ya + rho t; a1 y is held
+            # at ya (with a1 ~ 3e4 1/s^3 its drift over h is ~1e-4 m/s^2).
             c3 = kuu + d + z3 - a1 * ya
             c2 = xi3 - a2 * ya + z2
             n3 = xi3 + h * c3

@@ -129,7 +129,7 @@ class InputChecks:
         # quantisation and noise.
         self._jump_rate = cfg.jump_margin * model.max_speed_m_s
         self._jump_extra = cfg.jump_extra_counts * resolution_m
-        self._res = resolution_m
+        self._half_count = 0.5 * resolution_m   # readings are whole counts: half a count is motion
         self._lo = -cfg.position_margin_m
         self._hi = model.stroke_m + cfg.position_margin_m
         self._freeze_i = cfg.freeze_current_a
@@ -197,7 +197,7 @@ class InputChecks:
             if self._freeze_t0 != self._freeze_t0:
                 self._freeze_t0 = t_s
                 self._freeze_y = y
-            elif y - self._freeze_y >= self._res or self._freeze_y - y >= self._res:
+            elif y - self._freeze_y >= self._half_count or self._freeze_y - y >= self._half_count:
                 self._freeze_t0 = t_s
                 self._freeze_y = y
             elif t_s - self._freeze_t0 >= self._freeze_s - 1e-9:

@@ -2,17 +2,19 @@
 
     python -m rtctl.tuning [--config PATH] [--quick]
 
-runs the paper's step and tracking scenarios on the loopback plant for the configured gains and
-for the variations that justify them (switching term, observer variant and sub-steps, c3, the
-DOB bandwidth), and prints one line per case. Off-line code: numpy and scipy are fine here.
+checks the configured smc-sdob observer + DOB pair at the loop rate, then runs the paper's step
+and tracking scenarios on the loopback plant for the configured gains and for the variations
+that justify them (switching term, observer sub-steps, spool-lag model, L, variant, surface, c3,
+DOB bandwidth), one line per case. Off-line code: numpy and scipy are fine here.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import warnings
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -107,7 +109,7 @@ def coupled_observer_check(model: ThirdOrderModel, gains: ObserverGains,
     """
     phi, gam = exact_zoh(model, dt_s)
     dob = ChenDOB(dob_bandwidth_rad_s) if dob_bandwidth_rad_s is not None else None
-    obs = SlidingModeObserver(model, gains, dob)
+    obs = SlidingModeObserver(model, replace(gains, model_valve_lag=False), dob)  # no spool here
     x = np.array(x0, dtype=float)
     q = resolution_m
     n = int(round(duration_s / dt_s))
@@ -168,6 +170,17 @@ def _variants(base: Mapping[str, Any], name: str, quick: bool) -> Iterable[tuple
         lip = float(obs["lipschitz_m_s3"])
         yield f"observer L x0.3 ({0.3 * lip:.3g})", changed(observer={"lipschitz_m_s3": 0.3 * lip})
         yield f"observer L x3 ({3 * lip:.3g})", changed(observer={"lipschitz_m_s3": 3 * lip})
+        # the paper's exponents, gains matched to Levant's at one count of error e0:
+        # mu1 |e0|^(1/2) = 2 L^(1/3) |e0|^(2/3), mu2 |e0|^(1/2) = 2.12 L^(2/3) |e0|^(1/3)
+        e0 = 1e-5
+        paper = {k: v for k, v in obs.items() if k != "lipschitz_m_s3"}
+        paper.update(variant="paper", mu1=2.0 * lip ** (1 / 3) * e0 ** (1 / 6),
+                     mu2=2.12 * lip ** (2 / 3) * e0 ** (-1 / 6), mu3=1.1 * lip)
+        paper.setdefault("disturbance_bound_m_s3", lip)
+        yield "observer paper, matched gains", {**changed(), "observer": paper}
+    # closed-loop poles all at 100 rad/s: the law must cancel the hydraulic mode
+    yield "surface explicit, poles at 100 rad/s", changed(surface="explicit", c1_1_s2=1e4,
+                                                          c2_1_s=200.0)
     c3 = float(base["c3_1_s"])
     yield f"c3 x0.5 ({0.5 * c3:g} 1/s)", changed(c3_1_s=0.5 * c3)
     yield f"c3 x2 ({2 * c3:g} 1/s)", changed(c3_1_s=2 * c3)
@@ -205,20 +218,27 @@ def main(argv: list[str] | None = None) -> int:
     print(f"nominal model: a1 = {m.a1:.4g} 1/s^3, a2 = {m.a2:.4g} 1/s^2, a3 = {m.a3:.4g} 1/s, "
           f"k_u = {m.k_u:.4g} m/s^3/A; omega_h = {m.omega_h_rad_s:.4g} rad/s, "
           f"Nyquist = {math.pi * rate:.4g} rad/s at {rate:g} Hz")
-    print(f"{'controller / case':44s} | step: rise_s  sse_mm  maxe_mm  sumdu_mA | "
-          f"track: maxe_mm  rms_mm  sumdu_mA | hits")
+    g = cfg.controllers["smc-sdob"]
+    chk = coupled_observer_check(m, g.observer, g.dob_bandwidth_rad_s, 1.0 / rate)
+    print(f"smc-sdob observer + DOB on the nominal model at {rate:g} Hz: stable = {chk.stable}, "
+          f"accurate = {chk.accurate}, RMS |d - d^| = {chk.d_err_rms_m_s3:.4g} m/s^3, "
+          f"max |e1| = {chk.e1_max_m * 1e3:.4g} mm")
+    print(f"{'controller / case':50s} | step: rise_s  sse_mm  maxe_mm  sumdu_mA | "
+          f"track: maxe_mm  rms_mm  sumdu_mA | end-stop hits")
     for name in ("smc-sob", "smc-sdob"):
         base = data["controllers"][name]
         for label, section in _variants(base, name, args.quick):
             cells = []
-            hits = 0
+            hits = ""
             for sc in scenarios:
-                ctl = make_smc(name, cfg.model, section, 1.0 / rate, limit)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)   # Eq. 22 on the paper variant
+                    ctl = make_smc(name, cfg.model, section, 1.0 / rate, limit)
                 r = run_case(ctl, cfg.plant, cfg.encoder, sc, rate, limit)
-                hits += r.end_stop_hits + (1000 if r.fault else 0)
+                hits += f" {r.end_stop_hits}" + (" FAULT" if r.fault else "")
                 keys = _STEP_KEYS if sc.step is not None else _TRACK_KEYS
                 cells.append(" ".join(_fmt(r.metrics.get(k)) for k in keys))
-            print(f"{name + ' / ' + label:44s} | {cells[0]} | {cells[1]} | {hits}")
+            print(f"{name + ' / ' + label:50s} | {cells[0]} | {cells[1]} |{hits}")
     return 0
 
 

@@ -92,10 +92,10 @@ def test_violated_observer_gains_warn_at_construction():
 
 # --- the control law ------------------------------------------------------------------------
 
-def _stepped(switching, s_scale=1.0):
+def _stepped(switching, beta=3000.0):
     """An smc-sdob (explicit surface, so every term counts) after one update off the reference."""
     sec = _section(surface="explicit", c1_1_s2=2e6, c2_1_s=500.0, switching=switching,
-                   beta_m_s3=3000.0 * s_scale)
+                   beta_m_s3=beta)
     ctl = make_smc("smc-sdob", make_params(), sec, DT, 1.0)
     ref = RefSample(0.030, 0.02, 0.5, 3.0)
     ctl.reset(ref, 0.0300, 0.0)
@@ -125,10 +125,10 @@ def test_control_law_is_model_md_3_2(switching):
     assert abs(s) > 0.0
 
 
-@pytest.mark.parametrize("s_scale", [1.0, 1e4])
-def test_implicit_switching_solves_the_backward_euler_reaching_law(s_scale):
-    """s+ = s - h (c3 s+ + beta sigma), sigma in Sgn(s+): both inside (s+ = 0) and outside the layer."""
-    ctl, ref, u = _stepped("implicit", 1.0 / s_scale)
+@pytest.mark.parametrize("beta", [1e6, 3000.0], ids=["inside", "outside"])
+def test_implicit_switching_solves_the_backward_euler_reaching_law(beta):
+    """s+ = s - h (c3 s+ + beta sigma), sigma in Sgn(s+): inside (s+ = 0) and outside |s| <= h beta."""
+    ctl, ref, u = _stepped("implicit", beta)
     rest, s = _rest(ctl, ref)
     reach = u * ctl.model.k_u - rest
     h, beta, c3 = DT, ctl.beta, ctl.c3
@@ -139,8 +139,8 @@ def test_implicit_switching_solves_the_backward_euler_reaching_law(s_scale):
     if abs(s) <= h * beta:
         assert s_next == pytest.approx(0.0, abs=1e-9 * abs(s))
     else:
-        assert sigma == math.copysign(1.0, s) and s_next * s > 0.0
-    assert (abs(s) <= h * beta) == (s_scale == 1.0)       # the two cases are both exercised
+        assert sigma == pytest.approx(math.copysign(1.0, s), rel=1e-12) and s_next * s > 0.0
+    assert (abs(s) <= h * beta) == (beta > 1e5)            # the two cases are both exercised
 
 
 @pytest.mark.parametrize("name", ["smc-sob", "smc-sdob"])
@@ -152,10 +152,11 @@ def test_reset_is_bumpless(name):
     v = u_a * ctl.model.velocity_gain_m_s_per_a
     ctl.reset(RefSample(0.04, v, 0.0, 0.0), 0.04, u_a)
     u = ctl.update(RefSample(0.04 + v * DT, v, 0.0, 0.0), 0.04 + v * DT, u_a, DT)
-    assert u == pytest.approx(u_a, abs=2e-5)           # within 0.1 % of rated current
+    # within 0.25 % of rated current: the observer's own chattering floor moves s by ~10 m/s^2
+    assert u == pytest.approx(u_a, abs=5e-5)
     hold = RefSample(0.04, 0.0, 0.0, 0.0)
     ctl.reset(hold, 0.04, 1e-4)
-    assert ctl.update(hold, 0.04, 1e-4, DT) == pytest.approx(1e-4, abs=2e-5)
+    assert ctl.update(hold, 0.04, 1e-4, DT) == pytest.approx(1e-4, abs=5e-5)
 
 
 def test_smc_sob_start_offset_decays():

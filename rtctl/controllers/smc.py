@@ -1,15 +1,18 @@
 """SMC with state observer (smc-sob) and with state + disturbance observers (smc-sdob).
 
-MODEL.md 3.2, on the estimated states:
+MODEL.md 3.2, on the estimated states (k_u at the nominal P_L = 0; under load the flow-gain
+error is part of what the DOB, or for smc-sob the robust term, absorbs):
 
     e_i = x_id - x_i^,   s = e3 + c2 e2 + c1 e1
     u = ( c3 s + x3d' + c2 e3 + c1 e2 + f(x^) - d^ + beta * switch(s) ) / k_u
 
-With `surface: hydraulic` (c1 = a2, c2 = a3 of the nominal model) s is the error of the
-third observer-canonical state xi3 = x3 + a3 x2 + a2 x1: the surface leaves the lightly damped
-hydraulic mode (~450 Hz, just below the 500 Hz Nyquist limit of a 1 kHz loop) where it is and
-closes the loop on s ~ a2 * position error with bandwidth c3 + beta/phi; the noisy velocity and
-acceleration estimates then cancel out of u exactly.
+switch(s): `sign` (the paper), `sat` (s / phi, boundary layer) or `implicit` (backward Euler).
+With `surface: hydraulic` (c1 = a2, c2 = a3 of the nominal model) s is, up to the observer's
+innovation a2 (y - x1^), the error of the canonical state xi3 = x3 + a3 x2 + a2 x1 ~ a2 x1: the
+surface leaves the lightly damped hydraulic mode (~450 Hz, just below the 500 Hz Nyquist limit
+of a 1 kHz loop) where it is and closes a position loop of bandwidth ~ c3 + beta/phi. The noisy
+estimates x2^, x3^ then cancel out of u. A surface that places those poles itself (cancelling
+the hydraulic mode) is not realisable at 1 kHz: see `python -m rtctl.tuning`.
 """
 
 from __future__ import annotations

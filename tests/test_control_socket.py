@@ -1,0 +1,152 @@
+"""The control socket: JSON lines over a 0600 Unix socket; malformed requests get an error reply."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+
+import pytest
+
+from conftest import shipped_config
+from rtctl.control_socket import (MAX_LINE_BYTES, ControlServer, ControlSocketError, RequestError,
+                                  bind_unix, parse_request, request)
+from rtctl.daemon import Daemon, RunOptions
+
+
+class Echo:
+    """A handler that records what reached it (what would reach the loop)."""
+
+    def __init__(self) -> None:
+        self.seen: list[dict] = []
+
+    def __call__(self, req: dict) -> dict:
+        self.seen.append(req)
+        if req["cmd"] == "refuse":
+            raise RequestError("refused for a reason")
+        if req["cmd"] == "bug":
+            raise KeyError("oops")
+        return {"echo": req, "nan": float("nan")}
+
+
+@pytest.fixture
+def server(tmp_path):
+    handler = Echo()
+    srv = ControlServer(str(tmp_path / "ctl.sock"), handler)
+    srv.start()
+    yield srv, handler
+    srv.stop()
+
+
+def _raw(path: str, payload: bytes) -> list[dict]:
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(3.0)
+        s.connect(path)
+        s.sendall(payload)
+        s.shutdown(socket.SHUT_WR)
+        buf = b""
+        while chunk := s.recv(65536):
+            buf += chunk
+    return [json.loads(line) for line in buf.splitlines()]
+
+
+def test_socket_is_private_and_answers_json_lines(server):
+    srv, handler = server
+    mode = os.stat(srv.path).st_mode
+    assert stat.S_ISSOCK(mode) and stat.S_IMODE(mode) == 0o600
+    reply = request(srv.path, {"cmd": "status"})
+    assert reply["ok"] is True and reply["echo"] == {"cmd": "status"} and reply["nan"] is None
+    # several requests on one connection, one reply line each, in order
+    replies = _raw(srv.path, b'{"cmd": "a"}\n\n{"cmd": "b"}\n')
+    assert [r["echo"]["cmd"] for r in replies] == ["a", "b"]
+
+
+@pytest.mark.parametrize("line, words", [
+    (b"not json", "invalid JSON"),
+    (b"[1, 2]", "expected a JSON object"),
+    (b'{"command": "status"}', 'needs a string "cmd"'),
+    (b'{"cmd": 3}', 'needs a string "cmd"'),
+    (b"\xff\xfe", "not UTF-8"),
+])
+def test_malformed_requests_get_an_error_and_never_reach_the_handler(server, line, words):
+    srv, handler = server
+    (reply,) = _raw(srv.path, line + b"\n")
+    assert reply["ok"] is False and words in reply["error"] and "\n" not in reply["error"]
+    assert handler.seen == []
+
+
+def test_refused_and_failing_handlers_reply_with_an_error(server):
+    srv, _ = server
+    assert request(srv.path, {"cmd": "refuse"}) == {"ok": False, "error": "refused for a reason"}
+    reply = request(srv.path, {"cmd": "bug"})
+    assert reply["ok"] is False and "internal error: KeyError" in reply["error"]
+    assert request(srv.path, {"cmd": "status"})["ok"] is True  # still serving
+
+
+def test_overlong_request_is_refused(server):
+    srv, handler = server
+    replies = _raw(srv.path, b"x" * (MAX_LINE_BYTES + 10))
+    assert replies[0]["ok"] is False and "longer than" in replies[0]["error"] and handler.seen == []
+
+
+def test_stale_socket_is_replaced_live_one_is_an_error(tmp_path, server):
+    srv, _ = server
+    with pytest.raises(ControlSocketError, match="another rtctl is listening"):
+        bind_unix(srv.path)
+    stale = str(tmp_path / "stale.sock")
+    s = bind_unix(stale)
+    s.close()  # the file stays, nobody listens
+    s2 = bind_unix(stale)
+    s2.close()
+    (tmp_path / "plain").write_text("x")
+    with pytest.raises(ControlSocketError, match="not a socket"):
+        bind_unix(str(tmp_path / "plain"))
+    with pytest.raises(ControlSocketError, match="too long"):
+        bind_unix(str(tmp_path / ("x" * 120)))
+
+
+def test_client_error_when_nobody_listens(tmp_path):
+    with pytest.raises(ControlSocketError, match="cannot connect"):
+        request(str(tmp_path / "none.sock"), {"cmd": "status"})
+
+
+def test_parse_request_keeps_the_fields():
+    assert parse_request(b'{"cmd": "switch", "controller": "pid"}') == {"cmd": "switch", "controller": "pid"}
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    """A daemon built but not running: validation happens before anything is posted to the loop."""
+    path = tmp_path_factory.mktemp("d") / "d.sock"
+    return Daemon(shipped_config(), RunOptions(socket_path=str(path), serve=False))
+
+
+@pytest.mark.parametrize("req, words", [
+    ({"cmd": "warp"}, "unknown cmd 'warp'"),
+    ({"cmd": "status", "x": 1}, "unknown key 'x'"),
+    ({"cmd": "switch"}, '"controller" must be one of'),
+    ({"cmd": "switch", "controller": "lqr"}, '"controller" must be one of'),
+    ({"cmd": "reference"}, 'exactly one of "position_mm" or "scenario"'),
+    ({"cmd": "reference", "position_mm": 10, "scenario": "step"}, "exactly one of"),
+    ({"cmd": "reference", "position_mm": "ten"}, "must be a number"),
+    ({"cmd": "reference", "position_mm": 80.0}, "outside the stroke 0..75 mm"),
+    ({"cmd": "reference", "scenario": "no-such"}, "unknown scenario 'no-such'"),
+    ({"cmd": "reset"}, "not in fault"),
+])
+def test_daemon_rejects_bad_requests_before_the_loop(daemon, req, words):
+    sup = daemon.supervisor
+    initial = sup._reference  # the start-up hold, posted at construction
+    with pytest.raises(RequestError) as e:
+        daemon.handle(req)
+    assert words in str(e.value) and "\n" not in str(e.value)
+    assert sup._switch is None and sup._reset is None and sup._reference is initial
+
+
+def test_daemon_status_fields(daemon):
+    st = daemon.status()
+    for key in ("controller", "state", "cycles", "overruns", "latency_us", "position_mm", "current_ma",
+                "fault", "faults", "device_faults", "telemetry"):
+        assert key in st
+    assert st["controller"] == "pid" and st["state"] == "configured" and st["cycles"] == 0
+    assert set(st["latency_us"]) >= {"p50", "p99", "p99.9", "max"}

@@ -1,0 +1,210 @@
+"""`rtctl run` as a subprocess on the loopback plant in real time, driven by `rtctl ctl`.
+
+One daemon run holds a set-point, switches PID -> SMC S-Ob -> SMC S/D-Ob (the controllers
+this tree can build) through `rtctl ctl switch`, and is stopped with SIGTERM; the tests
+read its replies, its CSV log, its stderr and the systemd notifications it sent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIGS, ROOT, run_cli, shipped_config
+from rtctl.control_socket import ControlSocketError, request
+from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.supervisor import ARMED, RUNNING, STOPPING
+from rtctl.telemetry import read_csv
+
+SETPOINT_MM = 40.0
+# At a switch the valve current may not jump by more than 1 mA (5 % of the 20 mA rating);
+# holding still, the cycle-to-cycle change is some uA.
+SWITCH_JUMP_BOUND_MA = 1.0
+HOLD_S = 0.6  # between requests
+
+
+def buildable() -> list[str]:
+    out = []
+    for name in CONTROLLER_NAMES:
+        try:
+            make_controller(name, shipped_config(), shipped_config().loop.period_s)
+        except Exception:  # noqa: BLE001 - not configured yet
+            continue
+        out.append(name)
+    return out
+
+
+def test_config(tmp_path: Path) -> Path:
+    """The shipped config, with SCHED_FIFO asked for (granted to root; else a warning and on)."""
+    data = yaml.safe_load((CONFIGS / "testbed.yaml").read_text())
+    data.setdefault("daemon", {}).update(sched_fifo_priority=50)
+    path = tmp_path / "daemon.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+test_config.__test__ = False  # a helper, not a test
+
+
+def ctl(sock: Path, *args: str) -> dict:
+    proc = run_cli("ctl", "--socket", str(sock), *args, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def wait_up(sock: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> dict:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, "the daemon exited"
+        try:
+            st = request(str(sock), {"cmd": "status"}, timeout_s=2.0)
+            if st.get("state") == "running":
+                return st
+        except ControlSocketError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError("the daemon did not come up")
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("daemon")
+    sock, log, err = tmp / "ctl.sock", tmp / "run.csv", tmp / "stderr.txt"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp / "notify.sock"))
+    notify.settimeout(0.0)
+    env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify.sock"), WATCHDOG_USEC="400000")
+    env.pop("WATCHDOG_PID", None)
+    with open(err, "w") as ferr:
+        proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(test_config(tmp)),
+                                 "--socket", str(sock), "--log", str(log)],
+                                cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL)
+    out: dict = {"switches": [], "status": []}
+    try:
+        wait_up(sock, proc)
+        out["reference"] = ctl(sock, "reference", str(SETPOINT_MM))
+        time.sleep(HOLD_S)
+        targets = [n for n in buildable() if n != "pid"] or ["pid"]  # PID -> SMC S-Ob -> SMC S/D-Ob
+        for name in targets:
+            out["switches"].append((name, ctl(sock, "switch", name)))
+            out["status"].append(ctl(sock, "status"))
+            time.sleep(HOLD_S)
+        out["last_status"] = ctl(sock, "status")
+        proc.send_signal(signal.SIGTERM)
+        out["rc"] = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    msgs = []
+    while True:
+        try:
+            msgs.append(notify.recv(4096).decode())
+        except BlockingIOError:
+            break
+    notify.close()
+    out["notify"] = msgs
+    out["stderr"] = err.read_text()
+    header, rows = read_csv(log)
+    out["log"] = {name: rows[:, i] for i, name in enumerate(header)}
+    out["socket_gone"] = not sock.exists()
+    return out
+
+
+def test_status_reports_the_active_controller(session):
+    assert session["reference"]["ok"] and session["reference"]["reference"] == f"set-point {SETPOINT_MM:g} mm"
+    for (name, reply), st in zip(session["switches"], session["status"]):
+        assert reply["ok"] and reply["controller"] == name and reply["cycle"] > 0
+        assert st["controller"] == name and st["state"] == "running" and st["fault"] is None
+        assert {"p50", "p99", "p99.9", "max"} <= set(st["latency_us"]) and st["cycles"] > reply["cycle"]
+        assert abs(st["position_mm"] - SETPOINT_MM) < 0.5 and st["telemetry"]["dropped_records"] == 0
+    assert session["last_status"]["controller"] == session["switches"][-1][0]
+
+
+def test_no_current_jump_and_no_overrun_at_a_switch(session):
+    """The switch is committed in cycle k (row k: one row per cycle). It must not overrun because
+    of the switch: its compute (wake-up to command written) stays under half a period, and if
+    the cycle missed its deadline anyway, it had woken more than half a period late (the OS,
+    not the switch: on a shared VM the wake-up latency alone sometimes exceeds a period)."""
+    log = session["log"]
+    u, over, cid = log["u_ma"], log["overruns"], log["ctl_id"]
+    lat, compute = log["latency_s"], log["compute_s"]
+    period = 1.0 / shipped_config().loop.rate_hz
+    previous = "pid"
+    for name, reply in session["switches"]:
+        k = reply["cycle"]
+        assert cid[k - 1] == CONTROLLER_NAMES.index(previous) and cid[k] == CONTROLLER_NAMES.index(name)
+        jump = abs(u[k] - u[k - 1])
+        assert jump <= SWITCH_JUMP_BOUND_MA, f"{previous} -> {name}: {jump:.3f} mA at the switch"
+        assert compute[k] < 0.5 * period, f"{name}: switch cycle computed {compute[k] * 1e6:.0f} us"
+        missed = over[k + 1] - over[k]
+        assert missed == 0 or lat[k] > 0.5 * period, (
+            f"{name}: the switch cycle missed {missed:.0f} periods after waking {lat[k] * 1e6:.0f} us late")
+        assert abs(log["y_meas_mm"][k] - SETPOINT_MM) < 0.5  # holding the set-point
+        previous = name
+
+
+def test_sigterm_leaves_a_complete_log_ending_on_the_safe_current(session):
+    assert session["rc"] == 0 and session["socket_gone"]
+    log = session["log"]
+    t, over, state, u = log["t_s"], log["overruns"], log["state_id"], log["u_ma"]
+    summary = [line for line in session["stderr"].splitlines() if "stopped (signal SIGTERM)" in line]
+    assert len(summary) == 1, session["stderr"]
+    cycles = int(summary[0].split("cycles=")[1].split()[0])
+    assert len(t) == cycles + 1  # every cycle, then the stop
+    period = 1.0 / shipped_config().loop.rate_hz
+    # consecutive rows are one period apart, plus exactly the skipped (counted) periods
+    assert np.allclose(np.diff(t[:-1]), period * (1 + np.diff(over[:-1])))
+    assert state[0] == ARMED and (state[1:-1] == RUNNING).all() and state[-1] == STOPPING
+    assert u[-1] == pytest.approx(shipped_config().limits.safe_current_a * 1e3)
+    assert "dropped_records=0" in summary[0]
+
+
+def test_systemd_notifications(session):
+    msgs = session["notify"]
+    assert msgs and msgs[0].startswith("READY=1") and msgs[-1] == "STOPPING=1"
+    assert "WATCHDOG=1" in msgs
+
+
+def test_ctl_without_a_daemon_is_one_line_exit_3(tmp_path):
+    proc = run_cli("ctl", "--socket", str(tmp_path / "none.sock"), "status")
+    assert proc.returncode == 3 and proc.stderr.count("\n") == 1 and "cannot connect" in proc.stderr
+
+
+def test_ctl_stop_and_duration(tmp_path):
+    sock, log = tmp_path / "c.sock", tmp_path / "r.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--socket", str(sock), "--log", str(log),
+                             "--initial-position-mm", "20", "--duration", "30"],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        st = wait_up(sock, proc)
+        assert abs(st["position_mm"] - 20.0) < 0.1 and st["reference"] == "hold"
+        assert ctl(sock, "stop")["state"] == "stopping"
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "stopped (stop request)" in proc.stderr.read()
+    header, rows = read_csv(log)
+    assert rows[-1, header.index("state_id")] == STOPPING
+    proc = run_cli("run", "--socket", str(sock), "--duration", "0.3", timeout=30)
+    assert proc.returncode == 0 and "stopped (end of duration): cycles=" in proc.stderr
+
+
+def test_run_rejects_a_bad_daemon_section(tmp_path):
+    data = yaml.safe_load((CONFIGS / "testbed.yaml").read_text())
+    data["daemon"]["spin_us"] = 5000
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    proc = run_cli("run", "--config", str(bad), "--socket", str(tmp_path / "s.sock"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "daemon.spin_us" in proc.stderr

@@ -1,0 +1,244 @@
+"""Output limits and input checks (rtctl.safety) and their config section."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+
+from conftest import CONFIGS, shipped_config
+from drivers.base import FAULT_END_STOP, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from drivers.loopback import LoopbackDriver
+from rtctl import safety as S
+from rtctl.config import parse_config
+from rtctl.schema import ConfigError, load_yaml
+
+DT = 1e-3
+
+
+def cfg_with(**safety) -> dict:
+    data = copy.deepcopy(dict(load_yaml(CONFIGS / "testbed.yaml")))
+    data["safety"].update(safety)
+    return data
+
+
+def parsed(data: dict) -> S.SafetyConfig:
+    return S.parse_safety(parse_config(data, "bad.yaml"))
+
+
+@pytest.fixture(scope="module")
+def sc() -> S.SafetyConfig:
+    return S.parse_safety(shipped_config())
+
+
+def checks(sc: S.SafetyConfig) -> S.InputChecks:
+    cfg = shipped_config()
+    return S.InputChecks(sc, DT, cfg.model, cfg.encoder.resolution_m, cfg.limits.safe_current_a)
+
+
+def fb(y_m: float, seq: int, *, age_s: float = 0.0, faults: int = 0, fresh: bool = True) -> Feedback:
+    return Feedback(position_m=y_m, seq=seq, device_time_s=seq * DT, age_s=age_s,
+                    device_faults=faults, fresh=fresh)
+
+
+# --- config -------------------------------------------------------------------------------
+
+def test_shipped_section_in_si(sc):
+    assert sc.current_slew_a_per_s == pytest.approx(20.0)           # 20 mA/ms
+    assert (sc.soft_stroke_min_m, sc.soft_stroke_max_m) == pytest.approx((1.5e-3, 73.5e-3))
+    assert sc.stale_periods == 3 and sc.overrun_trip_periods == 5
+    assert sc.freeze_current_a == pytest.approx(6e-3) and sc.freeze_s == pytest.approx(0.03)
+    assert sc.heartbeat_timeout_s == pytest.approx(0.35)
+    assert sc.device_fault_mask == FAULT_WATCHDOG | FAULT_SENSOR | S.DEVICE_BITS["overcurrent"]
+
+
+@pytest.mark.parametrize("change, key, words", [
+    ({"soft_stroke_min_mm": 40.0, "soft_stroke_max_mm": 30.0}, "safety.soft_stroke_max_mm", "must be >"),
+    ({"soft_stroke_max_mm": 80.0}, "safety.soft_stroke_max_mm", "<= 75"),
+    ({"current_slew_ma_per_ms": 0.0}, "safety.current_slew_ma_per_ms", "must be > 0"),
+    ({"stale_periods": 2.5}, "safety.stale_periods", "integer"),
+    ({"freeze_current_ma": 25.0}, "safety.freeze_current_ma", "<= 20"),
+    ({"jump_margin": 0.5}, "safety.jump_margin", ">= 1"),
+    ({"device_fault_bits": ["watchdog", "smoke"]}, "safety.device_fault_bits", "unknown fault bit 'smoke'"),
+    ({"device_fault_bits": "watchdog"}, "safety.device_fault_bits", "must be a list"),
+    ({"heartbeat_timeout_ms": float("nan")}, "safety.heartbeat_timeout_ms", "finite"),
+    ({"stale_period": 3}, "safety.stale_period", "unknown key"),
+])
+def test_bad_values_are_one_line_naming_the_key(change, key, words):
+    with pytest.raises(ConfigError) as err:
+        parsed(cfg_with(**change))
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"bad.yaml: {key}: ") and words in msg
+
+
+def test_missing_section_and_missing_key():
+    data = cfg_with()
+    del data["safety"]["freeze_ms"]
+    with pytest.raises(ConfigError, match=r"^bad.yaml: safety.freeze_ms: missing$"):
+        parsed(data)
+    del data["safety"]
+    with pytest.raises(ConfigError, match=r"^bad.yaml: safety: missing"):
+        parsed(data)
+
+
+# --- output limits ------------------------------------------------------------------------
+
+def test_clamp_slew_and_soft_stroke(sc):
+    lim = S.OutputLimits(sc, shipped_config().limits, DT)
+    mid = 0.03
+    assert lim.apply(0.005, mid, 0.0) == 0.005 and lim.active == 0
+    assert lim.apply(0.5, mid, 0.019) == pytest.approx(0.020) and lim.active == S.CLAMPED
+    # slew: 20 A/s x 1 ms = 20 mA per period
+    assert lim.apply(-0.020, mid, 0.015) == pytest.approx(-0.005) and lim.active == S.SLEWED
+    assert lim.apply(0.020, mid, -0.020) == pytest.approx(0.0, abs=1e-15)
+    assert lim.apply(0.020, mid, -0.019) == pytest.approx(0.001)
+
+
+@pytest.mark.parametrize("y_mm, u_ma, passed_ma", [
+    (74.0, 5.0, 0.0),      # upper zone: no current further out
+    (74.0, -5.0, -5.0),    # ... current back in passes
+    (73.5, 5.0, 0.0),      # the boundary belongs to the zone
+    (73.4, 5.0, 5.0),
+    (1.0, -5.0, 0.0),      # lower zone, mirrored
+    (1.0, 5.0, 5.0),
+    (-0.2, -5.0, 0.0),
+])
+def test_soft_stroke_zones(sc, y_mm, u_ma, passed_ma):
+    lim = S.OutputLimits(sc, shipped_config().limits, DT)
+    assert lim.apply(u_ma * 1e-3, y_mm * 1e-3, u_ma * 1e-3) == pytest.approx(passed_ma * 1e-3)
+    assert bool(lim.active & S.SOFT_STROKE) == (passed_ma != u_ma)
+
+
+def test_soft_stroke_keeps_a_full_speed_piston_off_the_end_stop(sc):
+    """Full current towards the upper stop, limited: the piston stops inside the zone."""
+    cfg = shipped_config()
+    drv = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, 0.03)
+    drv.open()
+    lim = S.OutputLimits(sc, cfg.limits, DT)
+    u = 0.0
+    for _ in range(800):
+        u = lim.apply(cfg.limits.current_limit_a, drv.read().position_m, u)
+        drv.write(u, True)
+    assert drv.plant.end_stop_hits == 0
+    assert sc.soft_stroke_max_m <= drv.plant.x_m < cfg.plant.stroke_m - 0.5e-3
+
+
+# --- input checks -------------------------------------------------------------------------
+
+def test_full_speed_travel_trips_nothing(sc):
+    """Rated current across the stroke and back: speed, quantisation and end stops are plausible."""
+    cfg = shipped_config()
+    drv = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, 0.0)
+    drv.open()
+    ic = checks(sc)
+    t = 0.0
+    for k in range(1200):
+        u = 0.02 if k < 600 else -0.02
+        assert ic.check(drv.read(), u, t) == S.OK, ic.describe(ic.code)
+        drv.write(u, True)
+        t += DT
+    assert drv.plant.end_stop_hits >= 1      # the end stop was hit, and that is no fault
+
+
+def test_jump_limit_is_rated_travel_per_period_plus_counts(sc):
+    cfg = shipped_config()
+    allowed = sc.jump_margin * cfg.model.max_speed_m_s * DT + sc.jump_extra_counts * cfg.encoder.resolution_m
+    assert allowed == pytest.approx(0.346e-3, abs=2e-6)
+    ic = checks(sc)
+    assert ic.check(fb(0.03, 0), 0.0, 0.0) == S.OK
+    assert ic.check(fb(0.03 + 0.99 * allowed, 1), 0.0, DT) == S.OK
+    ic.reset()
+    ic.check(fb(0.03, 0), 0.0, 0.0)
+    assert ic.check(fb(0.03 - 1.01 * allowed, 1), 0.0, DT) == S.JUMP
+    assert "encoder jump" in ic.describe(S.JUMP) and "0.346 mm" in ic.describe(S.JUMP)
+
+
+def test_jump_allowance_grows_with_the_time_since_the_last_sample(sc):
+    ic = checks(sc)
+    ic.check(fb(0.03, 0), 0.0, 0.0)
+    # two periods without a sample (slots skipped): twice the travel is plausible
+    assert ic.check(fb(0.03 + 0.6e-3, 1), 0.0, 3 * DT) == S.OK
+
+
+def test_stale_age(sc):
+    ic = checks(sc)
+    assert ic.check(fb(0.03, 0, age_s=3 * DT, fresh=False), 0.0, 0.0) == S.OK
+    assert ic.check(fb(0.03, 0, age_s=3.01 * DT, fresh=False), 0.0, 0.0) == S.STALE_AGE
+    assert "no new frame for 3.01 ms (limit 3 ms)" in ic.describe(S.STALE_AGE)
+
+
+def test_repeated_sequence_number(sc):
+    ic = checks(sc)
+    assert ic.check(fb(0.03, 5), 0.0, 0.0) == S.OK
+    for k in range(1, sc.stale_periods):
+        assert ic.check(fb(0.03, 5), 0.0, k * DT) == S.OK
+    assert ic.check(fb(0.03, 5), 0.0, 9 * DT) == S.STALE_SEQ
+    # frames that did not arrive (fresh False) are the age check's business, not this one's
+    ic.reset()
+    for k in range(10):
+        assert ic.check(fb(0.03, 5, fresh=k == 0), 0.0, k * DT) == S.OK
+    # a new sequence number clears the count
+    ic.reset()
+    for k in range(10):
+        assert ic.check(fb(0.03, 5 + k // 2), 0.0, k * DT) == S.OK
+
+
+@pytest.mark.parametrize("y", [math.nan, math.inf, -math.inf])
+def test_non_finite_position(sc, y):
+    ic = checks(sc)
+    assert ic.check(fb(y, 0), 0.0, 0.0) == S.NON_FINITE
+
+
+@pytest.mark.parametrize("y_mm, code", [(-0.6, S.OUT_OF_RANGE), (-0.4, S.OK), (75.4, S.OK),
+                                        (75.6, S.OUT_OF_RANGE), (1e6, S.OUT_OF_RANGE)])
+def test_position_range(sc, y_mm, code):
+    assert checks(sc).check(fb(y_mm * 1e-3, 0), 0.0, 0.0) == code
+
+
+def test_frozen_encoder_while_the_command_demands_motion(sc):
+    ic = checks(sc)
+    n = round(sc.freeze_s / DT)
+    u = 0.01                        # 10 mA: well above freeze_current
+    for k in range(n):
+        assert ic.check(fb(0.03, k), u, k * DT) == S.OK
+    assert ic.check(fb(0.03, n), u, n * DT) == S.FROZEN
+    assert "frozen" in ic.describe(S.FROZEN) and "limit 30 ms" in ic.describe(S.FROZEN)
+
+
+def test_frozen_needs_demand_and_no_motion(sc):
+    n = round(sc.freeze_s / DT)
+    # a small current may well not move the piston
+    ic = checks(sc)
+    assert all(ic.check(fb(0.03, k), 0.005, k * DT) == S.OK for k in range(3 * n))
+    # one count of motion now and then restarts the window
+    ic = checks(sc)
+    assert all(ic.check(fb(0.03 + (k // (n - 1)) * 1e-5, k), 0.01, k * DT) == S.OK
+               for k in range(3 * n))
+    # at an end stop the piston cannot move; the soft limits handle the command there
+    ic = checks(sc)
+    assert all(ic.check(fb(0.075, k, faults=FAULT_END_STOP), 0.01, k * DT) == S.OK
+               for k in range(3 * n))
+
+
+def test_device_fault_bits_and_heartbeat(sc):
+    ic = checks(sc)
+    assert ic.check(fb(0.03, 0, faults=FAULT_END_STOP), 0.0, 0.0) == S.OK
+    assert ic.check(fb(0.03, 1, faults=FAULT_WATCHDOG | FAULT_END_STOP), 0.0, DT) == S.DEVICE_FAULT
+    assert ic.describe(S.DEVICE_FAULT) == "DSP reports a fault: watchdog"
+    ic.reset()
+    assert ic.check(fb(0.03, 0), 0.0, 0.0, heartbeat_age_s=0.3) == S.OK
+    assert ic.check(fb(0.03, 1), 0.0, DT, heartbeat_age_s=0.36) == S.HEARTBEAT
+
+
+def test_overrun_burst(sc):
+    ic = checks(sc)
+    assert [ic.timing(m) for m in (2, 2, 0, 4, 0)] == [S.OK] * 5   # jitter: late, then on time
+    assert ic.timing(3) == S.OK and ic.timing(2) == S.OVERRUN            # consecutive: 5
+    assert ic.describe(S.OVERRUN) == "overrun burst: 5 periods missed (limit 5)"
+
+
+def test_every_code_has_a_name_and_a_cause():
+    codes = [v for k, v in vars(S).items() if k.isupper() and isinstance(v, int)
+             and not k.startswith("FAULT_") and k not in ("CLAMPED", "SLEWED", "SOFT_STROKE")]
+    assert sorted(codes) == list(range(len(S.CAUSES))) == list(range(len(S.FAULT_KEYS)))
