@@ -100,8 +100,8 @@ safety:
                                      # x rated; 3 counts cover quantisation and a little noise
                                      # (0.35 mm per 1 ms period with these values)
   position_margin_mm: 0.5            # a reading beyond [-0.5, 75.5] mm is physically impossible
-  freeze_current_ma: 6.0             # at 30 % of rated current the piston moves ~47 mm/s, i.e.
-  freeze_ms: 30.0                    # ~1.4 mm (140 counts) in 30 ms: not one count in that time
+  freeze_current_ma: 2.0             # at 10 % of rated current the piston moves ~16 mm/s, i.e.
+  freeze_ms: 30.0                    # ~0.5 mm (47 counts) in 30 ms: not one count in that time
                                      # means the encoder (or the piston) is stuck
   heartbeat_timeout_ms: 350.0        # the DSP sends a heartbeat every 100 ms: three lost in a row
   overrun_trip_periods: 5            # 5 consecutive missed periods (5 ms without control, <= 0.8 mm

@@ -9,7 +9,8 @@ the valve at the safe current; while enabled, no command for `watchdog_s` puts i
 too and latches FAULT_WATCHDOG until a command with enable = 0. Faults scheduled with
 `faults=` (drivers.faults) are injected at whole device cycles: cycle c is the period
 that starts with sample c, so a fault at cycle c spoils the sample the host reads in
-its cycle c (or the command it writes then).
+its cycle c (or the command it writes then). A cycle without an active fault allocates
+nothing; corrupted frames are really encoded, damaged and decoded (serial codec).
 """
 
 from __future__ import annotations
@@ -284,6 +285,11 @@ class LoopbackDriver(Driver):
                 self._command(current_a, enable)
         self._status.frames_tx += 1
         self._advance()
+
+    def coast(self, duration_s: float) -> None:
+        """Let the world run on without the host (after a run): the device watchdog acts."""
+        for _ in range(max(0, math.ceil(duration_s / self.period_s - 1e-9))):
+            self._advance()
 
     def close(self) -> None:
         self._status.open = False

@@ -459,6 +459,14 @@ class ProtocolDriver(Driver):
                                   f"the DSP, {self._resolution_opt_m * 1e3:g} mm in the config")
         if self._resolution_opt_m is None:
             self._resolution_m = float(f"{dev_res:.7g}")   # float32 on the wire
+        # Open returns with a position in hand, so the first control cycle has one.
+        while not math.isfinite(self.feedback.position_m):
+            now = time.monotonic()
+            if now >= deadline:
+                raise DriverInitError(f"{self._describe()}: no feedback from the DSP within "
+                                      f"{self._open_timeout_s:g} s")
+            self._poll(now)
+            time.sleep(0.001)
 
     def read(self) -> Feedback:
         fb = self.feedback
@@ -523,7 +531,9 @@ class ProtocolDriver(Driver):
                 fb.device_time_s += ((t_raw - self._fb_time_raw) % _TIME_WRAP) * _FB_TIME.scale
             self._fb_seq_raw = seq_raw
             self._fb_time_raw = t_raw
-            fb.position_m = _FB_POS.raw(w) * self._resolution_m + self._offset_m
+            # Before the handshake has the resolution, a count is no position yet.
+            res = self._resolution_m
+            fb.position_m = _FB_POS.raw(w) * res + self._offset_m if res > 0.0 else math.nan
             fb.device_faults = _FB_FAULTS.raw(w)
             fb.fresh = True
             self._fb_rx_s = rx_s
@@ -554,6 +564,11 @@ class ProtocolDriver(Driver):
     def cmd_seq(self) -> int:
         """Sequence number of the last command sent."""
         return self._cmd_seq
+
+    @property
+    def heartbeat_rx_s(self) -> float:
+        """time.monotonic() when the newest HEARTBEAT arrived (-inf before any)."""
+        return self._hb_rx_s
 
     @property
     def echo_seq(self) -> int:

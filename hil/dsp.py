@@ -525,8 +525,8 @@ class FaultyLink:
         self._base = -1
         self._dead = False
         self._last_fb: bytes | None = None
-        self._frozen = 0
-        self._jump = 0
+        self._frozen: int | None = None
+        self._jump: int | None = None
         self._discard = _Discard()
         self._res = core.encoder_params.resolution_m
 
@@ -557,6 +557,8 @@ class FaultyLink:
 
     def poll(self, core: DspCore, now_s: float) -> None:
         mask = self._step(now_s)
+        if mask & F_DSP_STALL:
+            now_s = time.monotonic()    # after the stall: frames are taken at the time they are
         if self._dead:
             return
         if mask & F_TX_DROP or (mask & F_CORRUPT and self.noisy is None):
@@ -577,16 +579,21 @@ class FaultyLink:
             return self._last_fb
         w = int.from_bytes(payload, "little")
         counts = _F_POS.raw(w)
-        rising = self.schedule.rising
-        if rising & F_FREEZE:
-            self._frozen = counts
+        # Frozen value and jump offset are taken with the first frame of the fault (the
+        # feedback rate may be below the DSP's loop rate).
         if mask & F_FREEZE:
+            if self._frozen is None:
+                self._frozen = counts
             counts = self._frozen
-        if rising & F_JUMP:     # towards mid-stroke, so the reading stays inside the stroke
-            n = round(JUMP_M / self._res)
-            self._jump = -n if self.core.plant.x_m > 0.5 * self.core.params.stroke_m else n
+        else:
+            self._frozen = None
         if mask & F_JUMP:
+            if self._jump is None:  # towards mid-stroke, so the reading stays inside the stroke
+                n = round(JUMP_M / self._res)
+                self._jump = -n if self.core.plant.x_m > 0.5 * self.core.params.stroke_m else n
             counts += self._jump
+        else:
+            self._jump = None
         if mask & F_NAN:
             counts = _F_POS.raw_min
             w |= FAULT_SENSOR << _F_FAULTS.start

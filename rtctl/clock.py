@@ -133,9 +133,9 @@ class TimingHistogram:
     def summary_us(self) -> dict[str, float]:
         """p50/p99/p99.9/max in microseconds, and the count (for status and benchmarks)."""
         c = self.counts()
-        out = {name: percentile_from_counts(c, q, self.resolution_s, self.max_s) * 1e6
+        out = {name: round(percentile_from_counts(c, q, self.resolution_s, self.max_s) * 1e6, 3)
                for name, q in (("p50", 0.5), ("p99", 0.99), ("p99.9", 0.999))}
-        out["max"] = self.max_s * 1e6 if self.count else math.nan
+        out["max"] = round(self.max_s * 1e6, 3) if self.count else math.nan
         out["count"] = int(c.sum())
         return out
 

@@ -7,7 +7,8 @@ notifications and warns about dropped records. The helpers time their work into 
 loop's sleep (SlackGate) and the interpreter's switch interval is shortened
 (`gil_switch_interval_us`), so the spin margin absorbs any wait for the interpreter lock.
 
-The loopback plant in the daemon starts at `daemon.loopback_initial_position_mm`
+The feedback checks, output limits and overrun check are the config's `safety:` section
+(rtctl.safety.SafetyMonitor in the loop's hooks). The loopback plant in the daemon starts at `daemon.loopback_initial_position_mm`
 (default: mid-stroke; `rtctl run --initial-position-mm`) with no disturbance. The
 daemon arms at start and holds the measured position until a reference request;
 `rtctl ctl reference --scenario NAME` plays a scenario's reference (after a min-snap
@@ -38,6 +39,7 @@ from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
+from rtctl.safety import SafetyMonitor
 from rtctl.schema import ConfigError, Reader
 from rtctl.sdnotify import Notifier
 from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
@@ -187,8 +189,11 @@ class Daemon:
         hold = ReferenceProgram(None, self.cfg.setpoint_speed_m_s)
         self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
         truth = getattr(self.driver, "truth", None)
+        self.safety = SafetyMonitor(config, self.period_s, self.driver)  # the config's `safety:`
         self.loop = ControlLoop(self.driver, first[name], hold, self.clock, period_s=self.period_s,
-                                limits=config.limits, truth=truth, supervisor=self.supervisor, sink=self.ring)
+                                limits=config.limits, truth=truth, supervisor=self.supervisor,
+                                checks=(self.safety,), output_limits=self.safety.limits,
+                                timing_check=self.safety.timing, sink=self.ring)
         self.gate = SlackGate(self.loop)
         log_path = options.log_path or self.telemetry_cfg.log_path
         tc = self.telemetry_cfg
@@ -389,7 +394,7 @@ class Daemon:
                          self.driver_name)
             healthy = loop_healthy(cycles - last_cycles, overruns - last_overruns,
                                    self.cfg.watchdog_max_miss_fraction)
-            if ready and healthy:
+            if ready and healthy and self.loop.running:
                 n.watchdog()
                 unhealthy_logged = False
             elif ready and self.loop.running and not unhealthy_logged:
@@ -400,6 +405,12 @@ class Daemon:
             if self.ring.dropped != last_dropped:
                 log.warning("telemetry: %d records dropped so far (ring full)", self.ring.dropped)
                 last_dropped = self.ring.dropped
+
+    def _stop_housekeeping(self) -> None:
+        self._house_stop.set()
+        if self._house is not None:
+            self._house.join(2.0)
+            self._house = None
 
     # --- run ----------------------------------------------------------------------------------
 
@@ -430,6 +441,8 @@ class Daemon:
             # After the helpers started: scheduling and affinity apply to this (the loop's) thread.
             rt_state = self.rt_state = rt_os.apply(self.cfg.rt)
             duration = self.options.duration_s if self.options.duration_s is not None else math.inf
+            for name, why in self.unavailable.items():
+                log.info("controller %s not available: %s", name, why)
             log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s",
                      self.driver_name, self.loop.controller.name, self.config.loop.rate_hz,
                      self.socket_path if self.server is not None else "-", self.log_path or "-")
@@ -439,15 +452,14 @@ class Daemon:
                 if rt_state is not None:
                     rt_os.restore(rt_state)
                 sys.setswitchinterval(switch_interval)
-            self.notifier.stopping()
+                self._stop_housekeeping()
+            self.notifier.stopping()  # the valve is at the safe current now
         finally:
             self.driver.close()
             if self.server is not None:
                 self.server.stop()
             self.writer.stop()
-            self._house_stop.set()
-            if self._house is not None:
-                self._house.join(2.0)
+            self._stop_housekeeping()
             self._drain_events()
             self.notifier.close()
             for s, h in previous.items():

@@ -116,7 +116,7 @@ class ControlLoop:
         self.t_s = 0.0
         self.latency = TimingHistogram()   # wake-up latency: woken minus deadline
         self.compute = TimingHistogram()   # woken to command written
-        self.overshoot = TimingHistogram() # how late the OS ended the clock's sleep (before its spin)
+        self.overshoot = TimingHistogram()  # how late the OS ended the clock's sleep (before its spin)
         self.running = False
         self.t0_s = math.nan               # clock time of cycle 0's deadline
         self.sleep_deadline_s = 0.0        # deadline being slept towards; 0 while computing

@@ -11,6 +11,7 @@ when a fault is reported (`InputChecks.describe`). The limits come from the conf
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 from drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
@@ -144,7 +145,7 @@ class InputChecks:
 
     def reset(self) -> None:
         self._last_y = math.nan
-        self._last_t = 0.0
+        self._last_dev_t = 0.0
         self._last_seq = -1
         self._repeats = 0
         self._freeze_t0 = math.nan
@@ -182,15 +183,19 @@ class InputChecks:
         self._last_seq = fb.seq
         last = self._last_y
         if last == last:    # not NaN: there is a previous sample
-            dt = t_s - self._last_t
-            if dt < self.period_s:
+            # Travel is judged over the device time between the two samples (a host stall
+            # delivers a sample several periods newer), at least one period, at most 1 s.
+            dt = fb.device_time_s - self._last_dev_t
+            if not dt >= self.period_s:
                 dt = self.period_s
+            elif dt > 1.0:
+                dt = 1.0
             allowed = self._jump_rate * dt + self._jump_extra
             step = y - last if y >= last else last - y
             if step > allowed:
                 return self._trip(JUMP, step, allowed)
         self._last_y = y
-        self._last_t = t_s
+        self._last_dev_t = fb.device_time_s
         # Frozen encoder: a demanding command and not one count of motion for freeze_s.
         du = u_last_a - self._null
         if (du >= self._freeze_i or -du >= self._freeze_i) and not fb.device_faults & FAULT_END_STOP:
@@ -221,7 +226,7 @@ class InputChecks:
         base = CAUSES[code] if 0 <= code < len(CAUSES) else f"fault {code}"
         v, lim = self.value, self.limit
         if code == STALE_AGE:
-            return f"{base} for {v * 1e3:.3g} ms (limit {lim * 1e3:.3g} ms)"
+            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
         if code == STALE_SEQ:
             return f"{base} {v:.0f} times (limit {lim:.0f})"
         if code == NON_FINITE:
@@ -231,7 +236,7 @@ class InputChecks:
         if code == JUMP:
             return f"{base}: {v * 1e3:.4g} mm in one sample (limit {lim * 1e3:.3g} mm)"
         if code == FROZEN:
-            return f"{base} for {v * 1e3:.3g} ms (limit {lim * 1e3:.3g} ms)"
+            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
         if code == DEVICE_FAULT:
             bits = int(v)
             names = [n for n, b in DEVICE_BITS.items() if bits & b]
@@ -291,3 +296,57 @@ class OutputLimits:
             active |= SOFT_STROKE
         self.active = active
         return u
+
+
+class SafetyMonitor:
+    """The loop's safety hooks built from one config, in the loop's shapes:
+
+        ControlLoop(..., checks=[monitor], output_limits=monitor.limits,
+                    timing_check=monitor.timing)
+
+    A hook returns None, or the fault's one-line cause (`<key>: <cause>`, formatted only
+    then); `code` keeps the last fault code. With a driver that reports when the DSP's
+    last heartbeat arrived (`heartbeat_rx_s`, time.monotonic), a missing heartbeat trips
+    too; the time before the first one counts from the first check.
+    """
+
+    def __init__(self, config: Config, period_s: float, driver: object | None = None,
+                 cfg: SafetyConfig | None = None) -> None:
+        cfg = cfg if cfg is not None else parse_safety(config)
+        self.cfg = cfg
+        self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
+                                  config.limits.safe_current_a)
+        self.limits = OutputLimits(cfg, config.limits, period_s)
+        self._hb_driver = driver if hasattr(type(driver), "heartbeat_rx_s") else None
+        self._t_first = math.nan
+        self.code = OK
+
+    @property
+    def key(self) -> str:
+        """Short name of the last fault ("ok" when none)."""
+        return FAULT_KEYS[self.code]
+
+    def reset(self) -> None:
+        self.inputs.reset()
+        self._t_first = math.nan
+        self.code = OK
+
+    def _cause(self, code: int) -> str:
+        self.code = code
+        return f"{FAULT_KEYS[code]}: {self.inputs.describe(code)}"
+
+    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
+        hb_age = 0.0
+        drv = self._hb_driver
+        if drv is not None:
+            now = time.monotonic()
+            if self._t_first != self._t_first:
+                self._t_first = now
+            last = drv.heartbeat_rx_s
+            hb_age = now - (last if last > self._t_first else self._t_first)
+        code = self.inputs.check(fb, u_last_a, t_s, hb_age)
+        return None if code == OK else self._cause(code)
+
+    def timing(self, missed_periods: int) -> str | None:
+        code = self.inputs.timing(missed_periods)
+        return None if code == OK else self._cause(code)

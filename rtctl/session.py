@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.loopback import LoopbackDriver
+from drivers.base import Feedback
+from drivers.faults import FaultSpec
+from drivers.loopback import ENABLED, LoopbackDriver
 from rtctl import metrics
 from rtctl.clock import Clock, MonotonicClock, SimClock
 from rtctl.config import Config
 from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop, LoopResult
+from rtctl.safety import SafetyMonitor
 from rtctl.scenario import Scenario, make_reference
+from rtctl.supervisor import STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
 
@@ -26,6 +32,9 @@ class HilRun:
     recorder: ArrayRecorder
     end_stop_hits: int
     metrics: dict[str, Any] = field(default_factory=dict)
+    faults: list[dict[str, Any]] = field(default_factory=list)   # one per injected fault
+    final_state: str = ""
+    events: list[Event] = field(default_factory=list)            # the supervisor's log
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able summary `rtctl hil --json` prints."""
@@ -34,7 +43,60 @@ class HilRun:
         out.update(self.metrics)
         out.update(cycles=self.result.cycles, overruns=self.result.overruns,
                    end_stop_hits=self.end_stop_hits, fault=self.result.fault)
+        if self.faults:
+            out.update(faults=self.faults)
+        out.update(final_state=self.final_state)
         return out
+
+
+class _Tripwire:
+    """The safety hooks, noting the device cycle at which one first returned a cause."""
+
+    __slots__ = ("monitor", "driver", "cycle")
+
+    def __init__(self, monitor: SafetyMonitor, driver: LoopbackDriver) -> None:
+        self.monitor = monitor
+        self.driver = driver
+        self.cycle = -1
+
+    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
+        cause = self.monitor(fb, t_s, u_last_a)
+        if cause is not None and self.cycle < 0:
+            self.cycle = self.driver.cycle
+        return cause
+
+    def timing(self, missed_periods: int) -> str | None:
+        cause = self.monitor.timing(missed_periods)
+        if cause is not None and self.cycle < 0:
+            self.cycle = self.driver.cycle   # noticed at the end of the late cycle
+        return cause
+
+    def reset(self) -> None:
+        self.monitor.reset()
+        self.cycle = -1
+
+
+def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int) -> list[dict[str, Any]]:
+    """Each injected fault: when it started, and, for the one the latched fault followed,
+    its cause, the device cycle of detection and the cycles to the safe current."""
+    events = driver.schedule.events
+    applied = [e for e in events if 0 <= e.applied_cycle <= detected_cycle] if cause else []
+    culprit = max(applied, key=lambda e: e.applied_cycle) if applied else None
+    out = []
+    for e in events:
+        row: dict[str, Any] = {
+            "fault": e.spec.name, "at_s": e.spec.start_s,
+            "duration_s": e.spec.duration_s if math.isfinite(e.spec.duration_s) else None,
+            "injected_cycle": e.applied_cycle if e.applied_cycle >= 0 else None,
+            "cause": None, "cycle": None, "cycles_to_detect": None, "cycles_to_safe": None,
+            "safe_after_detection": None}
+        if e is culprit:
+            safe = driver.safe_cycle
+            row.update(cause=cause, cycle=detected_cycle, cycles_to_detect=detected_cycle - e.applied_cycle,
+                       cycles_to_safe=safe - e.applied_cycle if safe >= 0 else None,
+                       safe_after_detection=safe - detected_cycle if safe >= 0 else None)
+        out.append(row)
+    return out
 
 
 def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dict[str, Any]:
@@ -53,26 +115,45 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dic
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
             duration_s: float | None = None, realtime: bool = False,
-            clock: Clock | None = None) -> HilRun:
-    """Close the loop on the loopback plant; simulated clock unless `realtime`."""
+            clock: Clock | None = None, faults: Sequence[FaultSpec] = ()) -> HilRun:
+    """Close the loop on the loopback plant, with the config's safety checks and limits and
+    the `faults` injected; simulated clock unless `realtime`."""
     rate = rate_hz if rate_hz is not None else config.loop.rate_hz
     period = 1.0 / rate
     duration = duration_s if duration_s is not None else scenario.duration_s
+    if clock is None:
+        clock = MonotonicClock() if realtime else SimClock()
+    run_clock = clock
+
+    def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
+        run_clock.sleep_until(run_clock.now() + seconds)
+
     driver = LoopbackDriver(config.plant, config.encoder, period, scenario.disturbance,
-                            scenario.initial_position_m)
+                            scenario.initial_position_m, faults=faults,
+                            safe_current_a=config.limits.safe_current_a, stall=stall)
+    safety = _Tripwire(SafetyMonitor(config, period), driver)
     ctl = make_controller(controller, config, period)
     reference = make_reference(scenario.reference, period)
     rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
-    if clock is None:
-        clock = MonotonicClock() if realtime else SimClock()
+    # After a fault the loop runs on with the valve safe: the latch holds to the end.
+    sup = Supervisor(stop_on_fault=False)
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
-                       recorder=rec, truth=driver.truth)
+                       recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
+                       output_limits=safety.monitor.limits, timing_check=safety.timing)
     driver.open()
     try:
         result = loop.run(duration)
+        if result.fault is not None and driver.device_state == ENABLED:
+            driver.coast(driver.watchdog_s + 2 * period)   # the safe command did not get through
     finally:
         driver.close()
-    run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits)
+    run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
+                 final_state=STATE_NAMES[sup.state])
+    while not sup.events.empty():
+        run.events.append(sup.events.get_nowait())
+    detected = safety.cycle if safety.cycle >= 0 else (
+        round(sup.fault_t_s / period) if result.fault is not None else -1)   # a link failure
+    run.faults = fault_report(driver, result.fault, detected)
     run.metrics = evaluate(scenario, rec, config.encoder.resolution_m)
     return run
 

@@ -156,6 +156,11 @@ class Supervisor:
         self.pending = False
         if self._stop:
             self.state = STOPPING
+            for slot in ("_reset", "_reference", "_switch"):
+                req = getattr(self, slot)
+                if req is not None:
+                    setattr(self, slot, None)
+                    req.finish(cycle, "the loop is stopping")
             return
         req = self._reset
         if req is not None:
@@ -180,11 +185,15 @@ class Supervisor:
             self._reference = None
             # From the reference being tracked; when not yet tracking, from where the piston is.
             tracking = self.state == ARMED or self.state == RUNNING
-            self._begin_reference(loop, req.payload, t_s, loop.ref.x_m if tracking else y_m)
-            if req.on_commit is not None:
-                req.on_commit(t_s, loop)
-            self.events.put(Event(t_s, cycle, "reference", req.payload.label))
-            req.finish(cycle)
+            x_from = loop.ref.x_m if tracking else y_m
+            if math.isfinite(x_from):
+                self._begin_reference(loop, req.payload, t_s, x_from)
+                if req.on_commit is not None:
+                    req.on_commit(t_s, loop)
+                self.events.put(Event(t_s, cycle, "reference", req.payload.label))
+                req.finish(cycle)
+            else:
+                req.finish(cycle, "no valid position to start the reference from")
         req = self._switch
         if req is not None:
             self._switch = None

@@ -170,7 +170,7 @@ class TelemetryWriter:
 
     def __init__(self, ring: TelemetryRing, *, csv_path: str | os.PathLike[str] | None = None,
                  udp_addr: tuple[str, int] | None = None, udp_every: int = 20, gate: Any = None,
-                 batch_rows: int = 16, idle_s: float = 0.02, flush_every_s: float = 1.0) -> None:
+                 batch_rows: int = 64, idle_s: float = 0.02, flush_every_s: float = 1.0) -> None:
         self.ring = ring
         self.csv_path = csv_path
         self.udp_addr = udp_addr
@@ -191,7 +191,10 @@ class TelemetryWriter:
         self._fmt = ",".join(["%.9g"] * len(ring.columns)) + "\n"
         self._eng = [engineering_name(c)[0] for c in ring.columns]
         self._n_seen = 0
-        self._batch_s = 200e-6  # running estimate of one batch's time, for the gate's budget
+        self._row_s = 15e-6  # running estimate of the CPU time per row, for the gate's budget
+        # One burst holds the interpreter lock while the loop sleeps: a third of a period at most.
+        period = getattr(getattr(gate, "loop", None), "period_s", None)
+        self.burst_s = 0.3 * period if period else 300e-6
 
     def open(self) -> None:
         """Open the outputs (CSV header written now). Raises OSError."""
@@ -225,15 +228,18 @@ class TelemetryWriter:
         last_flush = time.monotonic()
         try:
             while not self._stop.is_set():
-                if ring.available() < self.batch_rows:
-                    self._stop.wait(self.idle_s)
-                    if ring.available() == 0:
-                        continue
-                if self.gate is not None:
-                    self.gate.wait(1.5 * self._batch_s + 50e-6)
-                t = time.perf_counter()
-                self._emit(ring.take(self.batch_rows))
-                self._batch_s = 0.9 * self._batch_s + 0.1 * (time.perf_counter() - t)
+                self._stop.wait(self.idle_s)
+                # Everything that arrived, in batches sized to fit the loop's sleep, each timed into it.
+                while ring.available() and not self._stop.is_set():
+                    n = max(1, min(self.batch_rows, int(self.burst_s / self._row_s)))
+                    if self.gate is not None:
+                        self.gate.wait(n * self._row_s + 30e-6)
+                    t = time.thread_time()  # CPU time: waits for the interpreter lock do not count
+                    rows = ring.take(n)
+                    self._emit(rows)
+                    if len(rows):
+                        per_row = (time.thread_time() - t) / len(rows)
+                        self._row_s = min(max(0.8 * self._row_s + 0.2 * per_row, 1e-6), self.burst_s)
                 if self._file is not None and time.monotonic() - last_flush > self.flush_every_s:
                     self._file.flush()
                     last_flush = time.monotonic()

@@ -33,3 +33,18 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
     env.pop("RTCTL_DEBUG", None)
     return subprocess.run([sys.executable, "-m", "rtctl", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=cwd or ROOT, env=env)
+
+
+# --- fault-injection suite (tests/test_faults_suite.py): a summary table at the end of the run ---
+# Rows of (transport, fault, time to the safe state, logged cause), added by the suite's tests.
+FAULT_TABLE: list[tuple[str, str, str, str]] = []
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not FAULT_TABLE:
+        return
+    rows = [("transport", "fault", "time to safe state", "logged cause"), *FAULT_TABLE]
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    terminalreporter.section("fault injection: time to the safe state")
+    for r in rows:
+        terminalreporter.write_line("  ".join(c.ljust(w) for c, w in zip(r[:3], widths)) + "  " + r[3])

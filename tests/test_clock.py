@@ -108,3 +108,30 @@ def test_percentile_from_counts_convention():
     assert percentile_from_counts(counts, 1.0, 1e-6) == pytest.approx(5e-6)
     with pytest.raises(ValueError):
         percentile_from_counts(counts, 0.0, 1e-6)
+
+
+class FakeLoop:
+    def __init__(self, clock, running=True):
+        self.clock = clock
+        self.running = running
+        self.period_s = 1e-3
+        self.sleep_deadline_s = 0.0
+
+
+def test_slack_gate_waits_for_the_loops_sleep():
+    import time
+
+    from rtctl.loop import SlackGate
+
+    assert SlackGate(FakeLoop(SimClock())).wait(1.0) is None           # simulated time: never waits
+    loop = FakeLoop(MonotonicClock(spin_s=200e-6))
+    loop.sleep_deadline_s = time.monotonic() + 0.5                     # asleep for another 0.5 s
+    t = time.monotonic()
+    SlackGate(loop).wait(1e-3)
+    assert time.monotonic() - t < 0.4                                  # room enough: at once
+    loop.sleep_deadline_s = 0.0                                        # computing, forever
+    t = time.monotonic()
+    SlackGate(loop, max_wait_s=0.05).wait(1e-3)
+    assert 0.05 <= time.monotonic() - t < 0.5                          # waited, then gave up
+    loop.running = False
+    SlackGate(loop, max_wait_s=10.0).wait(1e-3)                        # a stopped loop: at once

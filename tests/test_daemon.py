@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,13 +24,14 @@ import yaml
 from conftest import CONFIGS, ROOT, run_cli, shipped_config
 from rtctl.control_socket import ControlSocketError, request
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.schema import load_yaml
 from rtctl.supervisor import ARMED, RUNNING, STOPPING
 from rtctl.telemetry import read_csv
 
 SETPOINT_MM = 40.0
-# At a switch the valve current may not jump by more than 1 mA (5 % of the 20 mA rating);
+# At a switch the valve current may not jump by more than 0.5 mA (2.5 % of the 20 mA rating);
 # holding still, the cycle-to-cycle change is some uA.
-SWITCH_JUMP_BOUND_MA = 1.0
+SWITCH_JUMP_BOUND_MA = 0.5
 HOLD_S = 0.6  # between requests
 
 
@@ -45,9 +47,14 @@ def buildable() -> list[str]:
 
 
 def test_config(tmp_path: Path) -> Path:
-    """The shipped config, with SCHED_FIFO asked for (granted to root; else a warning and on)."""
-    data = yaml.safe_load((CONFIGS / "testbed.yaml").read_text())
-    data.setdefault("daemon", {}).update(sched_fifo_priority=50)
+    """The shipped config, with SCHED_FIFO asked for (granted to root; else a warning and on).
+
+    A shared VM stalls a process for up to ~20 ms now and then: the overrun-burst trip is
+    raised here so that this run tests switching, not the host (the trip has its own tests).
+    """
+    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
+    data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
+    data["safety"] = dict(data["safety"], overrun_trip_periods=100)
     path = tmp_path / "daemon.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -82,7 +89,20 @@ def session(tmp_path_factory):
     sock, log, err = tmp / "ctl.sock", tmp / "run.csv", tmp / "stderr.txt"
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp / "notify.sock"))
-    notify.settimeout(0.0)
+    notify.settimeout(0.2)
+    msgs: list[str] = []
+    listening = threading.Event()
+    listening.set()
+
+    def listen() -> None:  # as systemd does: a full datagram queue would drop notifications
+        while listening.is_set():
+            try:
+                msgs.append(notify.recv(4096).decode())
+            except TimeoutError:
+                pass
+
+    listener = threading.Thread(target=listen, daemon=True)
+    listener.start()
     env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify.sock"), WATCHDOG_USEC="400000")
     env.pop("WATCHDOG_PID", None)
     with open(err, "w") as ferr:
@@ -106,12 +126,9 @@ def session(tmp_path_factory):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    msgs = []
-    while True:
-        try:
-            msgs.append(notify.recv(4096).decode())
-        except BlockingIOError:
-            break
+    time.sleep(0.3)
+    listening.clear()
+    listener.join(2.0)
     notify.close()
     out["notify"] = msgs
     out["stderr"] = err.read_text()
@@ -202,7 +219,7 @@ def test_ctl_stop_and_duration(tmp_path):
 
 
 def test_run_rejects_a_bad_daemon_section(tmp_path):
-    data = yaml.safe_load((CONFIGS / "testbed.yaml").read_text())
+    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
     data["daemon"]["spin_us"] = 5000
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(data))

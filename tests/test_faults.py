@@ -192,3 +192,19 @@ def test_dsp_stall_holds_the_valve_and_then_obeys():
     rows += run(d, 2, u=0.0, enable=False)
     assert d.safe_cycle == 30 and d.device_state == IDLE and d.watchdog_trips == 0
     assert rows[30][3]
+
+
+# --- the virtual DSP's command line -------------------------------------------------------
+
+@pytest.mark.parametrize("spec, words", [
+    ("smoke@1", "argument --inject: fault 'smoke@1': unknown fault 'smoke'"),
+    ("overrun@1", "dsp: error: fault overrun@1: an overrun is a host-side fault"),
+])
+def test_dsp_refuses_bad_faults_with_exit_2(spec, words):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+    proc = subprocess.run([sys.executable, "-m", "hil.dsp", "--transport", "serial", "--port", "pty",
+                           "--inject", spec], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr

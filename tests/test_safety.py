@@ -37,8 +37,10 @@ def checks(sc: S.SafetyConfig) -> S.InputChecks:
     return S.InputChecks(sc, DT, cfg.model, cfg.encoder.resolution_m, cfg.limits.safe_current_a)
 
 
-def fb(y_m: float, seq: int, *, age_s: float = 0.0, faults: int = 0, fresh: bool = True) -> Feedback:
-    return Feedback(position_m=y_m, seq=seq, device_time_s=seq * DT, age_s=age_s,
+def fb(y_m: float, seq: int, *, age_s: float = 0.0, faults: int = 0, fresh: bool = True,
+       device_time_s: float | None = None) -> Feedback:
+    t = seq * DT if device_time_s is None else device_time_s
+    return Feedback(position_m=y_m, seq=seq, device_time_s=t, age_s=age_s,
                     device_faults=faults, fresh=fresh)
 
 
@@ -48,7 +50,7 @@ def test_shipped_section_in_si(sc):
     assert sc.current_slew_a_per_s == pytest.approx(20.0)           # 20 mA/ms
     assert (sc.soft_stroke_min_m, sc.soft_stroke_max_m) == pytest.approx((1.5e-3, 73.5e-3))
     assert sc.stale_periods == 3 and sc.overrun_trip_periods == 5
-    assert sc.freeze_current_a == pytest.approx(6e-3) and sc.freeze_s == pytest.approx(0.03)
+    assert sc.freeze_current_a == pytest.approx(2e-3) and sc.freeze_s == pytest.approx(0.03)
     assert sc.heartbeat_timeout_s == pytest.approx(0.35)
     assert sc.device_fault_mask == FAULT_WATCHDOG | FAULT_SENSOR | S.DEVICE_BITS["overcurrent"]
 
@@ -154,11 +156,16 @@ def test_jump_limit_is_rated_travel_per_period_plus_counts(sc):
     assert "encoder jump" in ic.describe(S.JUMP) and "0.346 mm" in ic.describe(S.JUMP)
 
 
-def test_jump_allowance_grows_with_the_time_since_the_last_sample(sc):
+def test_jump_allowance_grows_with_the_device_time_between_samples(sc):
     ic = checks(sc)
     ic.check(fb(0.03, 0), 0.0, 0.0)
-    # two periods without a sample (slots skipped): twice the travel is plausible
-    assert ic.check(fb(0.03 + 0.6e-3, 1), 0.0, 3 * DT) == S.OK
+    # the next sample came 3 periods later (lost frames, or a host stall): 3 x the travel
+    assert ic.check(fb(0.03 + 0.9e-3, 1, device_time_s=3 * DT), 0.0, DT) == S.OK
+    assert ic.check(fb(0.03 + 0.9e-3 + 0.4e-3, 2, device_time_s=4 * DT), 0.0, 2 * DT) == S.JUMP
+    # a garbage device time cannot widen the allowance beyond one second of travel
+    ic.reset()
+    ic.check(fb(0.03, 0), 0.0, 0.0)
+    assert ic.check(fb(0.03 + 0.36e-3, 1, device_time_s=-5.0), 0.0, DT) == S.JUMP
 
 
 def test_stale_age(sc):
@@ -199,7 +206,7 @@ def test_position_range(sc, y_mm, code):
 def test_frozen_encoder_while_the_command_demands_motion(sc):
     ic = checks(sc)
     n = round(sc.freeze_s / DT)
-    u = 0.01                        # 10 mA: well above freeze_current
+    u = 0.005                       # 5 mA: well above freeze_current
     for k in range(n):
         assert ic.check(fb(0.03, k), u, k * DT) == S.OK
     assert ic.check(fb(0.03, n), u, n * DT) == S.FROZEN
@@ -210,7 +217,7 @@ def test_frozen_needs_demand_and_no_motion(sc):
     n = round(sc.freeze_s / DT)
     # a small current may well not move the piston
     ic = checks(sc)
-    assert all(ic.check(fb(0.03, k), 0.005, k * DT) == S.OK for k in range(3 * n))
+    assert all(ic.check(fb(0.03, k), 0.0015, k * DT) == S.OK for k in range(3 * n))
     # one count of motion now and then restarts the window
     ic = checks(sc)
     assert all(ic.check(fb(0.03 + (k // (n - 1)) * 1e-5, k), 0.01, k * DT) == S.OK

@@ -225,7 +225,7 @@ def test_switches_in_order_between_read_and_update_bumplessly():
         # seeded from that cycle's measurement and the current applied in the cycle before
         assert y == r["y_meas_m"][k] and u_a == r["u_a"][k - 1] and x_ref == r["x_ref_m"][k]
         jump = abs(r["u_a"][k] - r["u_a"][k - 1])
-        assert jump <= 1e-3, f"switch to {name}: current jump {jump * 1e3:.3f} mA"
+        assert jump <= 0.5e-3, f"switch to {name}: current jump {jump * 1e3:.3f} mA"
     assert abs(r["y_meas_m"][-2] - 0.04) < 5e-4  # still holding the set-point
 
 
@@ -283,3 +283,41 @@ def test_scenario_program_plays_its_reference_after_the_lead_in():
     assert then_ref.x_m == pytest.approx(0.045) and then_ref.v_m_s == 0.01
     prog.sample(1.0, then_ref)
     assert then_ref.x_m == pytest.approx(0.03) and then_ref.v_m_s == 0.0
+
+
+def test_output_limits_hook_shapes_the_command():
+    class HalfAmp:
+        def __init__(self):
+            self.calls = []
+
+        def apply(self, u_cmd_a, y_m, u_last_a):
+            self.calls.append((u_cmd_a, y_m, u_last_a))
+            return 0.5e-3
+
+    cfg = shipped_config()
+    drv = Spy()
+    drv.open()
+    shaper = HalfAmp()
+    loop = ControlLoop(drv, make_controller("pid", cfg, DT), ReferenceProgram(0.05, 0.05), SimClock(),
+                       period_s=DT, limits=cfg.limits, output_limits=shaper)
+    loop.run(0.05)
+    assert len(shaper.calls) == 50 and all(w == (0.5e-3, True) for w in drv.writes[:50])
+    assert all(c[2] == 0.5e-3 for c in shaper.calls[1:])  # it sees the current last sent
+
+
+def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
+    seen = []
+
+    def burst(missed):
+        seen.append(missed)
+        return "overrun burst" if len(seen) == 30 else None
+
+    cfg = shipped_config()
+    drv = Spy()
+    drv.open()
+    sup = Supervisor(stop_on_fault=False)
+    loop = ControlLoop(drv, make_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
+                       period_s=DT, limits=cfg.limits, supervisor=sup, timing_check=burst)
+    loop.run(0.06)
+    assert set(seen) == {0} and sup.fault == "overrun burst" and sup.fault_cycle == 29
+    assert drv.writes[29][1] is True and all(w == (cfg.limits.safe_current_a, False) for w in drv.writes[30:])

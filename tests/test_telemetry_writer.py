@@ -130,3 +130,29 @@ def test_telemetry_section_defaults_and_one_line_errors():
         with pytest.raises(ConfigError) as e:
             parse_telemetry_section(bad, "x.yaml")
         assert str(e.value).startswith(f"x.yaml: {key}:") and "\n" not in str(e.value)
+
+
+def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
+    """2 s of the 1 kHz loop on the loopback plant into a ring of 0.3 s: nothing may be dropped."""
+    from conftest import shipped_config
+    from drivers.loopback import LoopbackDriver
+    from rtctl.clock import MonotonicClock
+    from rtctl.controllers import make_controller
+    from rtctl.loop import ControlLoop, SlackGate
+    from rtctl.supervisor import ReferenceProgram
+
+    cfg = shipped_config()
+    dt = cfg.loop.period_s
+    drv = LoopbackDriver(cfg.plant, cfg.encoder, dt, None, 0.03)
+    drv.open()
+    ctl = make_controller("pid", cfg, dt)
+    ring = TelemetryRing(300, {0: ctl.term_names})
+    loop = ControlLoop(drv, ctl, ReferenceProgram(0.035, 0.05), MonotonicClock(), period_s=dt,
+                       limits=cfg.limits, truth=drv.truth, sink=ring)
+    w = TelemetryWriter(ring, csv_path=tmp_path / "log.csv", gate=SlackGate(loop))
+    w.start()
+    res = loop.run(2.0)
+    w.stop()
+    assert ring.dropped == 0 and w.rows_written == res.cycles + 1
+    header, rows = read_csv(tmp_path / "log.csv")
+    assert len(rows) == res.cycles + 1 and rows[-1, header.index("state_id")] == 3

@@ -17,6 +17,7 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.scenario import load_scenario
 
     config = load_config(args.file)
+    validate_sections(config)
     msg = (f"{args.file}: ok ({config.loop.rate_hz:g} Hz, controllers: {', '.join(config.controllers)}, "
            f"driver: {config.driver.name})")
     if args.scenario:
@@ -24,3 +25,17 @@ def main(args: argparse.Namespace) -> int:
         msg += f"; scenario {scenario.name}: ok"
     print(msg)
     return 0
+
+
+def validate_sections(config) -> None:
+    """The sections other modules own, and every configured controller built, as a run would."""
+    from rtctl.controllers import make_controller
+    from rtctl.daemon import parse_daemon_section
+    from rtctl.safety import parse_safety
+    from rtctl.telemetry_writer import parse_telemetry_section
+
+    parse_safety(config)
+    parse_daemon_section(config)
+    parse_telemetry_section(config.raw.get("telemetry"), config.source)
+    for name in config.controllers:
+        make_controller(name, config, config.loop.period_s)

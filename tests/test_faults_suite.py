@@ -1,0 +1,429 @@
+"""Fault-injection suite: each fault produced on demand, the time to the safe state, the log.
+
+Over the loopback driver (simulated time, exact cycle counts) and over the serial
+transport to the virtual DSP process (real time; cycle counts from time.monotonic, which
+both processes share). The serial runs use a 200 Hz loop: on a shared 2-core machine a
+Python 1 kHz loop wakes up to ~3 ms late now and then, which the 3-period stale check
+rightly reports as a fault, and the stale limit is 6 periods (30 ms) for the same reason
+(the virtual DSP, too, is descheduled for ~15 ms now and then). The end of the run prints
+a table (tests/conftest.py).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import CONFIGS, FAULT_TABLE, ROOT, run_cli, shipped_config
+from drivers.faults import parse_faults
+from drivers.serial_driver import SerialDriver
+from rtctl.clock import MonotonicClock
+from rtctl.config import load_config
+from rtctl.controllers import make_controller
+from rtctl.loop import ControlLoop
+from rtctl.reference import MinSnapStep
+from rtctl.safety import SafetyMonitor, parse_safety
+from rtctl.scenario import load_scenario
+from rtctl.schema import load_yaml
+from rtctl.session import run_hil
+from rtctl.supervisor import STATE_NAMES, Supervisor
+from test_dsp import DspProcess, parse
+
+CFG = shipped_config()
+SAFETY = parse_safety(CFG)
+PERIOD = CFG.loop.period_s
+SAFE_A = CFG.limits.safe_current_a
+WATCHDOG_S = 0.1                       # the virtual DSP's default --watchdog-ms 100
+WD_CYCLES = round(WATCHDOG_S / PERIOD)
+STALE = SAFETY.stale_periods
+T_INJECT = 0.4                         # during the step's motion (0.2 .. 0.75 s)
+
+
+def table(transport: str, fault: str, safe: str, cause: str | None) -> None:
+    FAULT_TABLE.append((transport, fault, safe, cause or "- (no fault: none expected)"))
+
+
+# --- loopback -----------------------------------------------------------------------------
+
+def hil(*specs: str, duration_s: float = 0.9):
+    sc = load_scenario("step", CFG.plant.stroke_m)
+    return run_hil(CFG, sc, "pid", duration_s=duration_s, faults=parse_faults(specs))
+
+
+def tripped(run, key: str) -> dict:
+    """The fault latched with cause `key`, logged once, and the logged current safe from then on."""
+    assert run.result.fault is not None and run.result.fault.startswith(f"{key}: "), run.result.fault
+    assert run.final_state == "fault"
+    faults = [e for e in run.events if e.kind == "fault"]
+    assert len(faults) == 1 and faults[0].message == run.result.fault
+    first_safe = faults[0].cycle + (1 if key == "overrun" else 0)   # a timing fault: the next cycle
+    u = run.recorder.column("u_a")
+    assert len(u) == run.result.cycles and (u[first_safe:] == SAFE_A).all()
+    assert (u[:first_safe] != SAFE_A).any()
+    row = next(f for f in run.faults if f["cause"] is not None)
+    assert row["cause"] == run.result.fault
+    return row
+
+
+def loopback_row(fault: str, row: dict, note: str = "") -> None:
+    after = row["safe_after_detection"]
+    when = f"{after} after detection" if after >= 0 else f"{-after} before the host knew"
+    table("loopback", fault, f"{row['cycles_to_safe']} cycles after onset, {when}{note}", row["cause"])
+
+
+def test_loopback_link_loss_eio_device_watchdog():
+    run = hil(f"link-loss@{T_INJECT}")
+    row = tripped(run, "link")
+    assert "Errno 5" in row["cause"] and row["cycles_to_detect"] == 0
+    # The host's safe command cannot get through: the device watchdog acts.
+    assert row["cycles_to_safe"] == WD_CYCLES
+    loopback_row("link-loss (EIO)", row, " (DSP watchdog)")
+
+
+def test_loopback_rx_loss_stale():
+    row = tripped(hil(f"rx-drop@{T_INJECT}"), "stale")
+    assert row["cycles_to_detect"] == STALE and row["safe_after_detection"] == 0
+    loopback_row("rx-drop (DSP->host)", row)
+
+
+def test_loopback_tx_loss_device_watchdog():
+    row = tripped(hil(f"tx-drop@{T_INJECT}"), "device-fault")
+    assert row["cause"].endswith("watchdog")
+    # the device went safe after its watchdog time; its next sample told the host
+    assert row["cycles_to_safe"] == WD_CYCLES and row["cycles_to_detect"] == WD_CYCLES + 1
+    loopback_row("tx-drop (host->DSP)", row, " (DSP watchdog)")
+
+
+def test_loopback_single_missed_frame_does_not_trip():
+    run = hil(f"rx-drop@{T_INJECT}:{PERIOD}")
+    assert run.result.fault is None and run.final_state == "stopping"
+    assert run.faults[0]["injected_cycle"] == round(T_INJECT / PERIOD) and run.faults[0]["cause"] is None
+    assert not [e for e in run.events if e.kind == "fault"]
+    table("loopback", "one missed frame", "no trip (as required)", None)
+
+
+def test_loopback_corrupted_frames():
+    burst_s = 0.02
+    row = tripped(hil(f"corrupt@{T_INJECT}:{burst_s}"), "stale")
+    assert row["cycles_to_detect"] == STALE
+    # every frame of the burst fails its CRC both ways: the safe command lands when it ends
+    assert row["cycles_to_safe"] == round(burst_s / PERIOD)
+    loopback_row("corrupt (20 ms burst)", row, " (link back)")
+    short = hil(f"corrupt@{T_INJECT}:{2 * PERIOD}")
+    assert short.result.fault is None
+
+
+def test_loopback_stale_and_frozen_encoder():
+    row = tripped(hil(f"stale@{T_INJECT}"), "stale-seq")
+    assert row["cycles_to_detect"] == STALE - 1 and row["safe_after_detection"] == 0  # the 3rd repeat
+    loopback_row("stale (same frame)", row)
+    run = hil("freeze@0.3")
+    row = tripped(run, "frozen")
+    # detected freeze_ms after the command first demanded motion of the frozen encoder
+    assert round(SAFETY.freeze_s / PERIOD) <= row["cycles_to_detect"] <= 150 and row["safe_after_detection"] == 0
+    loopback_row("freeze", row)
+
+
+def test_loopback_encoder_jump_and_nan():
+    row = tripped(hil(f"jump@{T_INJECT}"), "jump")
+    assert row["cycles_to_detect"] == 0 and row["safe_after_detection"] == 0
+    loopback_row("jump (5 mm)", row)
+    row = tripped(hil(f"nan@{T_INJECT}"), "non-finite")
+    assert row["cycles_to_detect"] == 0 and row["safe_after_detection"] == 0
+    loopback_row("nan", row)
+
+
+def test_loopback_overrun_burst():
+    row = tripped(hil(f"overrun@{T_INJECT}:0.01"), "overrun")
+    # noticed when the 10 ms stall ends; the next cycle is safe
+    assert row["cycles_to_detect"] == 11 and row["safe_after_detection"] <= 2
+    loopback_row("overrun (10 ms stall)", row)
+    assert hil(f"overrun@{T_INJECT}:{2 * PERIOD}").result.fault is None   # jitter, not a burst
+
+
+def test_loopback_dsp_stall():
+    row = tripped(hil(f"dsp-stall@{T_INJECT}:0.05"), "stale")
+    assert row["cycles_to_detect"] == STALE
+    assert row["cycles_to_safe"] == 50      # the stalled DSP obeys the safe command when it resumes
+    loopback_row("dsp-stall (50 ms)", row, " (DSP resumes)")
+
+
+def test_loopback_latch_holds_after_the_fault_is_gone():
+    run = hil(f"rx-drop@{T_INJECT}:0.01", duration_s=1.5)
+    tripped(run, "stale")
+    assert run.result.cycles == 1500      # the loop ran on to the end, safe all along
+
+
+def test_cli_inject_lists_each_fault_in_json():
+    proc = run_cli("hil", "--duration", "0.8", "--json", "--inject", f"rx-drop@0.2:{PERIOD}",
+                   "--inject", f"jump@{T_INJECT}", timeout=60)
+    assert proc.returncode == 4, proc.stderr
+    import json
+    out = json.loads(proc.stdout)
+    assert out["final_state"] == "fault" and out["fault"].startswith("jump: ")
+    missed, jump = out["faults"]
+    assert missed["fault"] == "rx-drop" and missed["cause"] is None and missed["injected_cycle"] == 200
+    assert jump["fault"] == "jump" and jump["cause"] == out["fault"]
+    assert jump["cycle"] == jump["injected_cycle"] == 400 and jump["cycles_to_safe"] == 0
+    assert proc.stderr.count("\n") == 1 and "fault at cycle 400: jump" in proc.stderr
+
+
+def test_cli_bad_inject_and_config_errors_are_one_line_exit_2(tmp_path):
+    proc = run_cli("hil", "--inject", "jump@soon")
+    assert proc.returncode == 2 and "argument --inject: fault 'jump@soon'" in proc.stderr
+    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
+    data["safety"] = dict(data["safety"], soft_stroke_min_mm=80.0)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    proc = run_cli("hil", "--config", str(bad), "--duration", "0.1")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert "safety.soft_stroke_min_mm: must be < 75" in proc.stderr
+    table("cli", "config error", "no run: exit 2, one line", proc.stderr.strip().split(": ", 2)[2])
+
+
+# --- serial: the loop against the virtual DSP over a pty ----------------------------------
+
+SERIAL_RATE_HZ = 200.0
+SP = 1.0 / SERIAL_RATE_HZ
+SERIAL_STALE = 6
+
+
+@pytest.fixture(scope="module")
+def serial_cfg(tmp_path_factory) -> Path:
+    data = dict(load_yaml(CONFIGS / "serial-dsp.yaml"))
+    data["extends"] = str(CONFIGS / "testbed.yaml")
+    data["loop"] = {"rate_hz": SERIAL_RATE_HZ}
+    # The virtual DSP is a Python process sharing 2 cores: now and then it sends nothing for
+    # ~15 ms. 6 periods (30 ms) tell that jitter from a lost link.
+    data["safety"] = {"stale_periods": SERIAL_STALE}
+    path = tmp_path_factory.mktemp("serial") / "serial.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def dsp_events(dsp: DspProcess) -> list[dict[str, str]]:
+    time.sleep(0.05)
+    out = []
+    while not dsp.lines.empty():
+        out.append(parse(dsp.lines.get()))
+    return out
+
+
+class Stall(SerialDriver):
+    """A host whose read stalls once (an overrun burst), noting when the stall ended."""
+
+    def __init__(self, *a, stall_at_s: float, stall_s: float, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.stall_at_s, self.stall_s = stall_at_s, stall_s
+        self.t_start = math.nan
+        self.stall_end = math.nan
+
+    def read(self):
+        now = time.monotonic()
+        if self.t_start != self.t_start:
+            self.t_start = now
+        elif self.stall_end != self.stall_end and now - self.t_start >= self.stall_at_s:
+            time.sleep(self.stall_s)
+            self.stall_end = time.monotonic()
+        return super().read()
+
+
+def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tuple[float, float] | None = None):
+    """The loop (PID, a 30 -> 50 mm step from 0.1 s) with the config's safety against the DSP."""
+    cfg = load_config(cfg_path)
+    args = ["--config", str(cfg_path), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+            "--watchdog-ms", str(WATCHDOG_S * 1e3), *[f"--inject={s}" for s in inject]]
+    with DspProcess(*args) as dsp:
+        if stall is None:
+            drv = SerialDriver(dsp.port)
+        else:
+            drv = Stall(dsp.port, stall_at_s=stall[0], stall_s=stall[1])
+        drv.open()
+        mon = SafetyMonitor(cfg, SP, drv)
+        sup = Supervisor(stop_on_fault=False)
+        loop = ControlLoop(drv, make_controller("pid", cfg, SP), MinSnapStep(0.03, 0.05, 0.1, 0.5),
+                           MonotonicClock(), period_s=SP, limits=cfg.limits, supervisor=sup,
+                           checks=(mon,), output_limits=mon.limits, timing_check=mon.timing)
+        try:
+            loop.run(duration_s)
+        finally:
+            drv.close()
+        events = dsp_events(dsp)
+    logged = [e for e in iter_events(sup) if e.kind == "fault"]
+    return loop, sup, events, logged, drv
+
+
+def iter_events(sup):
+    while not sup.events.empty():
+        yield sup.events.get_nowait()
+
+
+def first(events, **match) -> dict[str, str]:
+    return next(e for e in events if all(e.get(k) == v for k, v in match.items()))
+
+
+def serial_tripped(loop, sup, logged, key: str) -> float:
+    """The latched fault has cause `key` and is logged once; returns the detecting cycle's time."""
+    assert sup.fault is not None and sup.fault.startswith(f"{key}: "), sup.fault
+    assert STATE_NAMES[sup.state] == "fault" and len(logged) == 1 and logged[0].message == sup.fault
+    return loop.t0_s + sup.fault_t_s
+
+
+def ms(x: float) -> str:
+    return f"{x * 1e3:.1f} ms"
+
+
+HOST_SIDE = [("rx-drop@0.3", "stale", "rx-drop (DSP->host)"), ("stale@0.3", "stale", "stale (same frame)"),
+             ("freeze@0.3", "frozen", "freeze"), ("jump@0.3", "jump", "jump (5 mm)"),
+             ("nan@0.3", "device-fault", "nan (invalid reading)")]
+
+
+@pytest.mark.parametrize("spec, key, name", HOST_SIDE, ids=[h[2] for h in HOST_SIDE])
+def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key, name):
+    loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
+    t_detect = serial_tripped(loop, sup, logged, key)
+    t_inject = float(first(events, event="inject")["t_mono"])
+    safe = first(events, event="state", state="IDLE", reason="disable")   # the host's safe command
+    assert float(safe["current_a"]) == SAFE_A
+    after = float(safe["t_mono"]) - t_detect
+    assert 0.0 <= after <= 2 * SP, f"safe {ms(after)} after detection"
+    detect = t_detect - t_inject
+    assert -SP <= detect <= {"stale": (SERIAL_STALE + 3) * SP, "frozen": 0.2}.get(key, 3 * SP)
+    if key == "device-fault":
+        assert sup.fault.endswith("sensor")
+    table("serial", name, f"{ms(float(safe['t_mono']) - t_inject)} after onset, {ms(after)} after "
+          f"detection", sup.fault)
+
+
+def test_serial_single_missed_frame_does_not_trip(serial_cfg):
+    loop, sup, events, logged, drv = serial_run(serial_cfg, f"rx-drop@0.3:{SP / 2}")
+    assert first(events, event="inject")["fault"] == "rx-drop"
+    assert sup.fault is None and not logged
+    table("serial", "one missed frame", "no trip (as required)", None)
+
+
+@pytest.mark.parametrize("spec, key, name", [("tx-drop@0.3", "device-fault", "tx-drop (host->DSP)"),
+                                             ("link-loss@0.3", "link", "link-loss (EIO)")],
+                         ids=["tx-drop", "link-loss"])
+def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
+    loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
+    t_detect = serial_tripped(loop, sup, logged, key)
+    t_inject = float(first(events, event="inject")["t_mono"])
+    trip = first(events, event="state", state="SAFE_FAULT", reason="watchdog")
+    since_cmd = float(trip["t_mono"]) - float(trip["last_cmd_mono"])
+    assert WATCHDOG_S <= since_cmd <= WATCHDOG_S + 0.03 and float(trip["current_a"]) == SAFE_A
+    if key == "link":
+        assert "Errno 5" in sup.fault and t_detect - t_inject <= 3 * SP
+    else:
+        assert sup.fault.endswith("watchdog") and t_detect >= float(trip["t_mono"])
+    table("serial", name, f"{ms(float(trip['t_mono']) - t_inject)} after onset (DSP watchdog "
+          f"{ms(WATCHDOG_S)})", sup.fault)
+
+
+def test_serial_corrupted_frames(serial_cfg):
+    loop, sup, events, logged, drv = serial_run(serial_cfg, "corrupt@0.3:0.05")
+    t_detect = serial_tripped(loop, sup, logged, "stale")
+    st = drv.status()
+    assert st.crc_errors + st.decode_errors > 0
+    # the safe command gets through a gap in the noise or after it, else the watchdog acts
+    safe = next(e for e in events if e.get("event") == "state" and e.get("state") in ("IDLE", "SAFE_FAULT"))
+    after = float(safe["t_mono"]) - t_detect
+    assert after <= 0.05 + WATCHDOG_S
+    table("serial", "corrupt (50 ms burst)", f"{ms(after)} after detection ({safe['reason']})", sup.fault)
+
+
+def test_serial_dsp_stall(serial_cfg):
+    loop, sup, events, logged, _ = serial_run(serial_cfg, "dsp-stall@0.3:0.05")
+    serial_tripped(loop, sup, logged, "stale")
+    t_inject = float(first(events, event="inject")["t_mono"])
+    safe = first(events, event="state", state="IDLE", reason="disable")
+    assert 0.05 <= float(safe["t_mono"]) - t_inject <= 0.05 + 2 * SP   # as soon as it resumes
+    table("serial", "dsp-stall (50 ms)", f"{ms(float(safe['t_mono']) - t_inject)} after onset (DSP "
+          f"resumes)", sup.fault)
+
+
+def test_serial_overrun_burst(serial_cfg):
+    stall_s = (SAFETY.overrun_trip_periods + 3) * SP
+    loop, sup, events, logged, drv = serial_run(serial_cfg, stall=(0.3, stall_s))
+    serial_tripped(loop, sup, logged, "overrun")
+    safe = first(events, event="state", state="IDLE", reason="disable")
+    after = float(safe["t_mono"]) - drv.stall_end        # noticed when the late cycle ends
+    assert 0.0 <= after <= 2 * SP
+    table("serial", f"overrun ({ms(stall_s)} stall)", f"{ms(after)} after the stall", sup.fault)
+
+
+# --- the daemon over serial: signals, the latch in `rtctl ctl status`, reset ---------------
+
+def daemon(serial_cfg: Path, port: str, tmp: Path) -> tuple[subprocess.Popen, Path]:
+    sock = tmp / "d.sock"
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(serial_cfg), "--port", port,
+                             "--socket", str(sock), "--log", str(tmp / "d.csv")],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    from test_daemon import wait_up
+    wait_up(sock, proc)
+    return proc, sock
+
+
+def test_serial_sigterm_and_sigkill_of_the_controller(serial_cfg, tmp_path):
+    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+                    "--watchdog-ms", str(WATCHDOG_S * 1e3)) as dsp:
+        proc, _ = daemon(serial_cfg, dsp.port, tmp_path)
+        dsp.wait_event(state="ENABLED")
+        t_kill = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        safe = dsp.wait_event(state="IDLE")
+        assert safe["reason"] == "disable" and float(safe["current_a"]) == SAFE_A
+        term = float(safe["t_mono"]) - t_kill
+        assert "stopped (signal SIGTERM)" in proc.stderr.read()
+        table("serial", "SIGTERM (daemon)", f"{ms(term)} after the signal", "daemon log: stopped (signal SIGTERM)")
+
+        proc, _ = daemon(serial_cfg, dsp.port, tmp_path)
+        dsp.wait_event(state="ENABLED")
+        time.sleep(0.2)
+        t_kill = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        trip = dsp.wait_event(state="SAFE_FAULT")
+    assert trip["reason"] == "watchdog" and float(trip["current_a"]) == SAFE_A
+    kill = float(trip["t_mono"]) - t_kill
+    assert kill <= WATCHDOG_S + 2 * SP + 0.02
+    assert term <= 3 * SP
+    table("serial", "SIGKILL (daemon)", f"{ms(kill)} after the kill (DSP watchdog {ms(WATCHDOG_S)})",
+          "DSP log: state=SAFE_FAULT reason=watchdog")
+
+
+def test_serial_daemon_latch_status_and_reset(serial_cfg, tmp_path):
+    from test_daemon import ctl
+    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+                    "--watchdog-ms", str(WATCHDOG_S * 1e3), "--inject", "rx-drop@0.8:0.05") as dsp:
+        proc, sock = daemon(serial_cfg, dsp.port, tmp_path)
+        try:
+            dsp.wait_event(event="inject")
+            safe = dsp.wait_event(state="IDLE")
+            assert safe["reason"] == "disable"
+            time.sleep(0.3)                                   # the link is back long since
+            st = ctl(sock, "status")
+            assert st["state"] == "fault" and st["fault"].startswith("stale: ")
+            assert st["faults"][-1]["cause"] == st["fault"] and st["faults"][-1]["cycle"] > 0
+            assert st["current_ma"] == SAFE_A * 1e3
+            time.sleep(0.3)
+            assert ctl(sock, "status")["state"] == "fault"     # never re-arms by itself
+            reply = ctl(sock, "reset")
+            assert reply["cleared"] == st["fault"]
+            dsp.wait_event(state="ENABLED")
+            assert ctl(sock, "status")["state"] == "running"
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=20)
+    err = proc.stderr.read()
+    assert "WARNING rtctl.daemon: fault at t=" in err and st["fault"] in err
+    table("serial", "latch + ctl reset (daemon)", "stays safe until `rtctl ctl reset`", st["fault"])
