@@ -125,6 +125,8 @@ daemon:
   sched_fifo_priority: 0             # 1-99 runs the loop thread SCHED_FIFO (needs CAP_SYS_NICE); 0: off
   cpu_affinity: []                   # CPUs for the loop thread, e.g. [1] (ideally an isolated one)
   mlockall: false                    # lock the process in RAM (needs CAP_IPC_LOCK or a memlock limit)
+  cpu_dma_latency_us: null           # 0 keeps the CPUs out of deep idle states (PM QoS, as cyclictest
+                                     # does; costs power); null: leave it to the system
   gc_freeze: true                    # gc.collect(); gc.freeze() and the collector off during the run
   watchdog_max_miss_fraction: 0.1    # no systemd watchdog ping while the loop misses more deadlines
   request_timeout_s: 2.0             # how long a control request waits for the loop to take it

@@ -4,7 +4,7 @@
 
 Runs the full daemon (loopback driver, PID, telemetry ring and writer, no control
 socket) and `cyclictest` (Debian: rt-tests) with the same period, SCHED_FIFO priority,
-CPU and mlockall, for `seconds` each. The time is split into `rounds` that alternate
+CPU, mlockall and /dev/cpu_dma_latency = 0 (cyclictest's default), for `seconds` each. The time is split into `rounds` that alternate
 the two (ABBA order), so that a machine whose load drifts treats both alike; the
 histograms are summed. Reports p50/p99/p99.9/max in microseconds with cyclictest's
 convention (1 us bins, truncated):
@@ -129,8 +129,9 @@ def run_rtctl(seconds: float, priority: int, cpu: int | None, spin_us: float | N
     from rtctl.daemon import Daemon, RunOptions
 
     config = load_config(config_path or default_config_path())
+    # As cyclictest by default: mlockall and /dev/cpu_dma_latency held at 0.
     rt = rt_os.RtSettings(sched_fifo_priority=priority, cpu_affinity=(cpu,) if cpu is not None else (),
-                          mlockall=True, gc_freeze=True)
+                          mlockall=True, cpu_dma_latency_us=0, gc_freeze=True)
     options = RunOptions(driver="loopback", controller=controller, log_path=os.devnull, duration_s=seconds,
                          serve=False, rt=rt, spin_s=spin_us * 1e-6 if spin_us is not None else None)
     daemon = Daemon(config, options)

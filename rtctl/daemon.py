@@ -93,8 +93,12 @@ def parse_daemon_section(config: Config) -> DaemonConfig:
     cpus = r.raw("cpu_affinity", [])
     if not isinstance(cpus, list) or any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in cpus):
         raise r.error("cpu_affinity", f"must be a list of CPU numbers (empty: any CPU), got {cpus!r}")
+    qos = r.raw("cpu_dma_latency_us", None)
+    if qos is not None and (isinstance(qos, bool) or not isinstance(qos, int) or qos < 0):
+        raise r.error("cpu_dma_latency_us", f"must be a whole number of microseconds >= 0 or null, got {qos!r}")
     rt = rt_os.RtSettings(sched_fifo_priority=prio, cpu_affinity=tuple(cpus),
-                          mlockall=r.boolean("mlockall", False), gc_freeze=r.boolean("gc_freeze", True))
+                          mlockall=r.boolean("mlockall", False), cpu_dma_latency_us=qos,
+                          gc_freeze=r.boolean("gc_freeze", True))
     miss = r.number("watchdog_max_miss_fraction", 0.1, ge=0.0, le=1.0)
     timeout = r.number("request_timeout_s", 2.0, gt=0.0, le=60.0)
     r.done()

@@ -1,4 +1,4 @@
-"""Opt-in OS settings for the real-time loop: SCHED_FIFO, CPU affinity, mlockall, frozen gc.
+"""Opt-in OS settings for the real-time loop: SCHED_FIFO, CPU affinity, mlockall, PM QoS, frozen gc.
 
 Each setting that fails (usually: no permission) is reported once, as a warning, and
 the run carries on without it. Scheduling and affinity apply to the calling thread
@@ -13,6 +13,7 @@ import ctypes.util
 import gc
 import logging
 import os
+import struct
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
@@ -20,6 +21,7 @@ from typing import Any
 log = logging.getLogger("rtctl.rt")
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"  # PM QoS: held while the file stays open
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,6 +31,7 @@ class RtSettings:
     sched_fifo_priority: int = 0             # 1..99; 0 leaves the scheduler alone
     cpu_affinity: tuple[int, ...] = ()       # CPUs for the loop thread; () leaves it alone
     mlockall: bool = False                   # lock current and future pages in RAM
+    cpu_dma_latency_us: int | None = None    # PM QoS limit on CPU wake-up (0: no deep idle states)
     gc_freeze: bool = True                   # gc.collect(); gc.freeze(); collector off during the run
 
 
@@ -41,6 +44,7 @@ class RtState:
     _policy: tuple[int, Any] | None = None
     _affinity: set[int] | None = None
     _locked: bool = False
+    _qos_fd: int | None = None
     _gc: tuple[bool, bool] | None = None     # (was enabled, froze)
 
 
@@ -83,6 +87,19 @@ def apply(settings: RtSettings, *, osmod: ModuleType | Any = os, libc: Any = Non
             st.applied.append("mlockall")
         except (OSError, AttributeError) as exc:
             failed("mlockall", exc)
+    if settings.cpu_dma_latency_us is not None:
+        what = f"cpu_dma_latency {settings.cpu_dma_latency_us} us"
+        try:
+            fd = osmod.open(CPU_DMA_LATENCY, osmod.O_WRONLY)
+            try:
+                osmod.write(fd, struct.pack("i", settings.cpu_dma_latency_us))
+            except OSError:
+                osmod.close(fd)
+                raise
+            st._qos_fd = fd
+            st.applied.append(what)
+        except (OSError, AttributeError) as exc:
+            failed(what, exc)
     if settings.gc_freeze:
         was_enabled = gc.isenabled()
         gc.collect()
@@ -103,6 +120,12 @@ def restore(st: RtState, *, osmod: ModuleType | Any = os, libc: Any = None) -> N
         if was_enabled:
             gc.enable()
         st._gc = None
+    if st._qos_fd is not None:
+        try:
+            osmod.close(st._qos_fd)
+        except OSError:
+            pass
+        st._qos_fd = None
     if st._locked:
         try:
             (libc if libc is not None else _libc()).munlockall()

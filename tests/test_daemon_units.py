@@ -142,6 +142,11 @@ class DeniedOs:
     def sched_setaffinity(self, pid, cpus):
         raise OSError(22, "Invalid argument")
 
+    O_WRONLY = os.O_WRONLY
+
+    def open(self, path, flags):
+        raise PermissionError(13, "Permission denied")
+
 
 class DeniedLibc:
     def mlockall(self, flags):
@@ -151,13 +156,15 @@ class DeniedLibc:
 
 
 def test_each_failed_os_setting_says_so_once_and_the_rest_applies(caplog):
-    settings = rt_os.RtSettings(sched_fifo_priority=50, cpu_affinity=(3,), mlockall=True, gc_freeze=True)
+    settings = rt_os.RtSettings(sched_fifo_priority=50, cpu_affinity=(3,), mlockall=True, cpu_dma_latency_us=0,
+                                gc_freeze=True)
     was = gc.isenabled()
     with caplog.at_level("WARNING", logger="rtctl.rt"):
         st = rt_os.apply(settings, osmod=DeniedOs(), libc=DeniedLibc())
     try:
-        assert len(st.failed) == 3 and len(caplog.records) == 3
+        assert len(st.failed) == 4 and len(caplog.records) == 4
         assert "SCHED_FIFO" in st.failed[0] and "affinity" in st.failed[1] and "mlockall" in st.failed[2]
+        assert "cpu_dma_latency" in st.failed[3]
         assert all("carrying on" in m for m in st.failed)
         assert st.applied == ["gc frozen and off"] and not gc.isenabled() and gc.get_freeze_count() > 0
     finally:
