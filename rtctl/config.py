@@ -187,6 +187,8 @@ def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any
     base_path = (path.parent / parent).resolve()
     if base_path in seen:
         raise ConfigError(f"{path}: extends: {parent} includes itself")
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: extends: {parent}: file not found")
     return _merge(_load_with_extends(base_path, (*seen, base_path)), data)
 
 

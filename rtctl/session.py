@@ -16,6 +16,7 @@ from rtctl.config import Config
 from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop, LoopResult
 from rtctl.safety import SafetyMonitor
+from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
@@ -121,6 +122,10 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     rate = rate_hz if rate_hz is not None else config.loop.rate_hz
     period = 1.0 / rate
     duration = duration_s if duration_s is not None else scenario.duration_s
+    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
+    if duration <= start + 2.0 * period:
+        raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
+                          f"{scenario.name} starts (t = {start:g} s)")
     if clock is None:
         clock = MonotonicClock() if realtime else SimClock()
     run_clock = clock

@@ -124,3 +124,7 @@ def test_extends_merges_sections_and_rejects_cycles(tmp_path):
     loop_b.write_text("extends: a.yaml\n")
     with pytest.raises(ConfigError, match="includes itself"):
         load_config(loop_a)
+    orphan = tmp_path / "orphan.yaml"
+    orphan.write_text("extends: gone.yaml\n")
+    with pytest.raises(ConfigError, match=r"orphan.yaml: extends: gone.yaml: file not found"):
+        load_config(orphan)

@@ -51,3 +51,10 @@ def test_unknown_scenario_one_line():
     proc = run_cli("hil", "--scenario", "no-such-thing")
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "unknown scenario 'no-such-thing'" in proc.stderr
+
+
+def test_duration_before_the_evaluation_window_is_a_usage_error():
+    proc = run_cli("hil", "--scenario", "step", "--duration", "0.05")
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("rtctl: duration 0.05 s ends before the evaluation of scenario step "
+                                   "starts (t = 0.2 s)")
