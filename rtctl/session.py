@@ -122,10 +122,6 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     rate = rate_hz if rate_hz is not None else config.loop.rate_hz
     period = 1.0 / rate
     duration = duration_s if duration_s is not None else scenario.duration_s
-    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
-    if duration <= start + 2.0 * period:
-        raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
-                          f"{scenario.name} starts (t = {start:g} s)")
     if clock is None:
         clock = MonotonicClock() if realtime else SimClock()
     run_clock = clock
@@ -139,6 +135,11 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     safety = _Tripwire(SafetyMonitor(config, period), driver)
     ctl = make_controller(controller, config, period)
     reference = make_reference(scenario.reference, period)
+    # after the config's own checks, so that a bad config is reported first
+    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
+    if duration <= start + 2.0 * period:
+        raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
+                          f"{scenario.name} starts (t = {start:g} s)")
     rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
     # After a fault the loop runs on with the valve safe: the latch holds to the end.
     sup = Supervisor(stop_on_fault=False)
