@@ -109,6 +109,8 @@ class DspCore:
         self._last_cmd_s = -math.inf
         self._t0 = 0.0
         self._k = 0
+        self._sample_k = 0
+        self._sample_x = s.x0_m
         self._next_fb = 0
         self._next_hb = 0
 
@@ -221,7 +223,10 @@ class DspCore:
             self.overruns += 1
         dt = self.period_s
         plant = self.plant
-        for _ in range(steps):
+        for i in range(steps):
+            if i == steps - 1:  # the state at the last tick time <= now_s is what the encoder reads
+                self._sample_k = self._k
+                self._sample_x = plant.x_m
             force = self.disturbance.force_n(self._k * dt)
             plant.step(self.current_a, force, dt)
             self._k += 1
@@ -237,8 +242,10 @@ class DspCore:
             self.send_heartbeat()
 
     def _send_feedback(self, now_s: float) -> None:
-        counts = self.encoder.sample_counts(self.plant.x_m)
-        t_raw = int((now_s - self._t0) / _F_TIME.scale) & _F_TIME.mask
+        counts = self.encoder.sample_counts(self._sample_x)
+        # The timestamp is the plant time of the sample, not the wall time of the tick: the host
+        # integrates its observers over these intervals, so they must be the plant's.
+        t_raw = int(round(self._sample_k * self.period_s / _F_TIME.scale)) & _F_TIME.mask
         w = ((counts & _F_POS.mask) << _F_POS.start | (self.fb_seq & _F_SEQ.mask) << _F_SEQ.start
              | self.cmd_seq << _F_ECHO.start | (self.faults & _F_FAULTS.mask) << _F_FAULTS.start
              | t_raw << _F_TIME.start)

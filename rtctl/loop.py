@@ -37,6 +37,9 @@ Check = Callable[[Feedback, float, float], "str | None"]
 TimingCheck = Callable[[int], "str | None"]
 
 _FOREVER = sys.maxsize
+# A gap between feedback samples longer than this is not integrated over (the stale-feedback
+# check owns that case); the controller then steps one period.
+_MAX_GAP_PERIODS = 50
 _NO_TERMS: tuple[float, ...] = ()
 
 
@@ -183,6 +186,12 @@ class ControlLoop:
         t = 0.0
         j = 0  # index of the scheduled slot; skipped slots advance it without a cycle
         k = 0
+        dt = period
+        dt_max = _MAX_GAP_PERIODS * period
+        t_dev = math.nan  # device timestamp of the previous feedback
+        new_sample = True
+        held_ctl: Controller | None = None  # the controller whose last output `u_held` is
+        u_held = nan
         wake = t0
         try:
             while j < n_slots:
@@ -194,6 +203,13 @@ class ControlLoop:
                 try:
                     fb = drv.read()
                     y = fb.position_m
+                    # The controller integrates over the device time between the samples it
+                    # is given (more than a period after an overrun or a late frame); without
+                    # a new sample it is not stepped at all, or its observers would run ahead.
+                    gap = fb.device_time_s - t_dev
+                    new_sample = gap != 0.0
+                    dt = gap if 0.0 < gap <= dt_max else period
+                    t_dev = fb.device_time_s
                     # --- feedback checks: the one place where feedback is judged ---
                     for check in checks:
                         cause = check(fb, t, self.u_a)
@@ -218,9 +234,12 @@ class ControlLoop:
                 state = sup.state
                 u_cmd = nan
                 terms = _NO_TERMS
-                if state == ARMED or state == RUNNING:
+                if (state == ARMED or state == RUNNING) and not new_sample and ctl is held_ctl:
+                    u_cmd = u_held  # no new sample: the command computed on the last one stands
+                    terms = ctl.terms()
+                elif state == ARMED or state == RUNNING:
                     try:
-                        u_cmd = ctl.update(ref, y, self.u_a, period)
+                        u_cmd = ctl.update(ref, y, self.u_a, dt)
                         failure = None if isfinite(u_cmd) else u_cmd
                     except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
                         failure = exc
@@ -232,6 +251,8 @@ class ControlLoop:
                             res.fault_cycle = k
                             if sup.stop_on_fault:
                                 break
+                    u_held = u_cmd
+                    held_ctl = ctl
                     state = sup.state
                     if state != FAULT:
                         terms = ctl.terms()

@@ -214,6 +214,16 @@ def test_late_wake_up_integrates_the_missed_periods(core):
     assert core._k - k == 10 and core.overruns == 1
 
 
+def test_feedback_time_is_the_plant_time_of_the_sample(core):
+    # A late tick integrates the missed periods; the frame it sends carries the plant state at
+    # the last period boundary before the wake-up and that boundary's time (not the wall time),
+    # because the host integrates its observers over these intervals.
+    core.tick(100.0)
+    core.tick(100.0 + 0.0057)                # 5.7 ms late: the plant integrates up to 6 ms
+    fb = [protocol.FEEDBACK.decode(p) for c, p in core.sent if c == protocol.CMD_FEEDBACK]
+    assert fb[-1]["time"] == pytest.approx(0.005, abs=1e-9)
+
+
 # --- the program ------------------------------------------------------------------------
 
 def test_bad_port_gives_one_line_error():

@@ -74,3 +74,35 @@ def test_non_finite_feedback_faults_to_safe_current():
     res = loop.run(0.1)
     assert res.fault is not None and "no valid encoder position" in res.fault and res.fault_cycle == 0
     assert loop.u_a == shipped_config().limits.safe_current_a
+
+
+def _step_with(fault: str, controller: str = "smc-sdob") -> dict:
+    from drivers.faults import parse_fault
+    from rtctl.scenario import load_scenario
+    from rtctl.session import run_hil
+
+    cfg = shipped_config()
+    run = run_hil(cfg, load_scenario("step", cfg.plant.stroke_m), controller, faults=[parse_fault(fault)])
+    assert run.result.fault is None
+    return run.summary()
+
+
+def test_an_overrun_is_integrated_over_its_real_duration():
+    # 4 ms without the host in mid-move: the plant runs on, and the controller's next update
+    # integrates the 5 ms since the last sample (stepping one period let S/D-Ob's observer fall
+    # behind and throw the nozzle 55 mm).
+    for controller in ("smc-sob", "smc-sdob"):
+        out = _step_with("overrun@0.45:0.004", controller)
+        assert out["overruns"] == 4
+        # the reference moved 0.6 mm while the host was away; nothing worse follows
+        assert out["max_abs_error_mm"] < 0.7 and out["steady_state_error_mm"] < 0.01
+
+
+def test_a_repeated_sample_does_not_step_the_controller():
+    # Mid-move, two cycles see the same sample again (below the stale limit): the command
+    # computed on it stands. Stepping the observers over time the sample does not cover (and
+    # again at the next, 3 ms newer, sample) threw the nozzle 2.6-4.5 mm off.
+    for controller in ("smc-sob", "smc-sdob"):
+        out = _step_with("stale@0.45:0.002", controller)
+        # the held reading itself lags the moving reference by ~0.3 mm; nothing worse follows
+        assert out["max_abs_error_mm"] < 0.5 and out["steady_state_error_mm"] < 0.01

@@ -1,0 +1,131 @@
+"""The step over the real transports, in real time, against the virtual DSP: the same controller
+results as the loopback run, within what the transport delay explains."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import CONFIGS
+from drivers.loopback import LoopbackDriver
+from drivers.registry import make_driver
+from hil import dsp as vdsp
+from hil.params import DisturbanceParams
+from rtctl import metrics
+from rtctl.clock import MonotonicClock, SimClock
+from rtctl.config import load_config
+from rtctl.controllers import make_controller
+from rtctl.loop import ControlLoop
+from rtctl.reference import MinSnapStep
+from rtctl.telemetry import ArrayRecorder
+from tests.test_dsp import DspProcess
+
+RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
+X0, X1, T_STEP, T_MOVE, DURATION = 0.03, 0.05, 0.2, 0.5, 1.5
+FORCE_N = 150.0
+
+
+@pytest.fixture(scope="module")
+def cfg_path(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("rt") / "rt.yaml"
+    path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "testbed.yaml"), "loop": {"rate_hz": RATE_HZ}}))
+    return path
+
+
+def _run(cfg, driver, controller: str, clock) -> dict:
+    period = 1.0 / RATE_HZ
+    ctl = make_controller(controller, cfg, period)
+    rec = ArrayRecorder(int(DURATION * RATE_HZ) + 1, ctl.term_names)
+    loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,
+                       limits=cfg.limits, recorder=rec)
+    res = loop.run(DURATION)
+    assert res.fault is None, res.fault
+    t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
+    m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
+                                            resolution_m=cfg.encoder.resolution_m, final_window_s=0.4))
+    m["overruns"] = res.overruns
+    return m
+
+
+def _loopback(cfg, controller: str) -> dict:
+    drv = LoopbackDriver(cfg.plant, cfg.encoder, 1.0 / RATE_HZ, DisturbanceParams(constant_n=FORCE_N), X0)
+    drv.open()
+    return _run(cfg, drv, controller, SimClock())
+
+
+def _dsp_args(cfg_path: Path, transport: str) -> list[str]:
+    return ["--config", str(cfg_path), "--transport", transport, "--port", "pty", "--x0-mm", str(X0 * 1e3),
+            "--force-n", str(FORCE_N), "--watchdog-ms", "500"]
+
+
+def _same_results(rt: dict, lb: dict) -> None:
+    # A command reaches the plant up to one host period + the link's round trip (~1 ms) later
+    # than in the lockstep loopback run; jitter of a shared machine adds a few ms.
+    # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
+    # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
+    assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01)
+    assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=0.02)
+    assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05
+    assert rt["max_abs_error_mm"] < max(2.0 * lb["max_abs_error_mm"], lb["max_abs_error_mm"] + 0.3)
+
+
+def _compare(run_once, cfg, controller: str) -> None:
+    """Real-time run vs loopback. A run in which the host missed deadlines may be repeated once:
+    on a shared 2-core machine the loop and the virtual DSP (both Python) now and then lose the
+    CPU for several ms, and the observer-based SMC then sees commands applied at irregular times.
+    A mismatch in a run that kept every deadline fails at once."""
+    lb = _loopback(cfg, controller)
+    rt = run_once()
+    try:
+        _same_results(rt, lb)
+    except AssertionError:
+        if rt["overruns"] == 0:
+            raise
+        _same_results(run_once(), lb)
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc-sdob"])
+def test_serial_step_matches_loopback(cfg_path, controller):
+    cfg = load_config(cfg_path)
+
+    def once() -> dict:
+        with DspProcess(*_dsp_args(cfg_path, "serial")) as dsp:
+            with make_driver("serial", port=dsp.port) as drv:
+                return _run(cfg, drv, controller, MonotonicClock())
+    _compare(once, cfg, controller)
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc-sdob"])
+def test_slcan_step_matches_loopback(cfg_path, controller):
+    cfg = load_config(cfg_path)
+
+    def once() -> dict:
+        with DspProcess(*_dsp_args(cfg_path, "slcan")) as dsp:
+            with make_driver("can", interface="slcan", channel=dsp.port, bitrate=1000000,
+                             bus_sleep_after_open=0) as drv:
+                return _run(cfg, drv, controller, MonotonicClock())
+    _compare(once, cfg, controller)
+
+
+def test_virtual_can_step_matches_loopback(cfg_path):
+    cfg = load_config(cfg_path)
+
+    def once() -> dict:
+        link = vdsp.CanLink("virtual", "rtctl-step", None, 1)
+        core = vdsp.DspCore(cfg.plant, cfg.encoder,
+                            vdsp.DspSettings(node_id=1, watchdog_s=0.5, x0_m=X0, feedback_rate_hz=RATE_HZ),
+                            link.send, disturbance=DisturbanceParams(constant_n=FORCE_N))
+        stop = threading.Event()
+        th = threading.Thread(target=vdsp.run, args=(core, link, stop), daemon=True)
+        th.start()
+        try:
+            with make_driver("can", interface="virtual", channel="rtctl-step", node_id=1) as drv:
+                return _run(cfg, drv, "smc-sdob", MonotonicClock())
+        finally:
+            stop.set()
+            th.join(5)
+            link.close()
+    _compare(once, cfg, "smc-sdob")
