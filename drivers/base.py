@@ -35,7 +35,8 @@ class Feedback:
 
     position_m: float = float("nan")
     seq: int = -1                 # device sequence number of the frame
-    device_time_s: float = 0.0    # device timestamp
+    device_time_s: float = 0.0    # device time of the sample; the loop steps the controllers by its
+                                  # increments (none when it repeats), so every driver must stamp it
     age_s: float = float("inf")   # host time since the frame arrived
     device_faults: int = 0
     fresh: bool = False           # a new frame arrived since the previous read()

@@ -5,7 +5,8 @@
 
 Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
 are absolute; a cycle that finishes late counts the periods it missed as overruns and
-skips them (no catch-up burst). Each cycle's wake-up latency (woken minus deadline) and
+skips them (no catch-up burst). The controller is stepped by the device time between
+the samples it is given, and not at all on a repeated sample. Each cycle's wake-up latency (woken minus deadline) and
 compute time (woken to command written) go into histograms; the clock's `sleep_until`
 reports the wake-up instant, so the loop reads the clock once more per cycle, after
 the write, and once after the record for the overrun check. The cycle allocates no

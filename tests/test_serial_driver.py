@@ -42,6 +42,14 @@ def test_driver_talks_to_the_virtual_dsp(dsp):
         d.write(0.0, False)
 
 
+def test_parameter_read_back_over_the_link(dsp):
+    # bring-up: the DSP's firmware parameters, read while the link is up (not in the cycle)
+    with make_driver("serial", port=dsp.port) as d:
+        assert d.request_param(protocol.PARAM_WATCHDOG_S) == pytest.approx(2.0, rel=1e-6)
+        assert d.request_param(protocol.PARAM_STROKE_M) == pytest.approx(0.075, rel=1e-6)
+        assert d.request_param(protocol.PARAM_LOOP_RATE_HZ) == pytest.approx(1000.0)
+
+
 def test_resolution_mismatch_is_refused(dsp):
     d = SerialDriver(dsp.port, resolution_mm=0.02)
     with pytest.raises(DriverInitError, match="resolution 0.01 mm on the DSP, 0.02 mm in the config"):
