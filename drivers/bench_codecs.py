@@ -1,6 +1,6 @@
 """Random and corrupted frames through each codec: no wrong frame accepted, no stray exception.
 
-    python -m drivers.bench_codecs [--frames N] [--seed S]
+    python -m rtctl.drivers.bench_codecs [--frames N] [--seed S]
 
 Serial (COBS + CRC-16): valid frames of random messages and field values, the same
 frames damaged the ways a noisy UART damages them (1-3 flipped bits, a burst of up to
@@ -16,7 +16,7 @@ that reaches the CRC check).
 CAN: a received classic frame has passed the bus CRC, so damage here means frames that
 are not ours or not valid: random ids and data, wrong DLC, flipped data bits, extended,
 remote and FD frames. The oracle is cantools reading the shipped DBC (lengths, signal
-ranges, value tables, unused bits), independent of `drivers.protocol`; a frame is
+ranges, value tables, unused bits), independent of `rtctl.drivers.protocol`; a frame is
 accepted wrong when `can_codec.decode` accepts what the DBC rejects or the values differ.
 """
 
@@ -30,8 +30,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from drivers import can_codec, protocol, serial_codec
-from drivers.base import ProtocolError
+from rtctl.drivers import can_codec, protocol, serial_codec
+from rtctl.drivers.base import ProtocolError
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")
@@ -346,7 +346,7 @@ def bench_codecs(n: int = 10**6, seed: int = 1) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m drivers.bench_codecs", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.bench_codecs", description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10**6, help="frames per codec (default 10^6)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)

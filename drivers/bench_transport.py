@@ -1,6 +1,6 @@
 """Command-to-feedback round trip over each transport, beside the raw transport round trip.
 
-    python -m drivers.bench_transport [--samples N]
+    python -m rtctl.drivers.bench_transport [--samples N]
 
 Protocol round trip: `write()` of command seq s until the `read()` that returns the
 first FEEDBACK echoing s (the virtual DSP sends feedback every 1 ms, so about half
@@ -67,7 +67,7 @@ class _Dsp:
     """The virtual DSP in a subprocess on a pty it makes."""
 
     def __init__(self, transport: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "hil.dsp", "--transport", transport,
+        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp", "--transport", transport,
                                       "--port", "pty"], cwd=ROOT, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True)
         line = self.proc.stdout.readline()
@@ -82,7 +82,7 @@ class _Dsp:
 
 
 def bench_serial(n: int, rng: random.Random) -> list[float]:
-    from drivers.serial_driver import SerialDriver
+    from rtctl.drivers.serial_driver import SerialDriver
 
     dsp = _Dsp("serial")
     try:
@@ -93,7 +93,7 @@ def bench_serial(n: int, rng: random.Random) -> list[float]:
 
 
 def bench_slcan(n: int, rng: random.Random) -> list[float]:
-    from drivers.can_driver import CanDriver
+    from rtctl.drivers.can_driver import CanDriver
 
     dsp = _Dsp("slcan")
     try:
@@ -104,8 +104,8 @@ def bench_slcan(n: int, rng: random.Random) -> list[float]:
 
 
 def bench_can_virtual(n: int, rng: random.Random) -> list[float]:
-    from drivers.can_driver import CanDriver
-    from hil import dsp as vdsp
+    from rtctl.drivers.can_driver import CanDriver
+    from rtctl.hil import dsp as vdsp
 
     link = vdsp.CanLink("virtual", "bench-protocol", None, 1)
     core = vdsp.make_core(link.send)
@@ -201,7 +201,7 @@ def bench_transports(samples: int = 500, seed: int = 1) -> dict[str, dict[str, d
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m drivers.bench_transport", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.bench_transport", description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=500)
     args = ap.parse_args(argv)
     res = bench_transports(args.samples)

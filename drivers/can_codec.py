@@ -1,11 +1,11 @@
-"""CAN framing of the protocol messages, and the DBC generated from drivers.protocol.
+"""CAN framing of the protocol messages, and the DBC generated from rtctl.drivers.protocol.
 
 A frame is a classic CAN 2.0A data frame (11-bit id, no RTR, no FD) with
 `arbitration_id = node_id << 5 | cmd_id` and exactly the message's length as DLC.
 The shipped DBC (`configs/rtctl.dbc`) describes node 0, like ODrive's DBC: for
 node N, look a frame up by `arbitration_id & 0x1F`.
 
-    python -m drivers.can_codec --write-dbc configs/rtctl.dbc   # regenerate
+    python -m rtctl.drivers.can_codec --write-dbc configs/rtctl.dbc   # regenerate
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from drivers import protocol
-from drivers.base import ProtocolError
+from rtctl.drivers import protocol
+from rtctl.drivers.base import ProtocolError
 
 if TYPE_CHECKING:
     import cantools.database
@@ -44,7 +44,7 @@ def decode(arbitration_id: int, data: bytes | bytearray | memoryview, *, is_exte
 
 
 def build_database(node_id: int = 0) -> "cantools.database.Database":
-    """A cantools database of every message for one node, from drivers.protocol."""
+    """A cantools database of every message for one node, from rtctl.drivers.protocol."""
     from cantools.database import Database
     from cantools.database.can import Message, Node, Signal
     from cantools.database.conversion import BaseConversion
@@ -79,8 +79,8 @@ def load_dbc(path: str | Path = DBC_PATH) -> "cantools.database.Database":
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m drivers.can_codec",
-                                 description="Write the DBC generated from drivers.protocol.")
+    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.can_codec",
+                                 description="Write the DBC generated from rtctl.drivers.protocol.")
     ap.add_argument("--write-dbc", metavar="PATH", required=True)
     args = ap.parse_args(argv)
     Path(args.write_dbc).write_text(build_database().as_dbc_string(), encoding="utf-8")

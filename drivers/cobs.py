@@ -6,7 +6,7 @@ byte stream; the overhead is one byte per started 254 bytes.
 
 from __future__ import annotations
 
-from drivers.base import ProtocolError
+from rtctl.drivers.base import ProtocolError
 
 
 def encode(data: bytes | bytearray | memoryview) -> bytes:

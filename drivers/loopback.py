@@ -4,10 +4,10 @@ Each `write()` holds the current over one loop period and integrates the plant a
 it; the next `read()` returns the encoder sample taken at the end of that period. A run
 is therefore deterministic and as fast as the host computes it.
 
-The device end behaves like the virtual DSP (`hil.dsp`): a command with enable = 0 puts
+The device end behaves like the virtual DSP (`rtctl.hil.dsp`): a command with enable = 0 puts
 the valve at the safe current; while enabled, no command for `watchdog_s` puts it there
 too and latches FAULT_WATCHDOG until a command with enable = 0. Faults scheduled with
-`faults=` (drivers.faults) are injected at whole device cycles: cycle c is the period
+`faults=` (rtctl.drivers.faults) are injected at whole device cycles: cycle c is the period
 that starts with sample c, so a fault at cycle c spoils the sample the host reads in
 its cycle c (or the command it writes then). A cycle without an active fault allocates
 nothing; corrupted frames are really encoded, damaged and decoded (serial codec).
@@ -20,15 +20,15 @@ import random
 import time
 from collections.abc import Callable, Sequence
 
-from drivers import faults as F
-from drivers import protocol, serial_codec
-from drivers.base import (FAULT_END_STOP, FAULT_WATCHDOG, Driver, DriverIOError, DriverStatus,
+from rtctl.drivers import faults as F
+from rtctl.drivers import protocol, serial_codec
+from rtctl.drivers.base import (FAULT_END_STOP, FAULT_WATCHDOG, Driver, DriverIOError, DriverStatus,
                           Feedback, ProtocolError)
-from hil.disturbance import Disturbance
-from hil.dsp import DspSettings
-from hil.encoder import Encoder
-from hil.params import DisturbanceParams, EncoderParams, HydraulicParams
-from hil.plant import Plant
+from rtctl.hil.disturbance import Disturbance
+from rtctl.hil.dsp import DspSettings
+from rtctl.hil.encoder import Encoder
+from rtctl.hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.hil.plant import Plant
 
 IDLE, ENABLED, SAFE_FAULT = protocol.STATE_IDLE, protocol.STATE_ENABLED, protocol.STATE_SAFE_FAULT
 _NO_FEEDBACK = F.LINK_LOSS | F.RX_DROP | F.DSP_STALL

@@ -4,7 +4,7 @@ Every message is a list of bit fields in a little-endian ("Intel", DBC `@1`)
 payload of at most 8 bytes, so the same payload rides in a classic CAN frame
 (`can_codec`) and in a COBS/CRC serial frame (`serial_codec`). Scaling, ranges
 and units live here only; `configs/rtctl.dbc` is generated from these tables
-(`python -m drivers.can_codec --write-dbc configs/rtctl.dbc`) and a test checks
+(`python -m rtctl.drivers.can_codec --write-dbc configs/rtctl.dbc`) and a test checks
 that the shipped file matches. docs/protocol.md describes the same in prose.
 The last section, `ProtocolDriver`, is the host's side of the protocol shared by
 the serial and CAN drivers (handshake, feedback bookkeeping, command sequencing).
@@ -20,7 +20,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from drivers.base import (Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback,
+from rtctl.drivers.base import (Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback,
                           ProtocolError)
 
 PROTOCOL_VERSION = 1

@@ -5,13 +5,13 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from drivers.base import Driver, DriverInitError
+from rtctl.drivers.base import Driver, DriverInitError
 
 # name -> (module, class). Only the chosen backend's module (and its dependency) is imported.
 BACKENDS: dict[str, tuple[str, str]] = {
-    "loopback": ("drivers.loopback", "LoopbackDriver"),
-    "serial": ("drivers.serial_driver", "SerialDriver"),
-    "can": ("drivers.can_driver", "CanDriver"),
+    "loopback": ("rtctl.drivers.loopback", "LoopbackDriver"),
+    "serial": ("rtctl.drivers.serial_driver", "SerialDriver"),
+    "can": ("rtctl.drivers.can_driver", "CanDriver"),
 }
 DRIVER_NAMES: tuple[str, ...] = tuple(BACKENDS)
 

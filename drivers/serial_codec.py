@@ -4,7 +4,7 @@ On the wire one frame is
 
     COBS( cmd_id | payload | crc_hi crc_lo ) 0x00
 
-with cmd_id one byte (0..31), the payload exactly as on CAN (drivers.protocol)
+with cmd_id one byte (0..31), the payload exactly as on CAN (rtctl.drivers.protocol)
 and the CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF: `binascii.crc_hqx(..., 0xFFFF)`)
 of cmd_id + payload appended most-significant byte first, so that the CRC
 over the whole decoded frame is 0. The largest frame is 13 bytes on the wire.
@@ -15,8 +15,8 @@ from __future__ import annotations
 import binascii
 from collections.abc import Callable
 
-from drivers import cobs, protocol
-from drivers.base import ProtocolError
+from rtctl.drivers import cobs, protocol
+from rtctl.drivers.base import ProtocolError
 
 DELIMITER = 0x00
 CRC_INIT = 0xFFFF

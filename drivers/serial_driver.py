@@ -1,4 +1,4 @@
-"""Serial driver on pyserial: COBS/CRC frames (drivers.serial_codec) over a port or URL.
+"""Serial driver on pyserial: COBS/CRC frames (rtctl.drivers.serial_codec) over a port or URL.
 
 `port` is a device path (`/dev/ttyUSB0`, `/dev/pts/3`) or any pyserial URL
 (`loop://`, `socket://host:port`, `rfc2217://...`). Reads never block: each
@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 
-from drivers import serial_codec
-from drivers.base import DriverInitError, DriverIOError, DriverStatus
-from drivers.protocol import ProtocolDriver, _is_num, _option
+from rtctl.drivers import serial_codec
+from rtctl.drivers.base import DriverInitError, DriverIOError, DriverStatus
+from rtctl.drivers.protocol import ProtocolDriver, _is_num, _option
 
 
 class SerialDriver(ProtocolDriver):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import random
 
-from hil.params import DisturbanceParams
+from rtctl.hil.params import DisturbanceParams
 
 _ZETA = 1.0 / math.sqrt(2.0)
 

@@ -1,9 +1,9 @@
 """Virtual DSP: the simulated servo behind the real wire protocol, in its own real-time loop.
 
-    python -m hil.dsp --transport serial --port pty          # makes a pty, prints its path
-    python -m hil.dsp --transport serial --port /dev/ttyUSB0 --baud 921600
-    python -m hil.dsp --transport slcan --port pty           # an slcan adapter on a pty
-    python -m hil.dsp --transport can --interface socketcan --channel vcan0
+    python -m rtctl.hil.dsp --transport serial --port pty          # makes a pty, prints its path
+    python -m rtctl.hil.dsp --transport serial --port /dev/ttyUSB0 --baud 921600
+    python -m rtctl.hil.dsp --transport slcan --port pty           # an slcan adapter on a pty
+    python -m rtctl.hil.dsp --transport can --interface socketcan --channel vcan0
 
 The loop runs on absolute deadlines of time.monotonic at `--loop-rate-hz`: it
 drains the link, applies the last valid command (zero-order hold), steps the
@@ -30,17 +30,17 @@ import tty
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from drivers import can_codec, protocol, serial_codec, slcan_device
-from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
+from rtctl.drivers import can_codec, protocol, serial_codec, slcan_device
+from rtctl.drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
                           DriverError, ProtocolError)
-from drivers.faults import (CORRUPT as F_CORRUPT, DSP_STALL as F_DSP_STALL, FREEZE as F_FREEZE,
+from rtctl.drivers.faults import (CORRUPT as F_CORRUPT, DSP_STALL as F_DSP_STALL, FREEZE as F_FREEZE,
                             JUMP as F_JUMP, JUMP_M, LINK_LOSS as F_LINK_LOSS, NAN as F_NAN,
                             RX_DROP as F_RX_DROP, STALE as F_STALE, TX_DROP as F_TX_DROP,
                             FaultSchedule, FaultSpec, parse_fault)
-from hil.disturbance import Disturbance
-from hil.encoder import Encoder
-from hil.params import DisturbanceParams, EncoderParams, HydraulicParams
-from hil.plant import Plant
+from rtctl.hil.disturbance import Disturbance
+from rtctl.hil.encoder import Encoder
+from rtctl.hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.hil.plant import Plant
 
 FW_VERSION = (0, 1, 0)
 # At most this many plant periods are integrated in one tick after a late wake-up.
@@ -461,7 +461,7 @@ class CanLink:
 Link = SerialLink | SlcanLink | CanLink
 
 
-# --- fault injection (drivers.faults), for tests and demonstrations -------------------------
+# --- fault injection (rtctl.drivers.faults), for tests and demonstrations -------------------------
 
 class _Discard:
     """Stands in for the core while incoming frames are lost."""
@@ -501,7 +501,7 @@ class _NoisyPort:
 
 
 class FaultyLink:
-    """A link with the faults of a `drivers.faults` schedule, timed from the DSP's first enable.
+    """A link with the faults of a `rtctl.drivers.faults` schedule, timed from the DSP's first enable.
 
     Cycle 0 is the DSP period in which the host first enabled the valve, so a spec's
     SECONDS count from the start of control. rx-drop / tx-drop lose the frames to / from
@@ -642,7 +642,7 @@ def run(core: DspCore, link: Link, stop: threading.Event, duration_s: float | No
 # --- command line -----------------------------------------------------------------------
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m hil.dsp", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m rtctl.hil.dsp", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", help="rtctl config (plant, encoder, limits, driver); default testbed.yaml")
     ap.add_argument("--transport", choices=("serial", "slcan", "can"), required=True)
     ap.add_argument("--port", help="serial/slcan: device path, pyserial URL, or 'pty' to make one")

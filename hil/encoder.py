@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import random
 
-from hil.params import EncoderParams
+from rtctl.hil.params import EncoderParams
 
 
 class Encoder:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from hil.params import HydraulicParams
+from rtctl.hil.params import HydraulicParams
 
 # RK4 sub-step as a fraction of 1/|lambda_max|: |lambda| h = 0.3 keeps RK4's
 # amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.

@@ -17,8 +17,8 @@ from typing import Any
 SECTIONS: dict[str, tuple[str, str]] = {
     "hil": ("rtctl.bench_hil", "bench_hil"),
     "controllers": ("rtctl.bench_controllers", "bench_controllers"),
-    "transport": ("drivers.bench_transport", "bench_transports"),
-    "codecs": ("drivers.bench_codecs", "bench_codecs"),
+    "transport": ("rtctl.drivers.bench_transport", "bench_transports"),
+    "codecs": ("rtctl.drivers.bench_codecs", "bench_codecs"),
     "latency": ("rtctl.bench_latency", "bench_latency"),
 }
 

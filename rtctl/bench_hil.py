@@ -11,7 +11,7 @@ import statistics
 import time
 from typing import Any
 
-from drivers.loopback import LoopbackDriver
+from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.config import Config, default_config_path, load_config
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.scenario import load_scenario

@@ -42,7 +42,7 @@ def error(message: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from drivers.base import DriverError
+    from rtctl.drivers.base import DriverError
     from rtctl.schema import ConfigError
 
     parser = build_parser()

@@ -13,7 +13,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from hil.params import EncoderParams, HydraulicParams
+from rtctl.hil.params import EncoderParams, HydraulicParams
 from rtctl.schema import ConfigError, Reader, load_yaml
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "LimitsConfig", "DriverConfig", "load_config",
@@ -111,7 +111,7 @@ def _hydraulic_params(v: Mapping[str, float]) -> HydraulicParams:
 
 
 def _driver(r: Reader) -> DriverConfig:
-    from drivers.registry import DRIVER_NAMES
+    from rtctl.drivers.registry import DRIVER_NAMES
 
     name = r.string("type", "loopback", choices=DRIVER_NAMES)
     options = {k: v for k, v in r.data.items() if k != "type"}

@@ -28,9 +28,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
-from hil.disturbance import Disturbance
-from hil.params import DisturbanceParams
+from rtctl.drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
+from rtctl.hil.disturbance import Disturbance
+from rtctl.hil.params import DisturbanceParams
 from rtctl import rt_os
 from rtctl.clock import MonotonicClock
 from rtctl.config import MM, Config
@@ -221,7 +221,7 @@ class Daemon:
     def _make_driver(self) -> Driver:
         name = self.driver_name
         if name == "loopback":
-            from drivers.loopback import LoopbackDriver
+            from rtctl.drivers.loopback import LoopbackDriver
 
             x0 = self.options.initial_position_m
             if x0 is None:
@@ -233,7 +233,7 @@ class Daemon:
                                   f"0..{self.config.plant.stroke_m / MM:g} mm")
             return LoopbackDriver(self.config.plant, self.config.encoder, self.period_s, DisturbanceParams(), x0,
                                   safe_current_a=self.config.limits.safe_current_a)
-        from drivers.registry import make_driver
+        from rtctl.drivers.registry import make_driver
 
         opts = dict(self.config.driver.options) if name == self.config.driver.name else {}
         if self.options.port is not None:

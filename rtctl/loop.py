@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from drivers.base import Driver, DriverError, Feedback
+from rtctl.drivers.base import Driver, DriverError, Feedback
 from rtctl.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller

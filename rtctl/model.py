@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hil.params import HydraulicParams
+from rtctl.hil.params import HydraulicParams
 
 __all__ = ["ThirdOrderModel", "third_order_model", "disturbance_m_s3"]
 

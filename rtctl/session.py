@@ -7,9 +7,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.base import Feedback
-from drivers.faults import FaultSpec
-from drivers.loopback import ENABLED, LoopbackDriver
+from rtctl.drivers.base import Feedback
+from rtctl.drivers.faults import FaultSpec
+from rtctl.drivers.loopback import ENABLED, LoopbackDriver
 from rtctl import metrics
 from rtctl.clock import Clock, MonotonicClock, SimClock
 from rtctl.config import Config

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.loopback import LoopbackDriver
-from hil.params import EncoderParams, HydraulicParams
+from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.hil.params import EncoderParams, HydraulicParams
 from rtctl.clock import SimClock
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller

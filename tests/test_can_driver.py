@@ -9,11 +9,11 @@ import time
 import can
 import pytest
 
-from drivers import can_codec, protocol
-from drivers.base import FAULT_WATCHDOG, DriverInitError
-from drivers.can_driver import CanDriver
-from drivers.registry import make_driver
-from hil import dsp as vdsp
+from rtctl.drivers import can_codec, protocol
+from rtctl.drivers.base import FAULT_WATCHDOG, DriverInitError
+from rtctl.drivers.can_driver import CanDriver
+from rtctl.drivers.registry import make_driver
+from rtctl.hil import dsp as vdsp
 from tests.test_dsp import DspProcess, spin, spin_until
 
 NODE = 5

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import CONFIGS, run_cli
-from drivers.loopback import LoopbackDriver
+from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.config import load_config
 from rtctl.controllers import make_controller
 from rtctl.daemon import parse_daemon_section

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from hil.disturbance import Disturbance
-from hil.params import DisturbanceParams
+from rtctl.hil.disturbance import Disturbance
+from rtctl.hil.params import DisturbanceParams
 
 DT = 1e-3
 

@@ -14,19 +14,19 @@ from pathlib import Path
 
 import pytest
 
-from drivers import protocol, serial_codec
-from drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
-from hil.dsp import DspCore, DspSettings
+from rtctl.drivers import protocol, serial_codec
+from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
+from rtctl.hil.dsp import DspCore, DspSettings
 
 ROOT = Path(__file__).resolve().parent.parent
 WATCHDOG_S = 0.1
 
 
 class DspProcess:
-    """`python -m hil.dsp ... --port pty` in a subprocess; its event lines in a queue."""
+    """`python -m rtctl.hil.dsp ... --port pty` in a subprocess; its event lines in a queue."""
 
     def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "hil.dsp", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         ready = self.proc.stdout.readline()
@@ -227,7 +227,7 @@ def test_feedback_time_is_the_plant_time_of_the_sample(core):
 # --- the program ------------------------------------------------------------------------
 
 def test_bad_port_gives_one_line_error():
-    out = subprocess.run([sys.executable, "-m", "hil.dsp", "--transport", "serial", "--port",
+    out = subprocess.run([sys.executable, "-m", "rtctl.hil.dsp", "--transport", "serial", "--port",
                           "/nonexistent/tty"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert out.stderr.startswith("dsp: error:") and out.stderr.count("\n") == 1
@@ -236,7 +236,7 @@ def test_bad_port_gives_one_line_error():
 
 CONTROLLER = textwrap.dedent("""
     import sys, time
-    from drivers.serial_driver import SerialDriver
+    from rtctl.drivers.serial_driver import SerialDriver
     d = SerialDriver(sys.argv[1])
     d.open()
     print("running", flush=True)
@@ -274,7 +274,7 @@ def test_sigkill_of_the_controller_puts_the_dsp_in_its_safe_state():
         assert t_trip - t_kill <= WATCHDOG_S + 0.1
 
         # A new controller that only sends enable=1 does not re-energise the valve ...
-        from drivers.serial_driver import SerialDriver
+        from rtctl.drivers.serial_driver import SerialDriver
         with SerialDriver(dsp.port) as d:
             assert spin_until(d, lambda: d.device_state >= 0, 0.002)      # a heartbeat arrived
             spin(d, 150, 0.002)

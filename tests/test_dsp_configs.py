@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from drivers import protocol
-from drivers.registry import make_driver
+from rtctl.drivers import protocol
+from rtctl.drivers.registry import make_driver
 from rtctl.config import load_config
 from tests.conftest import CONFIGS
 from tests.test_dsp import DspProcess

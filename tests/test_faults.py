@@ -1,4 +1,4 @@
-"""Fault specs and schedules (drivers.faults), and each fault as the loopback driver injects it."""
+"""Fault specs and schedules (rtctl.drivers.faults), and each fault as the loopback driver injects it."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import pytest
 
 from conftest import shipped_config
-from drivers import faults as F
-from drivers.base import FAULT_WATCHDOG, DriverIOError
-from drivers.loopback import ENABLED, IDLE, SAFE_FAULT, LoopbackDriver
+from rtctl.drivers import faults as F
+from rtctl.drivers.base import FAULT_WATCHDOG, DriverIOError
+from rtctl.drivers.loopback import ENABLED, IDLE, SAFE_FAULT, LoopbackDriver
 
 DT = 1e-3
 U = 0.004      # 4 mA: the piston moves ~32 mm/s
@@ -205,6 +205,6 @@ def test_dsp_refuses_bad_faults_with_exit_2(spec, words):
     import sys
 
     from conftest import ROOT
-    proc = subprocess.run([sys.executable, "-m", "hil.dsp", "--transport", "serial", "--port", "pty",
+    proc = subprocess.run([sys.executable, "-m", "rtctl.hil.dsp", "--transport", "serial", "--port", "pty",
                            "--inject", spec], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr

@@ -23,8 +23,8 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, FAULT_TABLE, ROOT, run_cli, shipped_config
-from drivers.faults import parse_faults
-from drivers.serial_driver import SerialDriver
+from rtctl.drivers.faults import parse_faults
+from rtctl.drivers.serial_driver import SerialDriver
 from rtctl.clock import MonotonicClock
 from rtctl.config import load_config
 from rtctl.controllers import make_controller

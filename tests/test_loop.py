@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from conftest import shipped_config
-from drivers.loopback import LoopbackDriver
+from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.clock import SimClock
 from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop
@@ -77,7 +77,7 @@ def test_non_finite_feedback_faults_to_safe_current():
 
 
 def _step_with(fault: str, controller: str = "smc-sdob") -> dict:
-    from drivers.faults import parse_fault
+    from rtctl.drivers.faults import parse_fault
     from rtctl.scenario import load_scenario
     from rtctl.session import run_hil
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import logm
 
-from hil.plant import Plant
+from rtctl.hil.plant import Plant
 from rtctl.model import disturbance_m_s3, third_order_model
 from smc_support import make_params
 

@@ -8,10 +8,10 @@ import warnings
 import numpy as np
 import pytest
 
-from hil.disturbance import Disturbance
-from hil.encoder import Encoder
-from hil.params import DisturbanceParams, EncoderParams
-from hil.plant import Plant
+from rtctl.hil.disturbance import Disturbance
+from rtctl.hil.encoder import Encoder
+from rtctl.hil.params import DisturbanceParams, EncoderParams
+from rtctl.hil.plant import Plant
 from rtctl.model import third_order_model
 from rtctl.observers import (LEVANT_COEFFS, ObserverGains, SlidingModeObserver, check_gains,
                              eq22_bound, warn_gains)

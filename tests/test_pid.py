@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import simple_pid
 
-from hil.params import HydraulicParams
+from rtctl.hil.params import HydraulicParams
 from rtctl.controllers.pid import PID, PIDGains, parse_pid_gains
 from rtctl.schema import ConfigError, Reader
 from rtctl.reference import RefSample

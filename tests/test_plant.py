@@ -8,8 +8,8 @@ import math
 import pytest
 
 from conftest import shipped_config
-from hil.params import HydraulicParams
-from hil.plant import Plant
+from rtctl.hil.params import HydraulicParams
+from rtctl.hil.plant import Plant
 
 DT = 1e-3
 

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import can_codec, protocol
-from drivers.base import ProtocolError
+from rtctl.drivers import can_codec, protocol
+from rtctl.drivers.base import ProtocolError
 
 FAST = settings(max_examples=150, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import cobs, protocol, serial_codec
-from drivers.base import ProtocolError
+from rtctl.drivers import cobs, protocol, serial_codec
+from rtctl.drivers.base import ProtocolError
 from tests.test_protocol import physical, raw_values
 
 FAST = settings(max_examples=200, derandomize=True, database=None,

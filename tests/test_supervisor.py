@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import shipped_config
-from drivers.base import Driver, DriverStatus, Feedback
-from drivers.loopback import LoopbackDriver
+from rtctl.drivers.base import Driver, DriverStatus, Feedback
+from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.clock import SimClock
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.controllers.base import Controller

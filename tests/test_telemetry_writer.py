@@ -135,7 +135,7 @@ def test_telemetry_section_defaults_and_one_line_errors():
 def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     """2 s of the 1 kHz loop on the loopback plant into a ring of 0.3 s: nothing may be dropped."""
     from conftest import shipped_config
-    from drivers.loopback import LoopbackDriver
+    from rtctl.drivers.loopback import LoopbackDriver
     from rtctl.clock import MonotonicClock
     from rtctl.controllers import make_controller
     from rtctl.loop import ControlLoop, SlackGate

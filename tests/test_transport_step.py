@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from conftest import CONFIGS
-from drivers.loopback import LoopbackDriver
-from drivers.registry import make_driver
-from hil import dsp as vdsp
-from hil.params import DisturbanceParams
+from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.registry import make_driver
+from rtctl.hil import dsp as vdsp
+from rtctl.hil.params import DisturbanceParams
 from rtctl import metrics
 from rtctl.clock import MonotonicClock, SimClock
 from rtctl.config import load_config

@@ -26,8 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def fault_spec(text: str):
-    """argparse type of --inject: a drivers.faults.FaultSpec (usage error, exit 2, if bad)."""
-    from drivers.faults import parse_fault
+    """argparse type of --inject: a rtctl.drivers.faults.FaultSpec (usage error, exit 2, if bad)."""
+    from rtctl.drivers.faults import parse_fault
 
     try:
         return parse_fault(text)

@@ -8,7 +8,7 @@ from rtctl.commands.common import add_config_arg, positive_float
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from drivers.registry import DRIVER_NAMES
+    from rtctl.drivers.registry import DRIVER_NAMES
     from rtctl.controllers import CONTROLLER_NAMES
 
     p = sub.add_parser("run", help="run the controller daemon (real time; control socket, CSV log)",
