@@ -27,6 +27,17 @@ plant:
   rated_current_ma: 20.0             # assumed: a common servo-valve rating (10-40 mA)
   spool_stroke_at_rated_mm: 0.4      # assumed xv at rated current; sets Kv = xv / i_rated
   spool_time_constant_ms: 2.0        # assumed tau_v (~80 Hz valve bandwidth); omitted by the paper
+  # Where a real rig departs from the ideal valve and cylinder (neither is in the paper):
+  valve_null_bias_ma: 0.0            # current offset that centres the spool: a nulled valve; data sheets
+                                     # allow +-2 % of rated (0.4 mA), and it drifts with temperature and
+                                     # supply pressure (the uncertainty set below covers that)
+  coulomb_friction_n: 50.0           # assumed: sliding seal friction, 0.7 % of Ap x Ps = 7.1 kN; low-friction
+                                     # (PTFE) servo-cylinder seals are 0.5-2 % of the maximum force
+  static_friction_n: 70.0            # assumed: breakaway friction, 1.4 x the sliding value
+  stribeck_velocity_mm_s: 5.0        # assumed: speed over which breakaway falls to sliding friction
+  friction_smoothing_mm_s: 2.0       # model choice: width of the smooth sign of the friction (below ~2 mm/s
+                                     # it acts as viscous damping of Fs / 2 mm/s); viscous seal friction is in
+                                     # damping_n_s_per_m
   # The area gradient w is derived so that rated current gives the rated flow at P_L = 0:
   #   w = Q_rated / (Cd * xv_rated * sqrt(Ps / rho))
 
@@ -35,6 +46,50 @@ encoder:
   noise_std_mm: 0.0                  # white noise on the reading, standard deviation
   delay_samples: 0                   # transport delay in whole loop periods
   seed: 7
+
+# How far the real rig may differ from `plant` before it is identified (`rtctl robustness`
+# draws plants from this set; the controllers keep `model`). `factor` multiplies the plant's
+# value, `range` gives absolute values in the key's unit; each range says why it is that wide.
+uncertainty:
+  rated_flow_l_min:
+    factor: [0.6, 1.4]
+    basis: "valve rating, spool stroke at rated current and supply pressure are all assumed; the control law divides by this gain"
+  valve_null_bias_ma:
+    range: [-0.4, 0.4]
+    basis: "+-2 % of the 20 mA rating, the usual data-sheet limit of a servo valve's null bias"
+  spool_time_constant_ms:
+    factor: [0.5, 2.0]
+    basis: "valve bandwidth assumed (~80 Hz); 40-160 Hz covers small servo valves, and it falls with low supply pressure"
+  bulk_modulus_pa:
+    factor: [0.5, 1.5]
+    basis: "effective bulk modulus of oil with entrained air and hoses: 3.5e8 (aerated) to 1.05e9 Pa"
+  mass_kg:
+    factor: [1.0, 1.6]
+    basis: "Table 1 gives the dry mass; the nozzle moves water with it (added mass up to ~60 %)"
+  damping_n_s_per_m:
+    factor: [0.5, 2.0]
+    basis: "viscous seal and pivot damping assumed; seals wear in and water drag varies with flow"
+  spring_n_per_m:
+    factor: [0.3, 3.0]
+    basis: "hydrodynamic centring of the nozzle assumed; it grows with the water speed"
+  leakage_m5_per_n_s:
+    factor: [0.5, 3.0]
+    basis: "assumed; a worn valve or piston seal leaks several times more"
+  supply_pressure_bar:
+    factor: [0.9, 1.05]
+    basis: "pressure-compensated pump and relief valve: -10 % sag under flow, +5 % setting tolerance"
+  coulomb_friction_n:
+    factor: [0.0, 2.0]
+    basis: "seal friction assumed (0.7 % of Ap x Ps); new or dry seals can double it (breakaway scales along)"
+  noise_std_mm:
+    range: [0.0, 0.02]
+    basis: "0-2 counts RMS of electrical noise and vibration on the encoder reading"
+  delay_samples:
+    range: [0, 1]
+    basis: "the DSP's sampling and the link can add one whole period between the encoder and the command"
+  disturbance_scale:
+    factor: [0.5, 1.5]
+    basis: "the water-flow force is estimated from drag, not measured (scenarios/*.yaml)"
 
 # The controllers' nominal model (what the SMC and the observers believe).
 # Every key of `plant` may be given here; a key left out takes the plant's value.

@@ -29,6 +29,12 @@ class HydraulicParams:
     rated_current_a: float         # i_rated, the valve saturates beyond it
     spool_time_constant_s: float   # tau_v
     stroke_m: float                # end stops at 0 and stroke
+    # Where a real rig differs from the ideal valve and cylinder (docs in configs/testbed.yaml):
+    valve_null_bias_a: float = 0.0       # current offset at which the spool is centred (the valve's null)
+    coulomb_friction_n: float = 0.0      # seal friction while sliding, Fc
+    static_friction_n: float = 0.0       # breakaway friction Fs >= Fc, falling to Fc (Stribeck)
+    stribeck_velocity_m_s: float = 5e-3  # speed over which Fs falls to Fc
+    friction_smoothing_m_s: float = 2e-3  # width of the smooth sign: friction ~ Fs v / vs for |v| << vs
 
     @property
     def rated_flow_m3_s(self) -> float:
@@ -41,6 +47,17 @@ class HydraulicParams:
     def max_speed_m_s(self) -> float:
         """No-load piston speed at rated flow."""
         return self.rated_flow_m3_s / self.piston_area_m2
+
+    def seal_friction_n(self, v_m_s: float) -> float:
+        """Seal friction opposing velocity v: (Fc + (Fs - Fc) / (1 + (v/vst)^2)) * smooth sign(v).
+
+        The smooth sign v / sqrt(v^2 + vs^2) keeps the model an ODE (no stick state), so the
+        plant can be checked against a stiff integrator; viscous friction is the damping b.
+        """
+        vst = self.stribeck_velocity_m_s
+        level = (self.coulomb_friction_n
+                 + (self.static_friction_n - self.coulomb_friction_n) / (1.0 + (v_m_s / vst) ** 2))
+        return level * v_m_s / math.sqrt(v_m_s * v_m_s + self.friction_smoothing_m_s ** 2)
 
     @property
     def hydraulic_natural_freq_rad_s(self) -> float:

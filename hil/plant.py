@@ -20,6 +20,10 @@ from rtctl.hil.params import HydraulicParams
 # RK4 sub-step as a fraction of 1/|lambda_max|: |lambda| h = 0.3 keeps RK4's
 # amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.
 _SUBSTEP_FRACTION = 0.3
+# The friction's slope at v = 0 is a real, decaying eigenvalue: |lambda| h <= 1 keeps RK4
+# (stable to 2.78 on the negative real axis) accurate there without shrinking the
+# sub-step for the default friction.
+_FRICTION_SUBSTEP_FRACTION = 1.0
 
 
 class Plant:
@@ -40,9 +44,14 @@ class Plant:
             if not getattr(params, name) > 0.0:
                 raise ValueError(f"HydraulicParams.{name} must be > 0")
         for name in ("leakage_m5_per_n_s", "damping_n_s_per_m", "spring_n_per_m",
-                     "spool_time_constant_s"):
+                     "spool_time_constant_s", "coulomb_friction_n", "static_friction_n"):
             if getattr(params, name) < 0.0:
                 raise ValueError(f"HydraulicParams.{name} must be >= 0")
+        for name in ("stribeck_velocity_m_s", "friction_smoothing_m_s"):
+            if not getattr(params, name) > 0.0:
+                raise ValueError(f"HydraulicParams.{name} must be > 0")
+        if params.static_friction_n < params.coulomb_friction_n:
+            raise ValueError("HydraulicParams.static_friction_n must be >= coulomb_friction_n")
         self._p = params
         p = params
         cp = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
@@ -63,8 +72,17 @@ class Plant:
         self._apm = p.piston_area_m2 / p.mass_kg
         self._bm = p.damping_n_s_per_m / p.mass_kg
         self._km = p.spring_n_per_m / p.mass_kg
+        self._bias = p.valve_null_bias_a
+        # Seal friction per unit mass: (fc + dfs / (1 + v^2 / vst^2)) * v / sqrt(v^2 + vs^2)
+        self._friction = p.static_friction_n > 0.0 or p.coulomb_friction_n > 0.0
+        self._fc_m = p.coulomb_friction_n / p.mass_kg
+        self._dfs_m = (p.static_friction_n - p.coulomb_friction_n) / p.mass_kg
+        self._inv_vst2 = 1.0 / p.stribeck_velocity_m_s ** 2
+        self._vs2 = p.friction_smoothing_m_s ** 2
         if substep_s is None:
             substep_s = _SUBSTEP_FRACTION / self._lambda_max()
+            if self._friction_rate() > 0.0:
+                substep_s = min(substep_s, _FRICTION_SUBSTEP_FRACTION / self._friction_rate())
         if not substep_s > 0.0:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
@@ -87,6 +105,12 @@ class Plant:
         cp = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
         return (p.hydraulic_natural_freq_rad_s + self._bm + math.sqrt(self._km)
                 + cp * (p.leakage_m5_per_n_s + kc))
+
+    def _friction_rate(self) -> float:
+        """Largest rate (1/s) of the velocity's own decay: (b + dF_friction/dv at v = 0) / m."""
+        p = self._p
+        slope = p.static_friction_n / p.friction_smoothing_m_s
+        return (p.damping_n_s_per_m + slope) / p.mass_kg
 
     def _set_dt(self, dt_s: float) -> None:
         if not dt_s > 0.0:
@@ -177,7 +201,8 @@ class Plant:
         if dt_s != self._dt:
             self._set_dt(dt_s)
         i_max = self._i_max
-        i = current_a if current_a < i_max else i_max
+        i = current_a + self._bias   # the spool is centred at -bias, and saturates on its stroke
+        i = i if i < i_max else i_max
         if i < -i_max:
             i = -i_max
         xt = self._kv * i    # spool target; the lag tau_v is MODEL.md's, the paper omits it
@@ -189,6 +214,12 @@ class Plant:
         bm = self._bm
         km = self._km
         fm = force_n * self._inv_m
+        friction = self._friction
+        fc_m = self._fc_m
+        dfs_m = self._dfs_m
+        inv_vst2 = self._inv_vst2
+        vs2 = self._vs2
+        sqrt = math.sqrt
         stroke = self._stroke
         h = self._h
         h2 = 0.5 * h
@@ -215,24 +246,32 @@ class Plant:
                 a = ps - P if xa >= 0.0 else ps + P
                 k1p = (cq * xa * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v - cpctl * P
                 k1v = apm * P - bm * v - km * x - fm
+                if friction:
+                    k1v -= (fc_m + dfs_m / (1.0 + v * v * inv_vst2)) * v / sqrt(v * v + vs2)
                 P2 = P + h2 * k1p
                 x2 = x + h2 * v
                 v2 = v + h2 * k1v
                 a = ps - P2 if xm >= 0.0 else ps + P2
                 k2p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v2 - cpctl * P2
                 k2v = apm * P2 - bm * v2 - km * x2 - fm
+                if friction:
+                    k2v -= (fc_m + dfs_m / (1.0 + v2 * v2 * inv_vst2)) * v2 / sqrt(v2 * v2 + vs2)
                 P3 = P + h2 * k2p
                 x3 = x + h2 * v2
                 v3 = v + h2 * k2v
                 a = ps - P3 if xm >= 0.0 else ps + P3
                 k3p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v3 - cpctl * P3
                 k3v = apm * P3 - bm * v3 - km * x3 - fm
+                if friction:
+                    k3v -= (fc_m + dfs_m / (1.0 + v3 * v3 * inv_vst2)) * v3 / sqrt(v3 * v3 + vs2)
                 P4 = P + h * k3p
                 x4 = x + h * v3
                 v4 = v + h * k3v
                 a = ps - P4 if xe >= 0.0 else ps + P4
                 k4p = (cq * xe * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v4 - cpctl * P4
                 k4v = apm * P4 - bm * v4 - km * x4 - fm
+                if friction:
+                    k4v -= (fc_m + dfs_m / (1.0 + v4 * v4 * inv_vst2)) * v4 / sqrt(v4 * v4 + vs2)
                 P += h6 * (k1p + 2.0 * (k2p + k3p) + k4p)
                 x += h6 * (v + 2.0 * (v2 + v3) + v4)
                 v += h6 * (k1v + 2.0 * (k2v + k3v) + k4v)

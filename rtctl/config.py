@@ -15,15 +15,12 @@ from typing import Any
 
 from rtctl.hil.params import EncoderParams, HydraulicParams
 from rtctl.schema import ConfigError, Reader, load_yaml
+from rtctl.uncertainty import UncertaintySet, parse_uncertainty
+from rtctl.units import BAR, L_MIN, MA, MM, MS
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "LimitsConfig", "DriverConfig", "load_config",
            "default_config_path", "configs_dir"]
 
-MM = 1e-3
-MA = 1e-3
-BAR = 1e5
-L_MIN = 1e-3 / 60.0
-MS = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,10 +56,11 @@ class Config:
     encoder: EncoderParams
     controllers: Mapping[str, Any]  # controller name -> its frozen gains object
     driver: DriverConfig
+    uncertainty: UncertaintySet = UncertaintySet()   # how far the real rig may differ from `plant`
     raw: Mapping[str, Any] = field(repr=False, default_factory=dict)  # the parsed YAML, for sections read elsewhere
 
 
-# key -> (SI scale, bounds as Reader.number kwargs, HydraulicParams field or None if derived)
+# key -> (SI scale, bounds as Reader.number kwargs); keys in _HYDRAULIC_DEFAULTS may be left out
 _HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
     "piston_area_m2": (1.0, {"gt": 0.0}),
     "rated_flow_l_min": (L_MIN, {"gt": 0.0}),
@@ -79,6 +77,16 @@ _HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
     "rated_current_ma": (MA, {"gt": 0.0}),
     "spool_stroke_at_rated_mm": (MM, {"gt": 0.0}),
     "spool_time_constant_ms": (MS, {"gt": 0.0}),
+    "valve_null_bias_ma": (MA, {"ge": -1000.0, "le": 1000.0}),
+    "coulomb_friction_n": (1.0, {"ge": 0.0}),
+    "static_friction_n": (1.0, {"ge": 0.0}),
+    "stribeck_velocity_mm_s": (MM, {"gt": 0.0}),
+    "friction_smoothing_mm_s": (MM, {"gt": 0.0}),
+}
+# The non-ideal parts of a rig default to the ideal valve and cylinder (engineering units).
+_HYDRAULIC_DEFAULTS: dict[str, float] = {
+    "valve_null_bias_ma": 0.0, "coulomb_friction_n": 0.0, "static_friction_n": 0.0,
+    "stribeck_velocity_mm_s": 5.0, "friction_smoothing_mm_s": 2.0,
 }
 
 
@@ -88,8 +96,12 @@ def _read_hydraulics(r: Reader, fallback: Mapping[str, float] | None) -> dict[st
     for key, (scale, bounds) in _HYDRAULIC_KEYS.items():
         if fallback is not None and not r.has(key):
             out[key] = fallback[key]
+        elif key in _HYDRAULIC_DEFAULTS:
+            out[key] = r.number(key, _HYDRAULIC_DEFAULTS[key], **bounds) * scale
         else:
             out[key] = r.number(key, **bounds) * scale
+    if out["static_friction_n"] < out["coulomb_friction_n"]:
+        raise r.error("static_friction_n", "must be >= coulomb_friction_n (breakaway >= sliding)")
     r.done()
     return out
 
@@ -107,7 +119,10 @@ def _hydraulic_params(v: Mapping[str, float]) -> HydraulicParams:
         bulk_modulus_pa=v["bulk_modulus_pa"], leakage_m5_per_n_s=v["leakage_m5_per_n_s"],
         damping_n_s_per_m=v["damping_n_s_per_m"], spring_n_per_m=v["spring_n_per_m"],
         rated_current_a=v["rated_current_ma"], spool_time_constant_s=v["spool_time_constant_ms"],
-        stroke_m=v["stroke_mm"])
+        stroke_m=v["stroke_mm"], valve_null_bias_a=v["valve_null_bias_ma"],
+        coulomb_friction_n=v["coulomb_friction_n"], static_friction_n=v["static_friction_n"],
+        stribeck_velocity_m_s=v["stribeck_velocity_mm_s"],
+        friction_smoothing_m_s=v["friction_smoothing_mm_s"])
 
 
 def _driver(r: Reader) -> DriverConfig:
@@ -156,13 +171,14 @@ def parse_config(data: Mapping[str, Any], source: str) -> Config:
     controllers = {name: parse_controller_section(name, ctl_r.section(name))
                    for name in list(ctl_r.data)}
     driver = _driver(top.section("driver"))
+    uncertainty = parse_uncertainty(top.section("uncertainty"))
     # Sections owned by other modules are validated where they are used, but must be named here.
     for name in ("daemon", "safety", "telemetry"):
         top.raw(name, None)
     top.done()
     return Config(source=source, loop=loop, limits=limits, plant=plant, model=model,
                   encoder=encoder, controllers=MappingProxyType(controllers), driver=driver,
-                  raw=MappingProxyType(dict(data)))
+                  uncertainty=uncertainty, raw=MappingProxyType(dict(data)))
 
 
 def _merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:

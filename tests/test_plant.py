@@ -15,6 +15,10 @@ DT = 1e-3
 
 
 P = shipped_config().plant
+# The ideal valve and cylinder (no null bias, no seal friction): the properties of the valve law.
+IDEAL = dataclasses.replace(P, valve_null_bias_a=0.0, coulomb_friction_n=0.0, static_friction_n=0.0)
+# A rig as it may be: the shipped seal friction and a null bias of +1.5 % of rated.
+REAL = dataclasses.replace(P, valve_null_bias_a=0.3e-3)
 
 
 def run(plant: Plant, current_a: float, force_n: float, duration_s: float) -> list[tuple]:
@@ -49,23 +53,28 @@ def _profile_current(t: float) -> float:
 def _reference_rhs(t, y, i_a, f_n):
     """MODEL.md section 1, written independently of hil/plant.py (4 states, spool integrated)."""
     xv, pl, x, v = y
-    a = P.supply_pressure_pa - (math.copysign(1.0, xv) * pl if xv != 0.0 else 0.0)
-    q = P.discharge_coeff * P.area_gradient_m * xv * math.sqrt(max(a, 0.0) / P.density_kg_m3)
-    i_sat = max(-P.rated_current_a, min(P.rated_current_a, i_a))
+    a = REAL.supply_pressure_pa - (math.copysign(1.0, xv) * pl if xv != 0.0 else 0.0)
+    q = REAL.discharge_coeff * REAL.area_gradient_m * xv * math.sqrt(max(a, 0.0) / REAL.density_kg_m3)
+    i_sat = max(-REAL.rated_current_a, min(REAL.rated_current_a, i_a + REAL.valve_null_bias_a))
+    # Seal friction: Stribeck level times a smooth sign, as configs/testbed.yaml describes it.
+    level = REAL.coulomb_friction_n + (REAL.static_friction_n - REAL.coulomb_friction_n) * math.exp(
+        -math.log1p((v / REAL.stribeck_velocity_m_s) ** 2))
+    friction = level * math.tanh(math.asinh(v / REAL.friction_smoothing_m_s))
     return [
-        (P.spool_gain_m_per_a * i_sat - xv) / P.spool_time_constant_s,
-        4.0 * P.bulk_modulus_pa / P.total_volume_m3
-        * (q - P.piston_area_m2 * v - P.leakage_m5_per_n_s * pl),
+        (REAL.spool_gain_m_per_a * i_sat - xv) / REAL.spool_time_constant_s,
+        4.0 * REAL.bulk_modulus_pa / REAL.total_volume_m3
+        * (q - REAL.piston_area_m2 * v - REAL.leakage_m5_per_n_s * pl),
         v,
-        (P.piston_area_m2 * pl - P.damping_n_s_per_m * v - P.spring_n_per_m * x - f_n) / P.mass_kg,
+        (REAL.piston_area_m2 * pl - REAL.damping_n_s_per_m * v - REAL.spring_n_per_m * x - f_n - friction)
+        / REAL.mass_kg,
     ]
 
 
 def test_matches_stiff_reference_integrator() -> None:
     solve_ivp = pytest.importorskip("scipy.integrate").solve_ivp
     force = 50.0
-    x0 = 0.5 * P.stroke_m
-    plant = Plant(P, x0)
+    x0 = 0.5 * REAL.stroke_m
+    plant = Plant(REAL, x0)
     y = [0.0, 0.0, x0, 0.0]
     err_x = err_p = err_xv = 0.0
     xs = []
@@ -81,7 +90,7 @@ def test_matches_stiff_reference_integrator() -> None:
         err_p = max(err_p, abs(pl - y[1]))
         err_xv = max(err_xv, abs(xv - y[0]))
         xs.append(x)
-    assert plant.end_stop_hits == 0 and min(xs) > 0.01 and max(xs) < P.stroke_m - 0.01
+    assert plant.end_stop_hits == 0 and min(xs) > 0.01 and max(xs) < REAL.stroke_m - 0.01
     assert max(xs) - min(xs) > 0.01             # the profile does move the piston
     assert err_x < 1e-6
     assert err_p < 1e3                          # Pa, of ~3e5 Pa swings at 450 Hz
@@ -140,7 +149,7 @@ def test_end_stop_clamps_holds_and_releases(upper: bool) -> None:
 
 
 def test_force_into_stop_holds_without_new_hits() -> None:
-    plant = Plant(P, 0.0)
+    plant = Plant(IDEAL, 0.0)
     assert plant.at_end_stop and plant.end_stop_hits == 0
     run(plant, 0.0, 200.0, 0.3)                     # F_d > 0 pushes towards x = 0
     assert plant.x_m == 0.0 and plant.v_m_s == 0.0 and plant.end_stop_hits == 0
@@ -173,7 +182,7 @@ def test_hit_counter_counts_each_arrival_and_reset_clears_it() -> None:
 
 def test_no_load_speed_is_rated_flow_over_area() -> None:
     """b = k = Ctl = 0 and F_d = 0: P_L settles to ~0 and v = Q_rated / Ap exactly."""
-    free = dataclasses.replace(P, damping_n_s_per_m=0.0, spring_n_per_m=0.0,
+    free = dataclasses.replace(IDEAL, damping_n_s_per_m=0.0, spring_n_per_m=0.0,
                                leakage_m5_per_n_s=0.0)
     for sign in (1.0, -1.0):
         plant = Plant(free, 0.0375 - sign * 0.030)
@@ -193,22 +202,22 @@ def test_testbed_speed_at_rated_current_close_to_no_load_speed() -> None:
 
 
 def test_current_saturates_at_rating() -> None:
-    rated = Plant(P, 0.02)
-    over = Plant(P, 0.02)
+    rated = Plant(IDEAL, 0.02)
+    over = Plant(IDEAL, 0.02)
     for _ in range(100):
         rated.step(P.rated_current_a, 10.0, DT)
         over.step(3.0 * P.rated_current_a, 10.0, DT)
         assert over.state() == rated.state()
     assert rated.spool_m == pytest.approx(P.spool_gain_m_per_a * P.rated_current_a, rel=1e-9)
-    neg = Plant(P, 0.06)
-    neg_over = Plant(P, 0.06)
+    neg = Plant(IDEAL, 0.06)
+    neg_over = Plant(IDEAL, 0.06)
     run(neg, -P.rated_current_a, 0.0, 0.05)
     run(neg_over, -10.0 * P.rated_current_a, 0.0, 0.05)
     assert neg.state() == neg_over.state()
 
 
 def test_spool_first_order_lag() -> None:
-    plant = Plant(P, 0.03)
+    plant = Plant(IDEAL, 0.03)
     i_a = 0.5 * P.rated_current_a
     target = P.spool_gain_m_per_a * i_a
     tau = P.spool_time_constant_s
@@ -217,7 +226,7 @@ def test_spool_first_order_lag() -> None:
         expected = target * (1.0 - math.exp(-k * DT / tau))
         assert plant.spool_m == pytest.approx(expected, rel=1e-12)
     # Two half steps land on the same spool position as one full step.
-    a, b = Plant(P, 0.03), Plant(P, 0.03)
+    a, b = Plant(IDEAL, 0.03), Plant(IDEAL, 0.03)
     a.step(i_a, 0.0, DT)
     b.step(i_a, 0.0, DT / 2)
     b.step(i_a, 0.0, DT / 2)
@@ -245,3 +254,35 @@ def test_rejects_bad_step_and_params() -> None:
         plant.step(0.0, 0.0, 0.0)
     with pytest.raises(ValueError):
         Plant(dataclasses.replace(P, mass_kg=0.0))
+
+
+# ------------------------------------------------------------- where a real rig differs
+
+def test_null_bias_moves_the_spool_centre() -> None:
+    """With i = -bias the spool stays centred and the piston holds (but for the leakage under
+    the spring); with i = 0 it drifts at the bias' share of the rated speed."""
+    biased = dataclasses.replace(P, valve_null_bias_a=0.4e-3)   # +2 % of rated
+    held = Plant(biased, 0.0375)
+    run(held, -biased.valve_null_bias_a, 0.0, 0.2)
+    assert held.spool_m == pytest.approx(0.0, abs=1e-15) and abs(held.x_m - 0.0375) < 5e-5
+    drift = Plant(biased, 0.0375)
+    run(drift, 0.0, 0.0, 0.2)
+    assert drift.spool_m == pytest.approx(P.spool_gain_m_per_a * biased.valve_null_bias_a, rel=1e-9)
+    assert drift.x_m - 0.0375 > 2e-4
+
+
+def test_seal_friction_opposes_motion_with_the_stribeck_level() -> None:
+    """The friction law: Fs at low speed (beyond the smoothing), Fc at speed, odd in v; and a
+    piston pushed at constant speed settles where Ap P_L = b v + k x + F_friction(v)."""
+    vs = P.friction_smoothing_m_s
+    assert P.seal_friction_n(0.0) == 0.0
+    assert P.seal_friction_n(-0.1) == pytest.approx(-P.seal_friction_n(0.1))
+    assert P.seal_friction_n(0.1) == pytest.approx(P.coulomb_friction_n, rel=2e-3)
+    assert P.seal_friction_n(10 * vs) < P.static_friction_n
+    assert P.seal_friction_n(10 * vs) > P.coulomb_friction_n
+    with_friction = Plant(P, 0.01)
+    without = Plant(IDEAL, 0.01)
+    run(with_friction, 0.3 * P.rated_current_a - P.valve_null_bias_a, 0.0, 0.08)
+    run(without, 0.3 * P.rated_current_a, 0.0, 0.08)
+    extra = P.piston_area_m2 * (with_friction.pressure_pa - without.pressure_pa)
+    assert extra == pytest.approx(P.seal_friction_n(with_friction.v_m_s), rel=0.05)
