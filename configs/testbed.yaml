@@ -108,6 +108,14 @@ safety:
                                      # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
+  # --- runaway supervision (rtctl.safety.RunawayMonitor): a trip hands over to
+  # daemon.fallback_controller; a runaway of the fallback (or none configured) latches ---
+  runaway_error_floor_mm: 5.0        # |r - y| allowed = floor + factor x |r - r_lagged|; floor: the PID holds within 0.5 mm of a 550 N load, < 2 mm left 3 s after a step
+  runaway_error_lag_ms: 250.0        # r_lagged: the reference through the PID's position-loop time constant (~0.24 s at the paper's gains)
+  runaway_error_lag_factor: 2.0      # the PID on the step and tracking runs needs 0.8 at the plant's valve gain, 1.3 at 0.6x: 1.5x margin there
+  runaway_error_ms: 200.0            # for this long without a break: longer than the PID's transient excess, 1/4 of a full-stroke swing at rated speed
+  runaway_innovation_mm: 0.5         # SMC |y - x1^|: <= 0.1 mm nominal (with 0.02 mm noise too); a diverging observer passes 0.5 mm with |r - y| < 0.5 mm
+  runaway_innovation_ms: 5.0         # 5 samples in a row: one noisy reading does not trip, a runaway is caught within ~10 ms
 
 # The controller daemon (`rtctl run`, rtctl/daemon.py). It arms at start and holds the
 # measured position until `rtctl ctl reference ...`; only armed/running send a current

@@ -39,7 +39,7 @@ from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
-from rtctl.safety import SafetyMonitor
+from rtctl.safety import RunawayMonitor, SafetyMonitor
 from rtctl.schema import ConfigError, Reader
 from rtctl.sdnotify import Notifier
 from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
@@ -194,6 +194,7 @@ class Daemon:
         self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
         truth = getattr(self.driver, "truth", None)
         self.safety = SafetyMonitor(config, self.period_s, self.driver)  # the config's `safety:`
+        self.supervisor.runaway = RunawayMonitor(self.safety.cfg, self.period_s)
         self.loop = ControlLoop(self.driver, first[name], hold, self.clock, period_s=self.period_s,
                                 limits=config.limits, truth=truth, supervisor=self.supervisor,
                                 checks=(self.safety,), output_limits=self.safety.limits,
@@ -359,6 +360,8 @@ class Daemon:
             "device_faults": [name for bit, name in _DEVICE_FAULTS if bits & bit],
             "switches": sup.switches,
             "fallbacks": sup.fallbacks,
+            "fallback": _fallback_status(sup.fallback_info),
+            "runaway": sup.first_runaway,
             "controllers": sorted(self.available, key=CONTROLLER_NAMES.index),
             "driver": {"name": ds.name, "open": ds.open, "frames_rx": ds.frames_rx, "frames_tx": ds.frames_tx,
                        "crc_errors": ds.crc_errors, "decode_errors": ds.decode_errors,
@@ -478,6 +481,13 @@ class Daemon:
         if self.ring.dropped:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
         return 0
+
+
+def _fallback_status(info: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """`fallback` in the status: the controller in charge, why, since which cycle (None: none)."""
+    if info is None:
+        return None
+    return {"controller": info["controller"], "cause": info["cause"], "cycle": info["cycle"]}
 
 
 def _only(req: Mapping[str, Any], allowed: tuple[str, ...]) -> None:

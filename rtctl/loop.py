@@ -1,7 +1,8 @@
 """The fixed-rate control loop: one code path for the daemon, HIL in real time and faster than real time.
 
     driver.read() -> checks -> reference -> supervisor commit (stop / reset / reference / switch / arm)
-      -> controller.update() (fallback on failure) -> limits -> driver.write() -> record -> sleep
+      -> controller.update() (fallback on failure) -> runaway check (fallback on a trip)
+      -> limits -> driver.write() -> record -> sleep
 
 Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
 are absolute; a cycle that finishes late counts the periods it missed as overruns and
@@ -66,7 +67,7 @@ class Sink(Protocol):
 
     def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
                u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
-               latency_s: float, compute_s: float, terms: Sequence[float]) -> None: ...
+               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0) -> None: ...
 
 
 @dataclass(slots=True)
@@ -150,7 +151,8 @@ class ControlLoop:
             pass
         if self.sink is not None:
             self.sink.record(t_s, self.ref, self.y_m, x_true_m, force_n, math.nan, self.u_a,
-                             self.ctl_id, sup.state, self.result.overruns, math.nan, math.nan, _NO_TERMS)
+                             self.ctl_id, sup.state, self.result.overruns, math.nan, math.nan, _NO_TERMS,
+                             sup.runaway_code)
 
     def run(self, duration_s: float) -> LoopResult:
         """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
@@ -165,6 +167,7 @@ class ControlLoop:
         truth = self.truth
         drv = self.driver
         sup = self.supervisor
+        runaway = sup.runaway
         checks = self.checks
         shaper = self.output_limits
         timing_check = self.timing_check
@@ -252,6 +255,16 @@ class ControlLoop:
                             res.fault_cycle = k
                             if sup.stop_on_fault:
                                 break
+                    # --- runaway supervision: is the active controller still following? ---
+                    if runaway is not None and sup.state != FAULT and runaway.check(
+                            ref.x_m, y, ctl.innovation_m(), t):
+                        u_cmd = sup.runaway_tripped(self, k, t, y, runaway.code)
+                        ctl = self.controller
+                        if sup.state == FAULT:
+                            res.fault = sup.fault
+                            res.fault_cycle = k
+                            if sup.stop_on_fault:
+                                break
                     u_held = u_cmd
                     held_ctl = ctl
                     state = sup.state
@@ -288,7 +301,7 @@ class ControlLoop:
                                terms if ctl is self._rec_controller and terms else self._rec_nan_terms)
                 if sink is not None:
                     sink.record(t, ref, y, x_true, force, u_cmd, u, self.ctl_id, state, res.overruns,
-                                lat, compute, terms)
+                                lat, compute, terms, sup.runaway_code)
                 k += 1
                 res.cycles = k
                 j += 1

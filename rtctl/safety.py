@@ -74,6 +74,12 @@ class SafetyConfig:
     heartbeat_timeout_s: float
     overrun_trip_periods: int
     device_fault_mask: int
+    runaway_error_floor_m: float
+    runaway_error_lag_s: float
+    runaway_error_lag_factor: float
+    runaway_error_s: float
+    runaway_innovation_m: float
+    runaway_innovation_s: float
 
 
 def parse_safety(config: Config) -> SafetyConfig:
@@ -104,12 +110,21 @@ def parse_safety(config: Config) -> SafetyConfig:
             raise r.error("device_fault_bits", f"unknown fault bit {n!r}; choose from "
                                                f"{', '.join(DEVICE_BITS)}")
         mask |= DEVICE_BITS[n]
+    floor = r.number("runaway_error_floor_mm", gt=0.0, le=stroke_mm)
+    lag_ms = r.number("runaway_error_lag_ms", ge=0.0, le=60_000.0)
+    lag_k = r.number("runaway_error_lag_factor", ge=0.0, le=100.0)
+    err_ms = r.number("runaway_error_ms", gt=0.0, le=60_000.0)
+    innov = r.number("runaway_innovation_mm", gt=0.0, le=stroke_mm)
+    innov_ms = r.number("runaway_innovation_ms", gt=0.0, le=60_000.0)
     r.done()
     return SafetyConfig(
         current_slew_a_per_s=slew, soft_stroke_min_m=lo * MM, soft_stroke_max_m=hi * MM,
         stale_periods=stale, jump_margin=margin, jump_extra_counts=extra,
         position_margin_m=pos_margin * MM, freeze_current_a=freeze_i * MA, freeze_s=freeze_ms * MS,
-        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask)
+        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask,
+        runaway_error_floor_m=floor * MM, runaway_error_lag_s=lag_ms * MS,
+        runaway_error_lag_factor=lag_k, runaway_error_s=err_ms * MS,
+        runaway_innovation_m=innov * MM, runaway_innovation_s=innov_ms * MS)
 
 
 class InputChecks:
@@ -248,6 +263,110 @@ class InputChecks:
         return base
 
 
+# Short names of the runaway codes (RunawayMonitor.OK / TRACKING / INNOVATION), for causes and telemetry.
+RUNAWAY_KEYS: tuple[str, ...] = ("ok", "tracking-error", "innovation")
+
+
+class RunawayMonitor:
+    """Runaway supervision of the active controller: is it still following the reference?
+
+    * Tracking error: |r - y| above runaway_error_floor + k |r - r_lag| continuously for
+      runaway_error_s, where r_lag is the reference through a first-order lag of
+      runaway_error_lag_s and k is runaway_error_lag_factor. |r - r_lag| is the error of a
+      sluggish but sane first-order follower: v * lag on a ramp at speed v, D e^(-t/lag)
+      after a raw step of D; k covers a follower slower than that (a PID on a plant with
+      less valve gain, the phase of its integral). The floor covers what a standing load
+      leaves (the PID's steady error).
+    * Innovation, for controllers that declare one (`Controller.innovation_m`, the SMCs'
+      |y - x1^|): above runaway_innovation_m continuously for runaway_innovation_s. A
+      diverging observer shows here well before the position error grows.
+
+    `check` is called once per active cycle (one period apart); it returns OK (0) or the
+    code of the first bound exceeded, with `value`, `limit` and `held_s` for `describe`.
+    `restart` forgets the timers (a new controller gets a fresh hold time); `reset` also
+    the lagged reference (on arming).
+    """
+
+    # Codes (`code`, returned by `check`); the input checks' fault codes are a separate set.
+    OK = 0
+    TRACKING = 1    # |r - y| beyond what the reference's motion explains, for runaway_error_s
+    INNOVATION = 2  # the controller's observer has lost the measurement: |y - x1^| too large
+
+    __slots__ = ("floor_m", "lag_factor", "error_s", "innov_m", "innov_s", "_k_lag", "_r_lag", "_t_err",
+                 "_t_inn", "code", "value", "limit", "held_s")
+
+    def __init__(self, cfg: SafetyConfig, period_s: float) -> None:
+        self.floor_m = cfg.runaway_error_floor_m
+        self.lag_factor = cfg.runaway_error_lag_factor
+        self.error_s = cfg.runaway_error_s - 1e-9     # float slack: hold / period cycles exactly
+        self.innov_m = cfg.runaway_innovation_m
+        self.innov_s = cfg.runaway_innovation_s - 1e-9
+        lag = cfg.runaway_error_lag_s
+        self._k_lag = 1.0 - math.exp(-period_s / lag) if lag > 0.0 else 1.0
+        self.value = self.limit = self.held_s = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self._r_lag = math.nan
+        self.restart()
+
+    def restart(self) -> None:
+        self._t_err = math.nan
+        self._t_inn = math.nan
+        self.code = self.OK
+
+    def _trip(self, code: int, value: float, limit: float, held_s: float) -> int:
+        self.code = code
+        self.value = value
+        self.limit = limit
+        self.held_s = held_s
+        return code
+
+    def check(self, r_m: float, y_m: float, innovation_m: float | None, t_s: float) -> int:
+        """Judge one cycle: reference r_m, measured y_m, the controller's innovation (None: none)."""
+        rl = self._r_lag
+        if rl != rl:
+            rl = r_m
+        else:
+            rl += (r_m - rl) * self._k_lag
+        self._r_lag = rl
+        lag = r_m - rl
+        if lag < 0.0:
+            lag = -lag
+        allowed = self.floor_m + self.lag_factor * lag
+        e = r_m - y_m
+        if e < 0.0:
+            e = -e
+        if e > allowed:
+            t0 = self._t_err
+            if t0 != t0:
+                self._t_err = t_s
+            elif t_s - t0 >= self.error_s:
+                return self._trip(self.TRACKING, e, allowed, t_s - t0)
+        else:
+            self._t_err = math.nan
+        if innovation_m is not None:
+            a = innovation_m if innovation_m >= 0.0 else -innovation_m
+            if a > self.innov_m:
+                t0 = self._t_inn
+                if t0 != t0:
+                    self._t_inn = t_s
+                elif t_s - t0 >= self.innov_s:
+                    return self._trip(self.INNOVATION, a, self.innov_m, t_s - t0)
+            else:
+                self._t_inn = math.nan
+        return self.OK
+
+    def describe(self, code: int) -> str:
+        """The one-line cause of a runaway code (formats: call once, on the trip path)."""
+        v, lim, held = self.value * 1e3, self.limit * 1e3, self.held_s * 1e3
+        if code == self.TRACKING:
+            return f"tracking error {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
+        if code == self.INNOVATION:
+            return f"observer innovation |y - x1^| {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
+        return "no runaway"
+
+
 # Bits of OutputLimits.active: which limiter changed the command this cycle.
 CLAMPED = 1 << 0
 SLEWED = 1 << 1
@@ -271,6 +390,7 @@ class OutputLimits:
         self.lo_m = cfg.soft_stroke_min_m
         self.hi_m = cfg.soft_stroke_max_m
         self.active = 0
+        self.soft_stroke_cycles = 0   # cycles in which the soft stroke rule changed the command
 
     def apply(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
         """The current to send, given the command, the measured position and the last current sent."""
@@ -294,6 +414,7 @@ class OutputLimits:
         if (y_m >= self.hi_m and u > null) or (y_m <= self.lo_m and u < null):
             u = null
             active |= SOFT_STROKE
+            self.soft_stroke_cycles += 1
         self.active = active
         return u
 

@@ -15,7 +15,7 @@ from rtctl.clock import Clock, MonotonicClock, SimClock
 from rtctl.config import Config
 from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop, LoopResult
-from rtctl.safety import SafetyMonitor
+from rtctl.safety import RunawayMonitor, SafetyMonitor
 from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import STATE_NAMES, Event, Supervisor
@@ -36,6 +36,9 @@ class HilRun:
     faults: list[dict[str, Any]] = field(default_factory=list)   # one per injected fault
     final_state: str = ""
     events: list[Event] = field(default_factory=list)            # the supervisor's log
+    soft_limit_contacts: int = 0          # cycles in which the soft stroke rule clipped the command
+    runaway: dict[str, Any] | None = None  # the first runaway trip: cause, cycle, t_s, controller
+    fallback: dict[str, Any] | None = None  # the fallback in charge at the end: controller, cause, cycle
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able summary `rtctl hil --json` prints."""
@@ -43,7 +46,9 @@ class HilRun:
                                "rate_hz": self.rate_hz}
         out.update(self.metrics)
         out.update(cycles=self.result.cycles, overruns=self.result.overruns,
-                   end_stop_hits=self.end_stop_hits, fault=self.result.fault)
+                   end_stop_hits=self.end_stop_hits, soft_limit_contacts=self.soft_limit_contacts,
+                   runaway=self.runaway, fallback_active=self.fallback is not None,
+                   fallback=self.fallback, fault=self.result.fault)
         if self.faults:
             out.update(faults=self.faults)
         out.update(final_state=self.final_state)
@@ -141,8 +146,15 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
         raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
                           f"{scenario.name} starts (t = {start:g} s)")
     rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
-    # After a fault the loop runs on with the valve safe: the latch holds to the end.
-    sup = Supervisor(stop_on_fault=False)
+    # After a fault the loop runs on with the valve safe: the latch holds to the end. The
+    # fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
+    # daemon would do.
+    from rtctl.daemon import parse_daemon_section
+
+    fb_name = parse_daemon_section(config).fallback_controller
+    fallback = make_controller(fb_name, config, period) if fb_name is not None else None
+    sup = Supervisor(stop_on_fault=False, fallback=fallback,
+                     runaway=RunawayMonitor(safety.monitor.cfg, period))
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
                        recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
                        output_limits=safety.monitor.limits, timing_check=safety.timing)
@@ -154,7 +166,9 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     finally:
         driver.close()
     run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
-                 final_state=STATE_NAMES[sup.state])
+                 final_state=STATE_NAMES[sup.state],
+                 soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
+                 runaway=sup.first_runaway, fallback=sup.fallback_info)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
     detected = safety.cycle if safety.cycle >= 0 else (

@@ -1,4 +1,4 @@
-"""The loop's supervisor: lifecycle, controller switching, fallback and the fault latch.
+"""The loop's supervisor: lifecycle, controller switching, runaway supervision, fallback and the fault latch.
 
     configured -> armed (valve enabled) -> running -> stopping;  any state -> fault
 
@@ -11,6 +11,11 @@ request's heavy part (building a controller, loading a scenario) is done by the
 requester before posting. Requests are single slots (the latest wins), flagged by
 `pending`: the requester fills a slot, then sets the flag; the loop clears the flag,
 then empties the slots, so no request is lost without a lock in the loop.
+
+Runaway supervision (`runaway`, a rtctl.safety.RunawayMonitor, judged by the loop every
+active cycle): a controller that stops following the reference, or whose observer loses
+the measurement, is replaced by the fallback controller; if the fallback runs away too,
+or there is none, the fault latches and the valve goes safe.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any, Protocol
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.reference import MinSnapStep, Reference, RefSample, min_snap_duration_s
+from rtctl.safety import RUNAWAY_KEYS, RunawayMonitor
 
 # Lifecycle states as plain ints (compared once per cycle); STATE_NAMES[state] is the name.
 CONFIGURED, ARMED, RUNNING, STOPPING, FAULT = range(5)
@@ -46,6 +52,7 @@ class LoopView(Protocol):
     u_a: float
     period_s: float
     checks: tuple[Any, ...]
+    limits: Any             # rtctl.config.LimitsConfig: safe_current_a
 
     def set_controller(self, controller: Controller) -> None: ...
 
@@ -95,9 +102,15 @@ class Supervisor:
     """
 
     def __init__(self, *, fallback: Controller | None = None, stop_on_fault: bool = True,
-                 fault_history: int = 20) -> None:
+                 fault_history: int = 20, runaway: RunawayMonitor | None = None) -> None:
         self.state = CONFIGURED
         self.fallback = fallback
+        self.runaway = runaway
+        # The first runaway trip of the run: {cause, cycle, t_s, controller}; None if none.
+        self.first_runaway: dict[str, Any] | None = None
+        # While the fallback runs in place of a failed controller: {controller, cause, cycle}.
+        self.fallback_info: dict[str, Any] | None = None
+        self.runaway_code = 0   # RunawayMonitor code behind the active fallback (telemetry), 0 if none
         self.stop_on_fault = stop_on_fault
         self.fault: str | None = None       # the latched fault, None when clear
         self.fault_cycle = -1
@@ -204,12 +217,18 @@ class Supervisor:
                 new.reset(loop.ref, y_m, loop.u_a)
             loop.set_controller(new)
             self.switches += 1
+            self.fallback_info = None
+            self.runaway_code = 0
+            if self.runaway is not None:
+                self.runaway.restart()
             self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
             req.finish(cycle)
         if self._arm:
             self._arm = False
             if self.state == CONFIGURED and math.isfinite(y_m):
                 loop.controller.reset(loop.ref, y_m, loop.u_a)
+                if self.runaway is not None:
+                    self.runaway.reset()
                 self.state = ARMED
                 self.events.put(Event(t_s, cycle, "arm", loop.controller.name))
 
@@ -243,13 +262,50 @@ class Supervisor:
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan
             if math.isfinite(u):
-                loop.set_controller(fb)
-                self.fallbacks += 1
-                self.events.put(Event(t_s, cycle, "fallback",
-                                      f"controller {failed.name} {describe_failure(failure)}; "
-                                      f"replaced by {fb.name}"))
+                self._fell_back(loop, fb, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
                 return u
         self.latch(cycle, t_s, f"controller {failed.name}: {describe_failure(failure)}")
+        return math.nan
+
+    def _fell_back(self, loop: LoopView, fb: Controller, cycle: int, t_s: float, cause: str) -> None:
+        failed = loop.controller
+        loop.set_controller(fb)
+        self.fallbacks += 1
+        self.fallback_info = {"controller": fb.name, "replaced": failed.name, "cause": cause,
+                              "cycle": cycle, "t_s": t_s}
+        if self.runaway is not None:
+            self.runaway.restart()
+        self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fb.name}"))
+
+    def runaway_tripped(self, loop: LoopView, cycle: int, t_s: float, y_m: float, code: int) -> float:
+        """The active controller ran away (`code` from `runaway.check`): the fallback takes over
+        and its command is returned; if the active one is the fallback (or of its kind), or
+        there is none, the fault latches and NaN is returned.
+
+        The fallback is seeded as if the valve were at the safe current, not at the current
+        now applied: that current is the runaway's, and a PID seeded with it (its integrator
+        holding a saturated command) would carry the runaway on for seconds. The output
+        limits' slew limit still takes the valve from the runaway's current to the
+        fallback's in a ramp (no step beyond the configured slew)."""
+        failed = loop.controller
+        rw = self.runaway
+        why = rw.describe(code) if rw is not None else RUNAWAY_KEYS[code]
+        cause = f"runaway ({RUNAWAY_KEYS[code]}) of {failed.name}: {why}"
+        if self.first_runaway is None:
+            self.first_runaway = {"cause": cause, "cycle": cycle, "t_s": t_s, "controller": failed.name}
+        fb = self.fallback
+        if fb is not None and fb is not failed and fb.name != failed.name and math.isfinite(y_m):
+            try:
+                fb.reset(loop.ref, y_m, loop.limits.safe_current_a)
+                u = fb.update(loop.ref, y_m, loop.u_a, loop.period_s)
+            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
+                u = math.nan
+            if math.isfinite(u):
+                self._fell_back(loop, fb, cycle, t_s, cause)
+                self.runaway_code = code
+                return u
+        self.latch(cycle, t_s, cause if fb is None or fb.name != failed.name
+                   else f"{cause} (the fallback itself; no other fallback)")
         return math.nan
 
 

@@ -8,7 +8,9 @@ small batches while the loop sleeps (`SlackGate`) and writes
 
 * the CSV log: the HIL log's columns (rtctl.telemetry, engineering units), then the
   daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
-  `overruns` (cumulative), `latency_s`, `compute_s`, then the terms of every
+  `overruns` (cumulative), `latency_s`, `compute_s`, `runaway_id` (while the fallback runs
+  in place of a controller that ran away: the index of the cause in
+  rtctl.safety.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), then the terms of every
   controller (NaN where that controller was not the one running);
 * optionally a live stream of UDP datagrams, one JSON object each, as PlotJuggler's
   "UDP Server" (JSON protocol) reads them: `{"timestamp": t_s, "rtctl": {column: value}}`
@@ -37,7 +39,8 @@ from rtctl.telemetry import BASE_COLUMNS, csv_header, csv_scales, engineering_na
 
 log = logging.getLogger("rtctl.telemetry")
 
-DAEMON_COLUMNS: tuple[str, ...] = ("ctl_id", "state_id", "overruns", "latency_s", "compute_s")
+DAEMON_COLUMNS: tuple[str, ...] = ("ctl_id", "state_id", "overruns", "latency_s", "compute_s",
+                                   "runaway_id")
 FIXED_COLUMNS: tuple[str, ...] = BASE_COLUMNS + DAEMON_COLUMNS
 N_FIXED = len(FIXED_COLUMNS)
 _CTL_ID = len(BASE_COLUMNS)  # index of ctl_id in a record
@@ -102,7 +105,7 @@ class TelemetryRing:
 
     def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
                u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
-               latency_s: float, compute_s: float, terms: Sequence[float]) -> None:
+               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0) -> None:
         """Copy one cycle in; drop (and count) it when the ring is full. Allocates nothing."""
         w = self.written
         if w - self.read >= self.capacity:
@@ -123,6 +126,7 @@ class TelemetryRing:
         b[o + 10] = overruns
         b[o + 11] = latency_s
         b[o + 12] = compute_s
+        b[o + 13] = runaway
         i = o + N_FIXED
         end = o + self.width
         for v in terms:

@@ -34,3 +34,8 @@ class Controller(ABC):
     def terms(self) -> tuple[float, ...]:
         """Current values of the terms named in `term_names`."""
         return ()
+
+    def innovation_m(self) -> float | None:
+        """The observer's output error y - x1^ after the last update (m), for the supervisor's
+        runaway check; None for a controller without a state observer."""
+        return None

@@ -193,6 +193,10 @@ class SmcSOb(Controller):
         o = self.obs
         return (self.s, o.x1, o.x2, o.x3, o.d_hat, self.u_sw, self.u_off)
 
+    def innovation_m(self) -> float | None:
+        o = self.obs
+        return o.y_prev - o.x1   # the sample the observer last took minus its estimate
+
 
 class SmcSDOb(SmcSOb):
     """SMC with the state observer and Chen's disturbance observer coupled to it."""
