@@ -347,7 +347,7 @@ class RunawayMonitor:
             self._t_err = math.nan
         if innovation_m is not None:
             a = innovation_m if innovation_m >= 0.0 else -innovation_m
-            if a > self.innov_m:
+            if not a <= self.innov_m:   # NaN too: an observer gone non-finite has lost y
                 t0 = self._t_inn
                 if t0 != t0:
                     self._t_inn = t_s

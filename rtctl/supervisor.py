@@ -282,11 +282,11 @@ class Supervisor:
         and its command is returned; if the active one is the fallback (or of its kind), or
         there is none, the fault latches and NaN is returned.
 
-        The fallback is seeded as if the valve were at the safe current, not at the current
-        now applied: that current is the runaway's, and a PID seeded with it (its integrator
+        The fallback starts afresh (`Controller.restart`), not bumplessly from the current now
+        applied: that current is the runaway's, and a PID seeded with it (its integrator
         holding a saturated command) would carry the runaway on for seconds. The output
-        limits' slew limit still takes the valve from the runaway's current to the
-        fallback's in a ramp (no step beyond the configured slew)."""
+        limits' slew limit takes the valve from the runaway's current to the fallback's in a
+        ramp (no step beyond the configured slew)."""
         failed = loop.controller
         rw = self.runaway
         why = rw.describe(code) if rw is not None else RUNAWAY_KEYS[code]
@@ -296,7 +296,7 @@ class Supervisor:
         fb = self.fallback
         if fb is not None and fb is not failed and fb.name != failed.name and math.isfinite(y_m):
             try:
-                fb.reset(loop.ref, y_m, loop.limits.safe_current_a)
+                fb.restart(loop.ref, y_m, loop.limits.safe_current_a)
                 u = fb.update(loop.ref, y_m, loop.u_a, loop.period_s)
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan

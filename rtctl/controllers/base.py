@@ -35,6 +35,13 @@ class Controller(ABC):
         """Current values of the terms named in `term_names`."""
         return ()
 
+    def restart(self, ref: RefSample, y_m: float, null_current_a: float) -> None:
+        """Start from the measured position with no memory of the current now applied: taking
+        over from a controller that ran away, whose current is the fault's. The default is a
+        bumpless start from the valve's null current; a controller with an integrator
+        overrides it to start that integrator empty."""
+        self.reset(ref, y_m, null_current_a)
+
     def innovation_m(self) -> float | None:
         """The observer's output error y - x1^ after the last update (m), for the supervisor's
         runaway check; None for a controller without a state observer."""

@@ -84,6 +84,14 @@ class PID(Controller):
         self._i = min(max(u_a / self.rated_current_a - self.kp * e, -lim), lim)
         self._p_out, self._i_out, self._d_out = self.kp * e, self._i, 0.0
 
+    def restart(self, ref: RefSample, y_m: float, null_current_a: float) -> None:
+        """Integrator and derivative empty: the first output is the proportional action alone
+        (seeding the integrator to a null current would hold back a large error's P term,
+        -kp e in the integrator taking 1/ki = 2 s to unwind)."""
+        self.reset(ref, y_m, 0.0)
+        self._i = 0.0
+        self._i_out = 0.0
+
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
         """One cycle; `u_last_a` is not needed (the anti-windup uses the PID's own limit)."""
         if not dt_s > 0.0:
