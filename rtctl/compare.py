@@ -8,18 +8,23 @@ from typing import Any
 
 from rtctl.config import Config
 from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.metrics import COUNT_KEYS
 from rtctl.paper import PAPER_RESULTS, paper_value
 from rtctl.plotting import LABELS, plot_runs
 from rtctl.scenario import Scenario
 from rtctl.session import HilRun, run_hil
 
-# Rows of the comparison table, in order: the paper's metrics first.
-STEP_ROWS = ("rise_time_s", "steady_state_error_mm", "rise_time_10_90_s", "time_to_98_s",
-             "settling_time_s", "overshoot_mm", "max_abs_error_mm", "iae_mm_s", "ise_mm2_s",
-             "itae_mm_s2", "max_current_ma", "sum_abs_du_ma")
-TRACKING_ROWS = ("max_abs_error_mm", "rms_error_mm", "iae_mm_s", "ise_mm2_s", "max_current_ma",
-                 "sum_abs_du_ma")
-COUNT_ROWS = ("cycles", "overruns", "end_stop_hits", "fault")
+# Rows of the comparison table, in order: the paper's metrics first (the reference's own rise
+# time beside the controllers': no controller rises faster than the reference it tracks).
+STEP_ROWS = ("rise_time_s", "reference_rise_time_s", "steady_state_error_mm", "rise_time_10_90_s",
+             "time_to_98_s", "settling_time_s", "overshoot_mm", "max_abs_error_mm",
+             "final_rms_error_mm", "final_p2p_error_mm", "iae_mm_s", "ise_mm2_s", "itae_mm_s2",
+             "max_current_ma", "sum_abs_du_ma", "current_limit_fraction")
+TRACKING_ROWS = ("max_abs_error_mm", "rms_error_mm", "final_rms_error_mm", "final_p2p_error_mm",
+                 "iae_mm_s", "ise_mm2_s", "max_current_ma", "sum_abs_du_ma", "current_limit_fraction")
+COUNT_ROWS = ("cycles", "overruns", "end_stop_hits", "soft_limit_contacts", "runaway", "fault")
+BELOW_ONE_COUNT = "< 1 count"
+NOT_SETTLED = "not settled"
 
 
 def run_compare(config: Config, scenario: Scenario, *, rate_hz: float | None = None,
@@ -49,6 +54,22 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def cell(summary: dict[str, Any], metric: str) -> str:
+    """One table cell: a figure below one encoder count as "< 1 count", the steady-state
+    error of a response that has not settled as "not settled", a runaway as its cycle
+    (the JSON keeps the numbers, the resolution and the cause)."""
+    v = summary.get(metric)
+    if metric == "steady_state_error_mm" and summary.get("settled") is False:
+        return NOT_SETTLED
+    if metric == "runaway":
+        return "-" if v is None else f"{v['controller']} at cycle {v['cycle']}"
+    res = summary.get("encoder_resolution_mm")
+    if (metric in COUNT_KEYS and isinstance(v, float) and res is not None and res > 0.0
+            and abs(v) < res * (1.0 - 1e-6)):   # a whole count read back in mm is not below one
+        return BELOW_ONE_COUNT
+    return _fmt(v)
+
+
 def table(runs: dict[str, HilRun], markdown: bool = False) -> str:
     """Metric rows x controller columns, with the paper's value beside ours where it has one."""
     first = next(iter(runs.values()))
@@ -61,7 +82,7 @@ def table(runs: dict[str, HilRun], markdown: bool = False) -> str:
     for metric in rows_for(first.scenario):
         row = [metric]
         for name, run in runs.items():
-            row.append(_fmt(run.summary().get(metric)))
+            row.append(cell(run.summary(), metric))
             row.append(_fmt(paper_value(scen, metric, name)))
         lines.append(row)
     if markdown:

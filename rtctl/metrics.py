@@ -161,6 +161,74 @@ def tracking_metrics(t_s, y_m, r_m, u_a, *, t_from_s: float = 0.0) -> TrackingMe
     )
 
 
+# "Settled": a step response is settled when |target - y| stays within this band over the whole
+# final window. The band is SETTLE_COUNTS encoder counts (the reading is whole counts: half a
+# count of quantisation, plus a count or two of noise and dither while holding) plus
+# SETTLE_FRACTION of the step (0.2 %: 0.075 mm of the 37.5 mm step, a quarter of the paper's
+# best steady-state error). A response still decaying (the PID's overshoot) or cycling
+# (a limit cycle of a few counts or more) is not settled, and its mean is no steady state.
+SETTLE_COUNTS = 3.0
+SETTLE_FRACTION = 0.002
+
+
+def settle_band_m(resolution_m: float, step_m: float) -> float:
+    """The settled band of a step of `step_m` read by an encoder of `resolution_m`."""
+    return SETTLE_COUNTS * resolution_m + SETTLE_FRACTION * abs(step_m)
+
+
+@dataclass(frozen=True, slots=True)
+class FinalWindowMetrics:
+    """Figures that catch what the averages hide, SI: a limit cycle in the final window, a
+    response that has not settled, a controller that lives at the current limit, and (for a
+    step) the reference's own rise time, the floor of any controller's."""
+
+    final_rms_error_m: float        # RMS of r - y over the final window
+    final_p2p_error_m: float        # max - min of r - y over the final window
+    current_limit_fraction: float   # fraction of the evaluated cycles with |u| at the current limit
+    settled: bool | None            # step: |target - y| <= settle_band over the final window; else None
+    settle_band_m: float            # NaN when not a step
+    reference_rise_time_s: float    # step: the reference's 0-100 % rise time (same rule as rise_time_s)
+
+
+def final_window_metrics(t_s, y_m, r_m, u_a, *, t_from_s: float, final_window_s: float,
+                         current_limit_a: float | None, resolution_m: float,
+                         y0_m: float | None = None, target_m: float | None = None) -> FinalWindowMetrics:
+    """The final-window figures of a run evaluated from `t_from_s`; `y0_m`, `target_m` for a step.
+
+    A cycle is at the current limit when |u| is within 0.1 % of `current_limit_a` (the
+    limiter clips to it exactly; the margin takes float rounding of the engineering units);
+    without a limit the fraction is NaN.
+    """
+    t, y, r, u = _as_arrays(t_s, y_m, r_m, u_a)
+    if final_window_s <= 0.0 or resolution_m < 0.0 or (current_limit_a is not None
+                                                        and not current_limit_a > 0.0):
+        raise ValueError("metrics: need final_window_s > 0, current_limit_a > 0, resolution_m >= 0")
+    sel = _window(t, t_from_s)
+    tw, yw, rw, uw = t[sel], y[sel], r[sel], u[sel]
+    tail = tw >= tw[-1] - final_window_s - _T_EPS_S
+    e = rw[tail] - yw[tail]
+    at_limit = (math.nan if current_limit_a is None
+                else float(np.mean(np.abs(uw) >= current_limit_a * (1.0 - 1e-3))))
+    settled: bool | None = None
+    band = ref_rise = math.nan
+    if target_m is not None and y0_m is not None:
+        step = target_m - y0_m
+        if step == 0.0:
+            raise ValueError("metrics: target_m equals y0_m, the step is empty")
+        band = settle_band_m(resolution_m, step)
+        settled = bool(np.max(np.abs(target_m - yw[tail])) <= band)
+        rn = (rw - y0_m) / step
+        ref_rise = _first_crossing(tw - t_from_s, rn, 1.0 - resolution_m / abs(step))
+    return FinalWindowMetrics(
+        final_rms_error_m=float(np.sqrt(np.mean(e * e))),
+        final_p2p_error_m=float(np.max(e) - np.min(e)),
+        current_limit_fraction=at_limit,
+        settled=settled,
+        settle_band_m=band,
+        reference_rise_time_s=ref_rise,
+    )
+
+
 # SI field name -> (report key, factor to the engineering unit).
 _REPORT_UNITS: dict[str, tuple[str, float]] = {
     "rise_time_s": ("rise_time_s", 1.0),
@@ -176,14 +244,28 @@ _REPORT_UNITS: dict[str, tuple[str, float]] = {
     "itae_m_s2": ("itae_mm_s2", 1e3),
     "max_current_a": ("max_current_ma", 1e3),
     "sum_abs_du_a": ("sum_abs_du_ma", 1e3),
+    "final_rms_error_m": ("final_rms_error_mm", 1e3),
+    "final_p2p_error_m": ("final_p2p_error_mm", 1e3),
+    "current_limit_fraction": ("current_limit_fraction", 1.0),
+    "settled": ("settled", 1.0),
+    "settle_band_m": ("settle_band_mm", 1e3),
+    "reference_rise_time_s": ("reference_rise_time_s", 1.0),
 }
 
 
-def report(m: StepMetrics | TrackingMetrics) -> dict[str, float | None]:
-    """Engineering-unit view of a metrics record (unit in each key); NaN -> None."""
-    out: dict[str, float | None] = {}
+def report(m: StepMetrics | TrackingMetrics | FinalWindowMetrics) -> dict[str, float | bool | None]:
+    """Engineering-unit view of a metrics record (unit in each key); NaN -> None, flags as they are."""
+    out: dict[str, float | bool | None] = {}
     for f in fields(m):
         key, factor = _REPORT_UNITS[f.name]
-        v = float(getattr(m, f.name))
+        raw = getattr(m, f.name)
+        if raw is None or isinstance(raw, bool):
+            out[key] = raw
+            continue
+        v = float(raw)
         out[key] = None if math.isnan(v) else v * factor
     return out
+
+
+# Report keys (engineering units, mm) shown as "< 1 count" in tables when below one encoder count.
+COUNT_KEYS: frozenset[str] = frozenset(key for key, _ in _REPORT_UNITS.values() if key.endswith("_mm"))

@@ -105,8 +105,11 @@ def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int)
     return out
 
 
-def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dict[str, Any]:
-    """The scenario's metrics on the measured position, in engineering units."""
+def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float,
+             current_limit_a: float | None = None) -> dict[str, Any]:
+    """The scenario's metrics on the measured position, in engineering units, with the
+    final-window figures (`metrics.FinalWindowMetrics`) and the encoder resolution they are
+    read against (`encoder_resolution_mm`)."""
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     if len(t) < 2:
         return {}
@@ -114,9 +117,19 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dic
         s = scenario.step
         m = metrics.step_metrics(t, y, r, u, t_step_s=s.t_step_s, y0_m=s.y0_m, target_m=s.target_m,
                                  resolution_m=resolution_m, final_window_s=scenario.final_window_s)
+        fw = metrics.final_window_metrics(t, y, r, u, t_from_s=s.t_step_s,
+                                          final_window_s=scenario.final_window_s,
+                                          current_limit_a=current_limit_a, resolution_m=resolution_m,
+                                          y0_m=s.y0_m, target_m=s.target_m)
     else:
         m = metrics.tracking_metrics(t, y, r, u, t_from_s=scenario.tracking_from_s)
-    return metrics.report(m)
+        fw = metrics.final_window_metrics(t, y, r, u, t_from_s=scenario.tracking_from_s,
+                                          final_window_s=scenario.final_window_s,
+                                          current_limit_a=current_limit_a, resolution_m=resolution_m)
+    out: dict[str, Any] = metrics.report(m)
+    out.update(metrics.report(fw))
+    out["encoder_resolution_mm"] = resolution_m * 1e3
+    return out
 
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
@@ -174,6 +187,6 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     detected = safety.cycle if safety.cycle >= 0 else (
         round(sup.fault_t_s / period) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
-    run.metrics = evaluate(scenario, rec, config.encoder.resolution_m)
+    run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
     return run
 
