@@ -58,3 +58,20 @@ def test_table_beside_the_paper_and_rate():
     assert header == ["metric", "PID", "paper", "SMC", "S-Ob", "paper", "SMC", "S/D-Ob", "paper"]
     rise = next(line for line in lines if line.startswith("rise_time_s")).split()
     assert rise[2] == "1.32" and rise[4] == "1.25" and rise[6] == "1.15"
+
+
+def test_raw_step_table_shows_the_reference_rise_and_what_has_not_settled():
+    """The paper's unshaped 37.5 mm step: the reference rises at once (its rise time is 0), no
+    controller faults or trips, and the PID, still decaying at 3 s, shows "not settled"
+    instead of a steady-state error (the JSON keeps the number and the flag)."""
+    proc = run_cli("compare", "--scenario", "step-raw", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = {line.split()[0]: line.split()[1:] for line in proc.stdout.splitlines()[3:]}
+    assert rows["reference_rise_time_s"][0] == "0"
+    assert " ".join(rows["steady_state_error_mm"]).startswith("not settled")
+    out = _compare("--scenario", "step-raw")
+    for r in out.values():
+        assert r["fault"] is None and r["runaway"] is None and r["soft_limit_contacts"] == 0
+        assert r["reference_rise_time_s"] == 0.0 and r["encoder_resolution_mm"] == 0.01
+    assert out["pid"]["settled"] is False and out["pid"]["steady_state_error_mm"] > 1.0
+    assert out["smc-sdob"]["settled"] is True

@@ -201,3 +201,60 @@ def test_steady_state_error_averages_the_final_window():
     assert m.steady_state_error_m == pytest.approx(0.01 - 0.002 * 0.2 / 0.5, abs=2e-4)
     m2 = step_metrics(t, y, r, u, final_window_s=0.2, **kw)
     assert m2.steady_state_error_m == pytest.approx(0.008, abs=2e-4)
+
+
+# --- final-window figures (metrics.final_window_metrics) ---------------------------------------
+
+def test_a_limit_cycle_shows_in_the_final_window_but_not_in_the_steady_state_error():
+    """A symmetric +-2.7 mm cycle about the target averages to ~0 (the old SSE) but its RMS,
+    peak-to-peak and the settled flag tell."""
+    from rtctl.metrics import final_window_metrics
+
+    dt = 1e-3
+    t = np.arange(0.0, 3.0 + dt / 2, dt)
+    target = 0.05625
+    y = np.where(t < 1.0, 0.01875 + (target - 0.01875) * t, target) + np.where(
+        t > 1.0, 0.0027 * np.sin(2 * math.pi * 5.0 * t), 0.0)
+    r, u = np.full_like(t, target), np.where(t > 1.0, 0.02 * np.sign(np.sin(2 * math.pi * 5.0 * t)), 0.0)
+    kw = dict(y0_m=0.01875, target_m=target)
+    sm = step_metrics(t, y, r, u, t_step_s=0.0, resolution_m=1e-5, final_window_s=1.0, **kw)
+    assert sm.steady_state_error_m < 1e-5
+    fw = final_window_metrics(t, y, r, u, t_from_s=0.0, final_window_s=1.0, current_limit_a=0.02,
+                              resolution_m=1e-5, **kw)
+    assert fw.final_rms_error_m == pytest.approx(0.0027 / math.sqrt(2), rel=1e-3)
+    assert fw.final_p2p_error_m == pytest.approx(2 * 0.0027, rel=1e-3)
+    assert fw.settled is False
+    assert fw.current_limit_fraction == pytest.approx(2.0 / 3.0, abs=2e-3)
+
+
+def test_settled_band_is_counts_plus_a_fraction_of_the_step():
+    from rtctl.metrics import SETTLE_COUNTS, SETTLE_FRACTION, final_window_metrics, settle_band_m
+
+    res, step = 1e-5, 0.0375
+    band = settle_band_m(res, step)
+    assert band == pytest.approx(SETTLE_COUNTS * res + SETTLE_FRACTION * step)
+    t = np.arange(0.0, 2.0005, 1e-3)
+    r, u = np.full_like(t, step), np.zeros_like(t)
+    for offset, settled in ((0.99 * band, True), (1.01 * band, False)):
+        y = np.minimum(t / 0.5, 1.0) * step - offset * (t > 0.5)
+        fw = final_window_metrics(t, y, r, u, t_from_s=0.0, final_window_s=0.5, current_limit_a=0.02,
+                                  resolution_m=res, y0_m=0.0, target_m=step)
+        assert fw.settled is settled and fw.settle_band_m == pytest.approx(band)
+    # a tracking run has no settled flag
+    fw = final_window_metrics(t, r, r, u, t_from_s=0.0, final_window_s=0.5, current_limit_a=0.02,
+                              resolution_m=res)
+    assert fw.settled is None and math.isnan(fw.reference_rise_time_s)
+    d = report(fw)
+    assert d["settled"] is None and d["settle_band_mm"] is None and d["final_rms_error_mm"] == 0.0
+    json.dumps(d, allow_nan=False)
+
+
+def test_reference_rise_time_uses_the_controllers_rule():
+    from rtctl.metrics import final_window_metrics
+
+    t = np.arange(0.0, 2.0005, 1e-3)
+    r = np.minimum(t / 0.5, 1.0)             # a ramp reaching the target at 0.5 s
+    fw = final_window_metrics(t, r, r, np.zeros_like(t), t_from_s=0.0, final_window_s=0.5,
+                              current_limit_a=1.0, resolution_m=1e-3, y0_m=0.0, target_m=1.0)
+    assert fw.reference_rise_time_s == pytest.approx(0.5 * (1.0 - 1e-3), abs=1e-9)
+    assert fw.current_limit_fraction == 0.0
