@@ -155,26 +155,19 @@ class Stuck(Controller):
         return 0.01 if self.n > 20 else 0.0   # 10 mm from cycle 20 on: trips 5 ms later
 
 
-def _hil_with(ctl_factory, fallback: str | None, scenario: str = "disturbance-step"):
-    """run_hil with the active controller replaced by `ctl_factory()` (patched registry)."""
+def _hil_with(monkeypatch, ctl_factory, fallback: str | None, scenario: str = "disturbance-step"):
+    """run_hil of "smc-sob" built as `ctl_factory()`, with `fallback` as daemon.fallback_controller."""
     import rtctl.session as session
 
-    data = config_data(daemon={"fallback_controller": fallback or "none"})
-    cfg = parse_config(data, "t.yaml")
+    cfg = parse_config(config_data(daemon={"fallback_controller": fallback or "none"}), "t.yaml")
     real = session.make_controller
-
-    def patched(name, config, dt):
-        return ctl_factory() if name == "smc-sob" else real(name, config, dt)
-
-    session.make_controller = patched
-    try:
-        return run_hil(cfg, load_scenario(scenario), "smc-sob", duration_s=1.5)
-    finally:
-        session.make_controller = real
+    monkeypatch.setattr(session, "make_controller",
+                        lambda name, config, dt: ctl_factory() if name == "smc-sob" else real(name, config, dt))
+    return run_hil(cfg, load_scenario(scenario), "smc-sob", duration_s=1.5)
 
 
-def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause():
-    run = _hil_with(Stuck, "pid")
+def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause(monkeypatch):
+    run = _hil_with(monkeypatch, Stuck, "pid")
     s = run.summary()
     assert s["fault"] is None and s["final_state"] == "stopping"   # ran to the end
     rw = s["runaway"]
@@ -192,8 +185,8 @@ def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause():
     assert e[-1] < 1e-3 and s["soft_limit_contacts"] == 0
 
 
-def test_without_a_fallback_the_runaway_latches_and_the_valve_goes_safe():
-    run = _hil_with(Stuck, None)
+def test_without_a_fallback_the_runaway_latches_and_the_valve_goes_safe(monkeypatch):
+    run = _hil_with(monkeypatch, Stuck, None)
     s = run.summary()
     assert s["runaway"]["cycle"] == 25 and not s["fallback_active"]
     assert s["fault"].startswith("runaway (innovation) of smc-sob") and s["final_state"] == "fault"
@@ -208,13 +201,35 @@ class StuckPid(Stuck):
         return None
 
 
-def test_a_runaway_of_the_fallback_latches():
+def test_a_runaway_of_the_fallback_latches(monkeypatch):
     """The fallback (PID) is the one that runs away: no other fallback, the fault latches on
     the tracking-error bound; without an innovation it takes the hold time of that bound."""
-    run = _hil_with(StuckPid, "pid")
+    run = _hil_with(monkeypatch, StuckPid, "pid")
     s = run.summary()
     assert "runaway (tracking-error) of pid" in s["fault"] and s["final_state"] == "fault"
     assert "the fallback itself" in s["fault"] and s["runaway"]["controller"] == "pid"
+
+
+def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
+    """smc-sob runs away (innovation) and PID takes over, then PID runs away as well (a stuck
+    valve, say): the fault latches on PID's tracking error and the valve goes safe; the first
+    runaway stays the SMC's."""
+    import rtctl.session as session
+
+    cfg = parse_config(config_data(), "t.yaml")
+    real = session.make_controller
+
+    def build(name, config, dt):
+        return Stuck() if name == "smc-sob" else StuckPid() if name == "pid" else real(name, config, dt)
+
+    monkeypatch.setattr(session, "make_controller", build)
+    run = run_hil(cfg, load_scenario("disturbance-step"), "smc-sob", duration_s=1.5)
+    s = run.summary()
+    assert s["runaway"]["controller"] == "smc-sob" and s["runaway"]["cycle"] == 25
+    assert s["fault"].startswith("runaway (tracking-error) of pid") and s["final_state"] == "fault"
+    assert [e.kind for e in run.events if e.kind in ("fallback", "fault")] == ["fallback", "fault"]
+    k = next(e.cycle for e in run.events if e.kind == "fault")
+    assert np.all(run.recorder.column("u_a")[k + 1:] == cfg.limits.safe_current_a)
 
 
 # --- the done-when runs -------------------------------------------------------------------------
