@@ -13,6 +13,10 @@ PAPER_RESULTS: dict[str, dict[str, dict[str, float]]] = {
     },
 }
 
+# The paper's step (experiments 2/3) was run unshaped on its test bed: its figures stand beside
+# both our shaped `step` and the raw `step-raw`.
+PAPER_RESULTS["step-raw"] = PAPER_RESULTS["step"]
+
 
 def paper_value(scenario: str, metric: str, controller: str) -> float | None:
     return PAPER_RESULTS.get(scenario, {}).get(metric, {}).get(controller)

@@ -75,3 +75,4 @@ def test_raw_step_table_shows_the_reference_rise_and_what_has_not_settled():
         assert r["reference_rise_time_s"] == 0.0 and r["encoder_resolution_mm"] == 0.01
     assert out["pid"]["settled"] is False and out["pid"]["steady_state_error_mm"] > 1.0
     assert out["smc-sdob"]["settled"] is True
+    assert out["pid"]["paper"] == {"rise_time_s": 1.32, "steady_state_error_mm": 1.28}   # the paper ran it raw

@@ -56,12 +56,17 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(f"{run.controller} on {scenario.name} ({run.rate_hz:g} Hz, {scenario.description})")
         for key, value in summary.items():
-            if key not in ("controller", "scenario", "rate_hz", "faults"):
+            if key not in ("controller", "scenario", "rate_hz", "faults", "runaway", "fallback"):
                 print(f"  {key:24s} {format_value(value)}")
         for f in run.faults:
             print(f"  inject {f['fault']}@{f['at_s']:g}: " + (
                 f"{f['cause']} at cycle {f['cycle']}, safe current after {f['cycles_to_safe']} cycles"
                 if f["cause"] else "no fault latched"))
+    if run.runaway is not None:
+        rw = run.runaway
+        taken = (f"; {run.fallback['controller']} took over" if run.fallback is not None
+                 and run.fallback["cycle"] == rw["cycle"] else "")
+        error(f"runaway at cycle {rw['cycle']} (t = {rw['t_s']:.3f} s): {rw['cause']}{taken}")
     if run.result.fault is not None:
         error(f"fault at cycle {run.result.fault_cycle}: {run.result.fault}; valve set to the safe current")
         return EXIT_FAULT
