@@ -18,7 +18,7 @@ from rtctl.loop import ControlLoop, LoopResult
 from rtctl.safety import RunawayMonitor, SafetyMonitor
 from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
-from rtctl.supervisor import STATE_NAMES, Event, Supervisor
+from rtctl.supervisor import FAULT, STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
 
@@ -38,7 +38,8 @@ class HilRun:
     events: list[Event] = field(default_factory=list)            # the supervisor's log
     soft_limit_contacts: int = 0          # cycles in which the soft stroke rule clipped the command
     runaway: dict[str, Any] | None = None  # the first runaway trip: cause, cycle, t_s, controller
-    fallback: dict[str, Any] | None = None  # the fallback in charge at the end: controller, cause, cycle
+    fallback: dict[str, Any] | None = None  # the last hand-over to the fallback: controller, cause, cycle
+    fallback_active: bool = False           # the fallback was in charge at the end (not in fault)
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able summary `rtctl hil --json` prints."""
@@ -47,7 +48,7 @@ class HilRun:
         out.update(self.metrics)
         out.update(cycles=self.result.cycles, overruns=self.result.overruns,
                    end_stop_hits=self.end_stop_hits, soft_limit_contacts=self.soft_limit_contacts,
-                   runaway=self.runaway, fallback_active=self.fallback is not None,
+                   runaway=self.runaway, fallback_active=self.fallback_active,
                    fallback=self.fallback, fault=self.result.fault)
         if self.faults:
             out.update(faults=self.faults)
@@ -181,7 +182,8 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
                  final_state=STATE_NAMES[sup.state],
                  soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
-                 runaway=sup.first_runaway, fallback=sup.fallback_info)
+                 runaway=sup.first_runaway, fallback=sup.fallback_info,
+                 fallback_active=sup.fallback_info is not None and sup.state != FAULT)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
     detected = safety.cycle if safety.cycle >= 0 else (

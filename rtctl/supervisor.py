@@ -273,6 +273,7 @@ class Supervisor:
         self.fallbacks += 1
         self.fallback_info = {"controller": fb.name, "replaced": failed.name, "cause": cause,
                               "cycle": cycle, "t_s": t_s}
+        self.runaway_code = 0   # set by the caller when the cause is a runaway
         if self.runaway is not None:
             self.runaway.restart()
         self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fb.name}"))

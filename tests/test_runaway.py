@@ -227,6 +227,7 @@ def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     s = run.summary()
     assert s["runaway"]["controller"] == "smc-sob" and s["runaway"]["cycle"] == 25
     assert s["fault"].startswith("runaway (tracking-error) of pid") and s["final_state"] == "fault"
+    assert not s["fallback_active"] and s["fallback"]["controller"] == "pid"
     assert [e.kind for e in run.events if e.kind in ("fallback", "fault")] == ["fallback", "fault"]
     k = next(e.cycle for e in run.events if e.kind == "fault")
     assert np.all(run.recorder.column("u_a")[k + 1:] == cfg.limits.safe_current_a)
@@ -242,6 +243,7 @@ def test_wrong_model_trips_before_5_mm_and_pid_holds_hil_cli(tmp_path, controlle
     proc = run_cli("hil", "--config", str(path), "--controller", controller, "--scenario", "step",
                    "--json", "--log", str(log))
     assert proc.returncode == 0, proc.stderr
+    assert "runaway at cycle" in proc.stderr and "pid took over" in proc.stderr
     s = json.loads(proc.stdout)
     header, rows = read_csv(log)
     col = {h: rows[:, i] for i, h in enumerate(header)}
