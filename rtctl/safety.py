@@ -1,11 +1,14 @@
-"""Safety: input checks on the feedback, output limits on the command, and their config.
+"""Safety: input checks on the feedback, runaway bounds on the controller, output limits on
+the command, and their config.
 
-    driver.read() -> InputChecks.check() -> controller.update() -> OutputLimits.apply() -> write
+    driver.read() -> InputChecks.check() -> controller.update() -> RunawayMonitor.check()
+      -> OutputLimits.apply() -> write
 
-Both classes run once per control period: plain floats and ints, no allocation, no
-formatting. A check returns 0 or a fault code; the cause text of a code is built only
-when a fault is reported (`InputChecks.describe`). The limits come from the config's
-`safety:` section (configs/testbed.yaml explains each value).
+All three run once per control period: plain floats and ints, no allocation, no
+formatting. A check returns 0 or a code; the cause text of a code is built only when it
+is reported (`InputChecks.describe`, `RunawayMonitor.describe`). The supervisor
+(rtctl/supervisor.py) acts on a runaway: fallback controller, or the fault latch. The
+limits come from the config's `safety:` section (configs/testbed.yaml explains each value).
 """
 
 from __future__ import annotations
