@@ -24,6 +24,7 @@ from rtctl import safety as S
 from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.controllers.base import Controller
+from rtctl.reference import RefSample
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
@@ -102,7 +103,6 @@ def test_the_controllers_declare_their_innovation():
     assert make_controller("pid", cfg, DT).innovation_m() is None
     for name in SMCS:
         ctl = make_controller(name, cfg, DT)
-        from rtctl.reference import RefSample
         ref = RefSample(x_m=0.03)
         ctl.reset(ref, 0.03, 0.0)
         ctl.update(ref, 0.0301, 0.0, DT)
