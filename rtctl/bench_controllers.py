@@ -1,4 +1,6 @@
-"""Cost of one `update()` of each controller, against simple-pid as the baseline.
+"""Cost of one `update()` of each controller, against simple-pid as the baseline, and of the
+runaway supervision's per-cycle check (`RunawayMonitor.check` with the controller's innovation)
+beside it.
 
     python -m rtctl.bench_controllers [--repeats N] [--config PATH]
 
@@ -38,16 +40,20 @@ def _median_us(samples_ns: list[int]) -> float:
 
 def bench_controllers(repeats: int = 20000, config_path: str | Path | None = None) -> dict[str, float]:
     """Median and 99th-percentile `update()` times (us) of pid, smc-sob, smc-sdob and of
-    `simple_pid.PID(sample_time=None)` on the same inputs, in one run."""
+    `simple_pid.PID(sample_time=None)` on the same inputs, in one run; with each controller
+    the median time of the loop's runaway check on its output (`<name>_runaway_check_median_us`)."""
     from simple_pid import PID as SimplePID
 
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
+    from rtctl.safety import RunawayMonitor, parse_safety
 
     cfg = load_config(config_path or default_config_path())
     dt = 1.0 / cfg.loop.rate_hz
     refs, ys = _inputs(repeats, dt, cfg.encoder.resolution_m)
     times = [0] * repeats
+    times_rw = [0] * repeats
+    safety = parse_safety(cfg)
     clock = time.perf_counter_ns
     out: dict[str, float] = {"repeats": float(repeats), "rate_hz": cfg.loop.rate_hz}
 
@@ -55,6 +61,7 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
         ctl = make_controller(name, cfg, dt)
         ctl.reset(refs[0], ys[0], 0.0)
         update = ctl.update
+        check = RunawayMonitor(safety, dt).check
         u = 0.0
         lim = cfg.limits.current_limit_a
         for k in range(repeats):
@@ -62,9 +69,13 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
             y = ys[k]
             t0 = clock()
             u = update(r, y, u, dt)
-            times[k] = clock() - t0
+            t1 = clock()
+            check(r.x_m, y, ctl.innovation_m(), k * dt)
+            times_rw[k] = clock() - t1
+            times[k] = t1 - t0
             u = lim if u > lim else (-lim if u < -lim else u)
         key = name.replace("-", "_")
+        out[f"{key}_runaway_check_median_us"] = _median_us(times_rw)
         out[f"{key}_median_us"] = _median_us(times)
         out[f"{key}_p99_us"] = sorted(times)[int(0.99 * (repeats - 1))] * 1e-3
 
