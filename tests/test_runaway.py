@@ -255,6 +255,21 @@ def test_wrong_model_trips_before_5_mm_and_pid_holds_hil_cli(tmp_path, controlle
     assert abs(col["y_meas_mm"][-1] - col["x_ref_mm"][-1]) < 5.0
 
 
+@pytest.mark.parametrize("factor", [2.0, 0.5])
+@pytest.mark.parametrize("controller", SMCS)
+def test_a_model_valve_gain_off_by_2x_either_way_trips_before_5_mm(controller, factor):
+    """The model's valve flow gain 2x or 0.5x the plant's: the SMC is caught on the shaped step
+    (|r - y| ~ 1 mm at the trip) and PID completes it off the soft limits."""
+    cfg = parse_config(wrong_model(factor), "wrong.yaml")
+    run = run_hil(cfg, load_scenario("step"), controller)
+    s = run.summary()
+    k = s["runaway"]["cycle"]
+    e = np.abs(run.recorder.column("x_ref_m") - run.recorder.column("y_meas_m"))
+    assert e[: k + 1].max() < TRIP_BEFORE_ERROR_M
+    assert s["fault"] is None and s["fallback_active"] and s["soft_limit_contacts"] == 0
+    assert s["end_stop_hits"] == 0 and e[-1] < 5e-3
+
+
 @pytest.mark.parametrize("controller", SMCS)
 def test_wrong_model_on_the_tracking_run_trips_before_5_mm(controller):
     """The sine runs to 2.5 mm, 1 mm off the soft zone, where the PID alone comes within 0.5 mm
