@@ -15,10 +15,10 @@ from rtctl.clock import Clock, MonotonicClock, SimClock
 from rtctl.config import Config
 from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop, LoopResult
-from rtctl.safety import SafetyMonitor
+from rtctl.safety import RunawayMonitor, SafetyMonitor
 from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
-from rtctl.supervisor import STATE_NAMES, Event, Supervisor
+from rtctl.supervisor import FAULT, STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
 
@@ -36,6 +36,10 @@ class HilRun:
     faults: list[dict[str, Any]] = field(default_factory=list)   # one per injected fault
     final_state: str = ""
     events: list[Event] = field(default_factory=list)            # the supervisor's log
+    soft_limit_contacts: int = 0          # cycles in which the soft stroke rule clipped the command
+    runaway: dict[str, Any] | None = None  # the first runaway trip: cause, cycle, t_s, controller
+    fallback: dict[str, Any] | None = None  # the last hand-over to the fallback: controller, cause, cycle
+    fallback_active: bool = False           # the fallback was in charge at the end (not in fault)
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able summary `rtctl hil --json` prints."""
@@ -43,7 +47,9 @@ class HilRun:
                                "rate_hz": self.rate_hz}
         out.update(self.metrics)
         out.update(cycles=self.result.cycles, overruns=self.result.overruns,
-                   end_stop_hits=self.end_stop_hits, fault=self.result.fault)
+                   end_stop_hits=self.end_stop_hits, soft_limit_contacts=self.soft_limit_contacts,
+                   runaway=self.runaway, fallback_active=self.fallback_active,
+                   fallback=self.fallback, fault=self.result.fault)
         if self.faults:
             out.update(faults=self.faults)
         out.update(final_state=self.final_state)
@@ -100,8 +106,11 @@ def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int)
     return out
 
 
-def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dict[str, Any]:
-    """The scenario's metrics on the measured position, in engineering units."""
+def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float,
+             current_limit_a: float | None = None) -> dict[str, Any]:
+    """The scenario's metrics on the measured position, in engineering units, with the
+    final-window figures (`metrics.FinalWindowMetrics`) and the encoder resolution they are
+    read against (`encoder_resolution_mm`)."""
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     if len(t) < 2:
         return {}
@@ -109,9 +118,19 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dic
         s = scenario.step
         m = metrics.step_metrics(t, y, r, u, t_step_s=s.t_step_s, y0_m=s.y0_m, target_m=s.target_m,
                                  resolution_m=resolution_m, final_window_s=scenario.final_window_s)
+        fw = metrics.final_window_metrics(t, y, r, u, t_from_s=s.t_step_s,
+                                          final_window_s=scenario.final_window_s,
+                                          current_limit_a=current_limit_a, resolution_m=resolution_m,
+                                          y0_m=s.y0_m, target_m=s.target_m)
     else:
         m = metrics.tracking_metrics(t, y, r, u, t_from_s=scenario.tracking_from_s)
-    return metrics.report(m)
+        fw = metrics.final_window_metrics(t, y, r, u, t_from_s=scenario.tracking_from_s,
+                                          final_window_s=scenario.final_window_s,
+                                          current_limit_a=current_limit_a, resolution_m=resolution_m)
+    out: dict[str, Any] = metrics.report(m)
+    out.update(metrics.report(fw))
+    out["encoder_resolution_mm"] = resolution_m * 1e3
+    return out
 
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
@@ -141,8 +160,15 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
         raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
                           f"{scenario.name} starts (t = {start:g} s)")
     rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
-    # After a fault the loop runs on with the valve safe: the latch holds to the end.
-    sup = Supervisor(stop_on_fault=False)
+    # After a fault the loop runs on with the valve safe: the latch holds to the end. The
+    # fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
+    # daemon would do.
+    from rtctl.daemon import parse_daemon_section
+
+    fb_name = parse_daemon_section(config).fallback_controller
+    fallback = make_controller(fb_name, config, period) if fb_name is not None else None
+    sup = Supervisor(stop_on_fault=False, fallback=fallback,
+                     runaway=RunawayMonitor(safety.monitor.cfg, period))
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
                        recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
                        output_limits=safety.monitor.limits, timing_check=safety.timing)
@@ -154,12 +180,15 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     finally:
         driver.close()
     run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
-                 final_state=STATE_NAMES[sup.state])
+                 final_state=STATE_NAMES[sup.state],
+                 soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
+                 runaway=sup.first_runaway, fallback=sup.fallback_info,
+                 fallback_active=sup.fallback_info is not None and sup.state != FAULT)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
     detected = safety.cycle if safety.cycle >= 0 else (
         round(sup.fault_t_s / period) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
-    run.metrics = evaluate(scenario, rec, config.encoder.resolution_m)
+    run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
     return run
 
