@@ -116,7 +116,7 @@ def test_the_controllers_declare_their_innovation():
     ("runaway_error_lag_ms", -1.0, "must be >="),
     ("runaway_error_lag_factor", 1000.0, "must be <="),
     ("runaway_error_ms", 0.0, "must be >"),
-    ("runaway_innovation_mm", float("nan"), ""),
+    ("runaway_innovation_mm", float("nan"), "must be finite"),
     ("runaway_innovation_ms", 0.0, "must be >"),
 ])
 def test_bad_runaway_keys_are_one_line_errors(tmp_path, key, value, message):
