@@ -113,9 +113,9 @@ safety:
   runaway_error_floor_mm: 5.0        # |r - y| allowed = floor + factor x |r - r_lagged|; floor: the PID holds within 0.5 mm of a 550 N load, < 2 mm left 3 s after a step
   runaway_error_lag_ms: 250.0        # r_lagged: the reference through the PID's position-loop time constant (~0.24 s at the paper's gains)
   runaway_error_lag_factor: 2.0      # the PID on the step and tracking runs needs 0.8 at the plant's valve gain, 1.3 at 0.6x: 1.5x margin there
-  runaway_error_ms: 200.0            # for this long without a break: longer than the PID's transient excess, 1/4 of a full-stroke swing at rated speed
+  runaway_error_ms: 200.0            # for this long without a break: 32 mm at rated speed, under half a full-stroke swing (0.47 s); the PID never exceeds the bound at 0.6-1.4x valve gain
   runaway_innovation_mm: 3.0         # SMC |y - x1^|: <= 0.1 mm nominal, S/D-Ob with 0.02 mm encoder noise up to 1.4 mm (1.06 mm held for 5 ms); a diverging observer passes 30 mm before |r - y| reaches 2 mm
-  runaway_innovation_ms: 5.0         # 5 samples in a row: single noisy readings do not trip; a divergence grows ~10x in that time
+  runaway_innovation_ms: 5.0         # 5 samples in a row: single noisy readings do not trip; in the runaways measured it grows from 3 mm to 15-80 mm in that time
 
 # The controller daemon (`rtctl run`, rtctl/daemon.py). It arms at start and holds the
 # measured position until `rtctl ctl reference ...`; only armed/running send a current
