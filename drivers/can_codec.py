@@ -2,8 +2,9 @@
 
 A frame is a classic CAN 2.0A data frame (11-bit id, no RTR, no FD) with
 `arbitration_id = node_id << 5 | cmd_id` and exactly the message's length as DLC.
-The shipped DBC (`configs/rtctl.dbc`) describes node 0, like ODrive's DBC: for
-node N, look a frame up by `arbitration_id & 0x1F`.
+The shipped DBC (`configs/rtctl.dbc`) describes node `protocol.DEFAULT_NODE_ID` (1), the
+node of the shipped configs and of the virtual DSP, so `cantools decode` reads a logged
+run as it is; `rtctl dbc --node-id N` writes the DBC of another node.
 
     python -m rtctl.drivers.can_codec --write-dbc configs/rtctl.dbc   # regenerate
 """
@@ -20,7 +21,13 @@ from rtctl.drivers.base import ProtocolError
 if TYPE_CHECKING:
     import cantools.database
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "configs" / "rtctl.dbc"
+def _shipped_dbc() -> Path:
+    from importlib.resources import files
+
+    return Path(str(files("rtctl.configs") / "rtctl.dbc"))
+
+
+DBC_PATH = _shipped_dbc()   # package data rtctl.configs (configs/ in a source checkout)
 NODES = ("HOST", "DSP")
 
 
@@ -43,7 +50,7 @@ def decode(arbitration_id: int, data: bytes | bytearray | memoryview, *, is_exte
     return node_id, cmd_id, payload
 
 
-def build_database(node_id: int = 0) -> "cantools.database.Database":
+def build_database(node_id: int = protocol.DEFAULT_NODE_ID) -> "cantools.database.Database":
     """A cantools database of every message for one node, from rtctl.drivers.protocol."""
     from cantools.database import Database
     from cantools.database.can import Message, Node, Signal
@@ -78,12 +85,20 @@ def load_dbc(path: str | Path = DBC_PATH) -> "cantools.database.Database":
     return cantools.database.load_file(str(path), database_format="dbc")
 
 
+def dbc_text(node_id: int = protocol.DEFAULT_NODE_ID) -> str:
+    """The DBC file of one node (ProtocolError for a node id outside 0..MAX_NODE_ID)."""
+    if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= protocol.MAX_NODE_ID:
+        raise ProtocolError(f"node id {node_id!r} outside 0..{protocol.MAX_NODE_ID}")
+    return build_database(node_id).as_dbc_string()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.can_codec",
                                  description="Write the DBC generated from rtctl.drivers.protocol.")
     ap.add_argument("--write-dbc", metavar="PATH", required=True)
+    ap.add_argument("--node-id", type=int, default=protocol.DEFAULT_NODE_ID)
     args = ap.parse_args(argv)
-    Path(args.write_dbc).write_text(build_database().as_dbc_string(), encoding="utf-8")
+    Path(args.write_dbc).write_text(dbc_text(args.node_id), encoding="utf-8")
     return 0
 
 

@@ -30,6 +30,7 @@ MAX_PAYLOAD = 8
 NODE_SHIFT = 5
 CMD_MASK = (1 << NODE_SHIFT) - 1
 MAX_NODE_ID = (1 << (11 - NODE_SHIFT)) - 1   # 63
+DEFAULT_NODE_ID = 1   # the shipped configs' and the virtual DSP's node; the shipped DBC's
 
 # Command ids (lower id = higher CAN priority).
 CMD_COMMAND = 0x01

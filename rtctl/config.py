@@ -193,18 +193,47 @@ def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any
 
 
 def load_config(path: str | Path) -> Config:
-    """Load and validate a config file (and the file it `extends:`, if any)."""
-    p = Path(path)
-    return parse_config(_load_with_extends(p, (p.resolve(),)), str(path))
+    """Load and validate a config file (and the file it `extends:`, if any).
+
+    `path` is a file, or the name of a shipped config (`can-dsp.yaml`, `can-dsp`) when no
+    such file exists where it points: see `resolve_config_path`.
+    """
+    p = resolve_config_path(path)
+    return parse_config(_load_with_extends(p, (p.resolve(),)), str(p))
 
 
 def configs_dir() -> Path:
-    """The project's `configs/` folder (beside the packages in a source checkout)."""
-    return Path(__file__).resolve().parent.parent / "configs"
+    """The shipped configs: the `rtctl.configs` package data (`configs/` in a source checkout)."""
+    from importlib.resources import files
+
+    d = files("rtctl.configs")
+    if not isinstance(d, Path):  # e.g. a zip import: the loaders need real files
+        raise ConfigError(f"the shipped configs ({d}) are not on the file system; give --config FILE")
+    return d
+
+
+def shipped(directory: Path, name: str | Path) -> Path | None:
+    """`directory/name` (or `name.yaml`) when `name` is a bare file name and that file exists."""
+    p = Path(name)
+    if p.name != str(name) or p.name in ("", ".", ".."):
+        return None
+    for candidate in (directory / p.name, directory / f"{p.name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """The user's file when it exists (relative to the cwd), else a shipped config of that
+    name, else `path` itself (which then fails with "file not found")."""
+    p = Path(path)
+    if p.exists():
+        return p
+    return shipped(configs_dir(), p) or p
 
 
 def default_config_path() -> Path:
     return configs_dir() / "testbed.yaml"
 
 
-__all__ += ["parse_config", "MM", "MA", "BAR", "MS"]
+__all__ += ["parse_config", "MM", "MA", "BAR", "MS", "resolve_config_path", "shipped"]

@@ -1,7 +1,8 @@
 """Scenarios: reference, disturbance, initial state and duration, one YAML file each.
 
-The same scenario runs against any config. `load_scenario("step")` reads
-`configs/scenarios/step.yaml`; a path to a file works too.
+The same scenario runs against any config. `load_scenario("step")` reads the shipped
+`configs/scenarios/step.yaml` (package data, from any working directory); a path to a
+file works too and wins over a shipped name.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 from rtctl.hil.params import DisturbanceParams
 from rtctl import reference as refgen
-from rtctl.config import MM, configs_dir
+from rtctl.config import MM, configs_dir, shipped
 from rtctl.schema import ConfigError, Reader, load_yaml
 
 REFERENCE_TYPES = ("hold", "minsnap-step", "prefilter-step", "sine", "setpoints", "csv")
@@ -43,16 +44,27 @@ class Scenario:
     tracking_from_s: float
 
 
+def scenarios_dir() -> Path:
+    """The shipped scenarios (package data `rtctl.configs.scenarios`)."""
+    return configs_dir() / "scenarios"
+
+
 def scenario_path(name_or_path: str) -> Path:
-    """A scenario name in configs/scenarios/, or a path to a YAML file."""
+    """A path to a YAML file when it exists (the user's file wins), else a shipped scenario
+    of that name (`step`, `step.yaml`), else the path itself (reported as not found)."""
     p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
+    if p.exists():
         return p
-    return configs_dir() / "scenarios" / f"{name_or_path}.yaml"
+    found = shipped(scenarios_dir(), p)
+    if found is not None:
+        return found
+    if p.suffix in (".yaml", ".yml"):
+        return p
+    return scenarios_dir() / f"{name_or_path}.yaml"
 
 
 def scenario_names() -> list[str]:
-    return sorted(p.stem for p in (configs_dir() / "scenarios").glob("*.yaml"))
+    return sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
 
 
 def _reference(r: Reader, base: Path) -> dict[str, Any]:
@@ -125,7 +137,7 @@ def _disturbance(r: Reader) -> DisturbanceParams:
 def load_scenario(name_or_path: str, stroke_m: float | None = None) -> Scenario:
     """Load and validate a scenario; `stroke_m` bounds the positions when given."""
     path = scenario_path(name_or_path)
-    if not path.exists() and path.parent == configs_dir() / "scenarios":
+    if not path.exists() and path.parent == scenarios_dir():
         raise ConfigError(f"unknown scenario {name_or_path!r}; choose one of {', '.join(scenario_names())} "
                           "or give a path to a YAML file")
     top = Reader(path, load_yaml(path))

@@ -54,7 +54,9 @@ def test_virtual_bus_round_trip(channel):
 
 def test_sent_frame_decodes_with_cantools_to_the_same_values(channel):
     name, _ = channel
-    db = can_codec.load_dbc()
+    import cantools
+
+    db = cantools.database.load_string(can_codec.dbc_text(NODE), database_format="dbc")  # `rtctl dbc --node-id 5`
     with can.Bus(interface="virtual", channel=name) as sniffer, \
             CanDriver("virtual", name, node_id=NODE) as d:
         while sniffer.recv(0.0) is not None:      # the handshake's requests
@@ -69,8 +71,8 @@ def test_sent_frame_decodes_with_cantools_to_the_same_values(channel):
                 got.append(m)
     assert len(got) == 2
     assert got[0].arbitration_id == NODE << 5 | protocol.CMD_COMMAND and not got[0].is_extended_id
-    v0 = db.decode_message(got[0].arbitration_id & 0x1F, got[0].data)
-    v1 = db.decode_message(got[1].arbitration_id & 0x1F, got[1].data)
+    v0 = db.decode_message(got[0].arbitration_id, got[0].data)
+    v1 = db.decode_message(got[1].arbitration_id, got[1].data)
     assert (v0["current"], v0["enable"]) == (pytest.approx(0.0123457, abs=1e-9), 1)
     assert (v1["current"], v1["enable"]) == (pytest.approx(-0.0001, abs=1e-9), 0)
     assert v1["seq"] == (v0["seq"] + 1) % 256

@@ -128,7 +128,7 @@ def test_cantools_dump_lists_every_message():
     assert out.returncode == 0, out.stderr
     for m in protocol.MESSAGES:
         assert f"Name:           {m.name}" in out.stdout
-        assert f"Id:             0x{m.cmd_id:x}" in out.stdout
+        assert f"Id:             0x{protocol.can_id(protocol.DEFAULT_NODE_ID, m.cmd_id):x}" in out.stdout
 
 
 def test_cantools_and_protocol_agree_on_bytes():
@@ -136,5 +136,5 @@ def test_cantools_and_protocol_agree_on_bytes():
     values = {"position": -1234, "seq": 250, "cmd_seq": 17, "faults": 2, "time": 0.12345}
     ours = protocol.FEEDBACK.encode(values)
     assert db.get_message_by_name("FEEDBACK").encode(values) == ours
-    decoded = db.decode_message(protocol.CMD_FEEDBACK, ours)
+    decoded = db.decode_message(protocol.can_id(protocol.DEFAULT_NODE_ID, protocol.CMD_FEEDBACK), ours)
     assert decoded["position"] == -1234 and decoded["time"] == pytest.approx(0.12345)

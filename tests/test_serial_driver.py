@@ -115,7 +115,7 @@ def test_sent_command_decodes_with_cantools(peer):
         wire = os.read(master, 100)
     assert wire.endswith(b"\x00") and wire.count(b"\x00") == 1
     cmd_id, payload = serial_codec.decode_frame(wire[:-1])
-    values = can_codec.load_dbc().decode_message(cmd_id, payload)
+    values = can_codec.load_dbc().decode_message(protocol.can_id(protocol.DEFAULT_NODE_ID, cmd_id), payload)
     assert values["current"] == pytest.approx(-0.0123, abs=1e-9)
     assert values["enable"] == 1 and values["seq"] == 1
 
