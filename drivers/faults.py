@@ -32,6 +32,18 @@ FAULTS: dict[str, int] = {
     "dsp-stall": DSP_STALL,
 }
 FAULT_NAMES: tuple[str, ...] = tuple(FAULTS)
+FAULT_DESCRIPTIONS: dict[str, str] = {
+    "link-loss": "read and write fail with EIO (device unplugged)",
+    "rx-drop": "feedback frames (device -> host) are lost",
+    "tx-drop": "commands (host -> device) are lost: the device's watchdog trips",
+    "corrupt": "bytes of the frames in both directions are corrupted on the wire",
+    "stale": "the device re-sends its previous feedback frame (same sequence number)",
+    "freeze": "the encoder reading is stuck while the frames keep coming",
+    "jump": "the encoder reading jumps by 5 mm (a miscount) and keeps the offset",
+    "nan": "the position is not a number (loopback) / an invalid reading (DSP)",
+    "overrun": "the host's cycle stalls for DURATION once, at SECONDS",
+    "dsp-stall": "the device stops: no feedback, commands not applied, its watchdog frozen",
+}
 
 INF = math.inf
 DEFAULT_DURATION_S: dict[str, float] = {name: INF for name in FAULT_NAMES}

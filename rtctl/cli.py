@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -15,14 +16,44 @@ from collections.abc import Sequence
 from rtctl import __version__
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
-COMMANDS: tuple[str, ...] = ("hil", "compare", "run", "ctl", "check_config")
+COMMANDS: tuple[str, ...] = ("hil", "compare", "run", "ctl", "check_config", "list", "dbc", "completion")
 
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_LINK, EXIT_FAULT = 0, 1, 2, 3, 4
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default unless it has none (None/False) or its help already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text or action.default == []:
+            return text
+        return super()._get_help_string(action)
+
+
+def _add_loudness(parser: argparse.ArgumentParser, default: object) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="store_true", default=default, help="debug messages on stderr")
+    group.add_argument("-q", "--quiet", action="store_true", default=default,
+                       help="warnings and errors only on stderr")
+
+
+def _apply_formatter(parser: argparse.ArgumentParser, depth: int = 0) -> None:
+    parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                if depth == 0:   # `rtctl hil -q` as well as `rtctl -q hil`
+                    _add_loudness(child, argparse.SUPPRESS)
+                _apply_formatter(child, depth + 1)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0],
+                                     epilog="`rtctl COMMAND --help` describes each command; "
+                                            "`rtctl list` names the scenarios, controllers, faults and drivers.")
     parser.add_argument("--version", action="version", version=f"rtctl {__version__}")
+    _add_loudness(parser, False)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         try:
@@ -32,7 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.add_parser(sub)
+    _apply_formatter(parser)
     return parser
+
+
+def setup_logging(verbose: bool, quiet: bool) -> None:
+    """stderr logging: INFO by default, DEBUG with -v, WARNING with -q."""
+    level = logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO
+    logging.basicConfig(stream=sys.stderr, level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
 def error(message: str) -> None:
@@ -47,6 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    setup_logging(args.verbose, args.quiet)
     try:
         return int(args.func(args))
     except ConfigError as exc:

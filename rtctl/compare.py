@@ -82,12 +82,13 @@ def write_outputs(runs: dict[str, HilRun], out_dir: str | Path, config: Config) 
     stem = f"{scen.name}-{first.rate_hz:g}hz"
     written = []
     all_png = out / f"{stem}.png"
-    plot_runs(list(runs.values()), all_png)
+    plot_runs(list(runs.values()), all_png, config=config)
     written.append(all_png)
     for a, b in (("pid", "smc-sdob"), ("smc-sob", "smc-sdob")):  # Fig. 10 and Fig. 11 pairs
         if a in runs and b in runs:
             p = out / f"{stem}-{a}-vs-{b}.png"
-            plot_runs([runs[a], runs[b]], p, f"{scen.name}: {LABELS[a]} vs {LABELS[b]} ({first.rate_hz:g} Hz)")
+            plot_runs([runs[a], runs[b]], p, f"{scen.name}: {LABELS[a]} vs {LABELS[b]} ({first.rate_hz:g} Hz)",
+                      config=config)
             written.append(p)
     report = out / f"{stem}.md"
     report.write_text(

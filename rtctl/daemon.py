@@ -24,6 +24,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,8 +36,9 @@ from rtctl import rt_os
 from rtctl.clock import MonotonicClock
 from rtctl.config import MM, Config
 from rtctl.control_socket import ControlServer, ControlSocketError, RequestError
-from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.controllers import CONTROLLER_NAMES, make_controller, term_names_of
 from rtctl.controllers.base import Controller
+from rtctl.logfile import check_output_path, expand_time, log_metadata
 from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
 from rtctl.safety import SafetyMonitor
@@ -122,6 +124,7 @@ class RunOptions:
     serve: bool = True          # False: no control socket (benchmarks)
     rt: rt_os.RtSettings | None = None   # replaces the config's real-time settings
     spin_s: float | None = None
+    overwrite: bool = False     # replace an existing log (else refused: exit 2)
 
 
 def loop_healthy(d_cycles: int, d_overruns: int, max_miss_fraction: float) -> bool:
@@ -187,8 +190,9 @@ class Daemon:
                                   f"{self.unavailable.get(fb_name, 'unknown')}")
             fallback = first[fb_name] if fb_name != name else self.make_controller(fb_name)
         self.supervisor = Supervisor(fallback=fallback, stop_on_fault=False)
+        # every controller's term columns, available or not: one column set for every log
         self.ring = TelemetryRing(self.telemetry_cfg.ring_records,
-                                  {controller_id(n): terms for n, terms in self.available.items()})
+                                  {controller_id(n): term_names_of(n) for n in CONTROLLER_NAMES})
         self.clock = MonotonicClock(self.cfg.spin_s)
         hold = ReferenceProgram(None, self.cfg.setpoint_speed_m_s)
         self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
@@ -199,12 +203,20 @@ class Daemon:
                                 checks=(self.safety,), output_limits=self.safety.limits,
                                 timing_check=self.safety.timing, sink=self.ring)
         self.gate = SlackGate(self.loop)
+        start_s = time.time()
         log_path = options.log_path or self.telemetry_cfg.log_path
+        if log_path is not None:
+            log_path = expand_time(log_path, start_s)   # e.g. run-%Y%m%dT%H%M%SZ.csv: one file per start
+            check_output_path(log_path, "log", overwrite=options.overwrite)  # before anything runs
         tc = self.telemetry_cfg
         udp = (tc.udp_host, tc.udp_port) if tc.udp_enabled else None
+        meta = log_metadata(command="run", config_source=config.source, controller=name,
+                            rate_hz=config.loop.rate_hz, scenario=None, driver=self.driver_name,
+                            start_s=start_s)
         self.writer = TelemetryWriter(self.ring, csv_path=log_path, udp_addr=udp,
                                       udp_every=max(1, round(config.loop.rate_hz / tc.udp_rate_hz)),
-                                      gate=self.gate)
+                                      gate=self.gate, metadata=meta, overwrite=options.overwrite,
+                                      rotate_bytes=int(tc.rotate_mb * 1e6), keep_files=tc.keep_files)
         self.log_path = log_path
         self.server = ControlServer(self.socket_path, self.handle, gate=self.gate) if options.serve else None
         self.notifier = Notifier()
@@ -429,7 +441,7 @@ class Daemon:
         rt_state: rt_os.RtState | None = None
         try:
             try:
-                self.writer.open()
+                self.writer.open()   # ConfigError (one line) for a log that cannot be written
             except OSError as exc:
                 raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
             if self.server is not None:

@@ -20,6 +20,7 @@ from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
+from rtctl.telemetry_writer import TelemetryRing, log_ring
 
 
 @dataclass
@@ -36,6 +37,7 @@ class HilRun:
     faults: list[dict[str, Any]] = field(default_factory=list)   # one per injected fault
     final_state: str = ""
     events: list[Event] = field(default_factory=list)            # the supervisor's log
+    ring: TelemetryRing | None = None    # with log=True: every cycle in the daemon's log columns
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able summary `rtctl hil --json` prints."""
@@ -116,9 +118,10 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float) -> dic
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
             duration_s: float | None = None, realtime: bool = False,
-            clock: Clock | None = None, faults: Sequence[FaultSpec] = ()) -> HilRun:
+            clock: Clock | None = None, faults: Sequence[FaultSpec] = (), log: bool = False) -> HilRun:
     """Close the loop on the loopback plant, with the config's safety checks and limits and
-    the `faults` injected; simulated clock unless `realtime`."""
+    the `faults` injected; simulated clock unless `realtime`. With `log`, every cycle also
+    goes to `HilRun.ring` in the columns of the daemon's log (one log format for both)."""
     rate = rate_hz if rate_hz is not None else config.loop.rate_hz
     period = 1.0 / rate
     duration = duration_s if duration_s is not None else scenario.duration_s
@@ -141,11 +144,12 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
         raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
                           f"{scenario.name} starts (t = {start:g} s)")
     rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
+    ring = log_ring(int(round(duration * rate)) + 8) if log else None
     # After a fault the loop runs on with the valve safe: the latch holds to the end.
     sup = Supervisor(stop_on_fault=False)
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
                        recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
-                       output_limits=safety.monitor.limits, timing_check=safety.timing)
+                       output_limits=safety.monitor.limits, timing_check=safety.timing, sink=ring)
     driver.open()
     try:
         result = loop.run(duration)
@@ -154,7 +158,7 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     finally:
         driver.close()
     run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
-                 final_state=STATE_NAMES[sup.state])
+                 final_state=STATE_NAMES[sup.state], ring=ring)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
     detected = safety.cycle if safety.cycle >= 0 else (

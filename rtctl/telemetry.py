@@ -103,8 +103,12 @@ def write_csv(path: str | Path, columns: Sequence[str], rows: np.ndarray) -> Non
 
 
 def read_csv(path: str | Path) -> tuple[list[str], np.ndarray]:
-    """Read a log written by `write_csv` (engineering units, as written)."""
+    """Read a log (engineering units, as written), skipping its `#` metadata lines
+    (rtctl.logfile; pandas: `pandas.read_csv(path, comment="#")`)."""
     with open(path, encoding="utf-8") as f:
-        header = f.readline().strip().split(",")
-        data = np.loadtxt(f, delimiter=",", ndmin=2)
+        line = f.readline()
+        while line.startswith("#"):
+            line = f.readline()
+        header = line.strip().split(",")
+        data = np.loadtxt(f, delimiter=",", ndmin=2, comments="#")
     return header, data

@@ -9,7 +9,10 @@ small batches while the loop sleeps (`SlackGate`) and writes
 * the CSV log: the HIL log's columns (rtctl.telemetry, engineering units), then the
   daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
   `overruns` (cumulative), `latency_s`, `compute_s`, then the terms of every
-  controller (NaN where that controller was not the one running);
+  controller (NaN where that controller was not the one running), after `#` metadata lines
+  (rtctl.logfile: `pandas.read_csv(path, comment="#")`). With `rotate_bytes` the log goes on
+  in `NAME.001.csv`, `NAME.002.csv`, ... once a part reaches that size, each part with its
+  own metadata and header; with `keep_files` only the newest that many parts are kept;
 * optionally a live stream of UDP datagrams, one JSON object each, as PlotJuggler's
   "UDP Server" (JSON protocol) reads them: `{"timestamp": t_s, "rtctl": {column: value}}`
   with engineering-unit names, non-finite values left out.
@@ -32,6 +35,7 @@ from typing import IO, Any
 import numpy as np
 
 from rtctl.reference import RefSample
+from rtctl.logfile import open_log, remove_quietly, write_header
 from rtctl.schema import Reader
 from rtctl.telemetry import BASE_COLUMNS, csv_header, csv_scales, engineering_name
 
@@ -55,6 +59,8 @@ class TelemetryConfig:
     udp_host: str = "127.0.0.1"
     udp_port: int = PLOTJUGGLER_UDP_PORT
     udp_rate_hz: float = 50.0
+    rotate_mb: float = 100.0     # 0: one file (1 kHz writes ~370 MB/h)
+    keep_files: int = 20         # 0: keep every part
 
 
 def parse_telemetry_section(data: Any, source: str) -> TelemetryConfig:
@@ -69,7 +75,9 @@ def parse_telemetry_section(data: Any, source: str) -> TelemetryConfig:
                           udp_enabled=u.boolean("enabled", False),
                           udp_host=u.string("host", "127.0.0.1"),
                           udp_port=u.integer("port", PLOTJUGGLER_UDP_PORT, ge=1, le=65535),
-                          udp_rate_hz=u.number("rate_hz", 50.0, gt=0.0, le=10_000.0))
+                          udp_rate_hz=u.number("rate_hz", 50.0, gt=0.0, le=10_000.0),
+                          rotate_mb=r.number("rotate_mb", 100.0, ge=0.0, le=1e6),
+                          keep_files=r.integer("keep_files", 20, ge=0, le=1_000_000))
     u.done()
     r.done()
     return cfg
@@ -161,6 +169,15 @@ class TelemetryRing:
         return out
 
 
+def log_ring(capacity: int) -> TelemetryRing:
+    """A ring in the log's columns: the fixed columns, then every controller's terms
+    (rtctl.controllers.all_term_names), whichever controllers a run uses."""
+    from rtctl.controllers import CONTROLLER_NAMES, term_names_of
+    from rtctl.supervisor import controller_id
+
+    return TelemetryRing(capacity, {controller_id(n): term_names_of(n) for n in CONTROLLER_NAMES})
+
+
 class TelemetryWriter:
     """The thread that empties a `TelemetryRing` into a CSV file and/or a UDP JSON stream.
 
@@ -170,9 +187,17 @@ class TelemetryWriter:
 
     def __init__(self, ring: TelemetryRing, *, csv_path: str | os.PathLike[str] | None = None,
                  udp_addr: tuple[str, int] | None = None, udp_every: int = 20, gate: Any = None,
-                 batch_rows: int = 64, idle_s: float = 0.02, flush_every_s: float = 1.0) -> None:
+                 batch_rows: int = 64, idle_s: float = 0.02, flush_every_s: float = 1.0,
+                 metadata: Mapping[str, str] | None = None, overwrite: bool = False,
+                 rotate_bytes: int = 0, keep_files: int = 0) -> None:
         self.ring = ring
         self.csv_path = csv_path
+        self.metadata = dict(metadata or {})
+        self.overwrite = overwrite
+        self.rotate_bytes = int(rotate_bytes)
+        self.keep_files = int(keep_files)
+        self.parts: list[str] = []     # every file written, oldest first (kept or not)
+        self._part_bytes = 0
         self.udp_addr = udp_addr
         self.udp_every = max(1, int(udp_every))
         self.gate = gate
@@ -199,12 +224,39 @@ class TelemetryWriter:
     def open(self) -> None:
         """Open the outputs (CSV header written now). Raises OSError."""
         if self.csv_path is not None:
-            self._file = open(self.csv_path, "w", encoding="utf-8", newline="")
-            self._file.write(csv_header(self.ring.columns) + "\n")
-            self._file.flush()
+            self._open_part(os.fspath(self.csv_path), self.overwrite)
         if self.udp_addr is not None:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.setblocking(False)
+
+    def _part_path(self, k: int) -> str:
+        stem, ext = os.path.splitext(os.fspath(self.csv_path))  # type: ignore[arg-type]
+        return f"{stem}.{k:03d}{ext or '.csv'}"
+
+    def _open_part(self, path: str, overwrite: bool) -> None:
+        """Create one part (refusing an existing file unless `overwrite`): metadata, header."""
+        f = open_log(path, overwrite=overwrite)
+        try:
+            meta = dict(self.metadata)
+            if self.parts:
+                meta.update(part=str(len(self.parts)), previous_part=self.parts[-1])
+            write_header(f, meta, csv_header(self.ring.columns), name=f"log {path}")
+        except Exception:
+            f.close()
+            remove_quietly([path])
+            raise
+        self._file = f
+        self._part_bytes = 0
+        self.parts.append(path)
+
+    def _rotate(self) -> None:
+        """Close the full part, go on in the next; drop the oldest beyond `keep_files`."""
+        self._close_file()
+        self._open_part(self._part_path(len(self.parts)), False)
+        if self.keep_files > 0:
+            kept = [p for p in self.parts if os.path.exists(p)]
+            remove_quietly(kept[:-self.keep_files])
+        log.info("telemetry: log continues in %s", self.parts[-1])
 
     def start(self) -> None:
         """Open the outputs if not yet done and start the thread (with no output it still
@@ -261,8 +313,12 @@ class TelemetryWriter:
         out = self.ring.expand(rows)
         if self._file is not None:
             eng = out * self._scales
-            self._file.write((self._fmt * len(eng)) % tuple(eng.ravel().tolist()))
+            text = (self._fmt * len(eng)) % tuple(eng.ravel().tolist())
+            self._file.write(text)
             self.rows_written += len(eng)
+            self._part_bytes += len(text)
+            if self.rotate_bytes > 0 and self._part_bytes >= self.rotate_bytes:
+                self._rotate()
         if self._sock is not None:
             self._stream(out)
 
@@ -281,6 +337,12 @@ class TelemetryWriter:
                 self.udp_errors += 1
 
     def _close(self) -> None:
+        self._close_file()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _close_file(self) -> None:
         if self._file is not None:
             try:
                 self._file.flush()
@@ -289,6 +351,3 @@ class TelemetryWriter:
                 pass
             self._file.close()
             self._file = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None

@@ -6,8 +6,11 @@ import argparse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check-config", help="validate a config file (exit 2 with one line if it is bad)")
-    p.add_argument("file", help="config YAML")
+    p = sub.add_parser("check-config", help="validate a config file (exit 2 with one line if it is bad)",
+                       description="Validate a config (every section, and every configured controller "
+                                   "built as a run would) and optionally a scenario; print one ok line, "
+                                   "or one line naming the file, key and problem (exit 2).")
+    p.add_argument("file", help="config YAML: a path, or a shipped config's name (rtctl list configs)")
     p.add_argument("--scenario", help="also validate this scenario (name or path)")
     p.set_defaults(func=main)
 

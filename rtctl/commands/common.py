@@ -12,11 +12,12 @@ from rtctl.controllers import CONTROLLER_NAMES
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="config YAML (default: configs/testbed.yaml)")
+    p.add_argument("--config", metavar="FILE", help="config YAML: a path, or a shipped config's name "
+                   "(rtctl list configs) (default: the shipped testbed.yaml)")
 
 
 def add_rate_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rate-hz", type=positive_float, help="loop rate (default: the config's loop.rate_hz)")
+    p.add_argument("--rate-hz", type=positive_float, metavar="HZ", help="loop rate (default: the config's loop.rate_hz)")
 
 
 def add_controller_arg(p: argparse.ArgumentParser, default: str | None = "pid") -> None:

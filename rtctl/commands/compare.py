@@ -8,8 +8,11 @@ from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("compare", help="run PID, SMC S-Ob and SMC S/D-Ob on one scenario; table beside the paper")
-    p.add_argument("--scenario", default="step", help="scenario name in configs/scenarios/ or a YAML path")
+    p = sub.add_parser("compare", help="run PID, SMC S-Ob and SMC S/D-Ob on one scenario; table beside the paper",
+                       description="Run the three controllers on the same simulated plant, reference and "
+                                   "disturbance and print the metrics beside the paper's figures; --out "
+                                   "writes the figures (needs the [plot] extra) and a Markdown report.")
+    p.add_argument("--scenario", default="step", help="a shipped scenario's name (rtctl list scenarios) or a YAML path")
     add_config_arg(p)
     add_rate_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object keyed by controller")
@@ -24,6 +27,11 @@ def main(args: argparse.Namespace) -> int:
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
+    if args.out:   # before the runs: a figure that cannot be drawn or written costs no run
+        from rtctl.logfile import check_output_dir
+        from rtctl.plotting import require_matplotlib
+        require_matplotlib("--out")
+        check_output_dir(args.out, "--out")
     runs = run_compare(config, scenario, rate_hz=args.rate_hz)
     if args.json:
         print(dump_json(as_json(runs)))

@@ -9,16 +9,23 @@ from rtctl.commands.common import (add_config_arg, add_controller_arg, add_rate_
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("hil", help="run a scenario on the simulated plant (loopback HIL)")
+    p = sub.add_parser("hil", help="run a scenario on the simulated plant (loopback HIL)",
+                       description="Close the loop on the built-in simulated plant (the loopback driver) "
+                                   "for one scenario and print its metrics; simulated time unless "
+                                   "--realtime. Exit 4 when a fault latched (the valve went to the safe "
+                                   "current). `rtctl list` names the scenarios and faults.")
     add_controller_arg(p)
-    p.add_argument("--scenario", default="step", help="scenario name in configs/scenarios/ or a YAML path")
+    p.add_argument("--scenario", default="step", help="a shipped scenario's name (rtctl list scenarios) or a YAML path")
     add_config_arg(p)
     add_rate_arg(p)
-    p.add_argument("--duration", type=positive_float, help="seconds (default: the scenario's)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="seconds (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="run against the wall clock instead of simulated time")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
-    p.add_argument("--log", metavar="CSV", help="write one row per cycle")
-    p.add_argument("--plot", metavar="PNG", help="plot reference, position, error and current")
+    p.add_argument("--log", metavar="CSV", help="write one row per cycle (`#` metadata lines, then the "
+                   "columns of the daemon's log; an existing file is refused unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --log file")
+    p.add_argument("--plot", metavar="PNG", help="plot reference, position, error and current "
+                   "(needs the [plot] extra: matplotlib)")
     p.add_argument("--inject", metavar="FAULT@SECONDS[:DURATION]", action="append", default=[],
                    type=fault_spec, help="inject a fault into the loopback plant (repeatable); FAULT: "
                    "link-loss, rx-drop, tx-drop, corrupt, stale, freeze, jump, nan, overrun, dsp-stall")
@@ -36,20 +43,53 @@ def fault_spec(text: str):
 
 
 def main(args: argparse.Namespace) -> int:
+    import time
+
     from rtctl.cli import EXIT_FAULT, error
+    from rtctl.logfile import check_output_path, log_metadata, open_log, remove_quietly, write_header
     from rtctl.scenario import load_scenario
     from rtctl.session import run_hil
-    from rtctl.telemetry import write_csv
+    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
-    run = run_hil(config, scenario, args.controller, rate_hz=args.rate_hz, duration_s=args.duration,
-                  realtime=args.realtime, faults=args.inject)
+    # Every output checked (and the log created) before the run: a bad path costs no run.
+    if args.plot:
+        from rtctl.plotting import require_matplotlib
+        require_matplotlib("--plot")
+        check_output_path(args.plot, "plot", overwrite=True)
+    log_file = None
     if args.log:
-        write_csv(args.log, run.recorder.columns, run.recorder.rows())
+        log_file = open_log(args.log, overwrite=args.overwrite)
+    try:
+        if log_file is not None:
+            from rtctl.telemetry_writer import log_ring
+            meta = log_metadata(command="hil", config_source=config.source, controller=args.controller,
+                                rate_hz=args.rate_hz or config.loop.rate_hz,
+                                scenario=f"{scenario.name} ({scenario.source})", driver="loopback",
+                                start_s=time.time())
+            write_header(log_file, meta, csv_header(log_ring(2).columns), name=f"log {args.log}")
+        run = run_hil(config, scenario, args.controller, rate_hz=args.rate_hz, duration_s=args.duration,
+                      realtime=args.realtime, faults=args.inject, log=log_file is not None)
+        if log_file is not None and run.ring is not None:
+            ring = run.ring
+            try:
+                write_csv_rows(log_file, ring.expand(ring.take(ring.available())), csv_scales(ring.columns))
+                log_file.close()
+            except OSError as exc:
+                from rtctl.schema import ConfigError
+                raise ConfigError(f"log {args.log}: cannot write: {exc.strerror or exc}") from None
+    except BaseException:
+        if log_file is not None:
+            try:
+                log_file.close()
+            except OSError:
+                pass
+            remove_quietly([args.log])   # no half log left behind
+        raise
     if args.plot:
         from rtctl.plotting import plot_runs
-        plot_runs([run], args.plot)
+        plot_runs([run], args.plot, config=config)
     summary = run.summary()
     if args.json:
         print(dump_json(summary))

@@ -20,7 +20,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", metavar="PATH", help="the driver's port (serial) or channel (can)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES,
                    help="controller at start (default: the config's daemon.controller, else pid)")
-    p.add_argument("--log", metavar="CSV", help="write every cycle to this CSV (default: telemetry.log_path)")
+    p.add_argument("--log", metavar="CSV", help="write every cycle to this CSV (default: telemetry.log_path); "
+                   "strftime fields such as %%Y%%m%%dT%%H%%M%%SZ take the UTC start; rotated every "
+                   "telemetry.rotate_mb; an existing file is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing log file")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: run until stopped)")
     p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
     p.add_argument("--initial-position-mm", type=float, metavar="MM",
@@ -37,10 +40,11 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.config import MM
     from rtctl.daemon import RunOptions, run_daemon
 
-    logging.basicConfig(stream=sys.stderr, level=logging.INFO,
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO,   # no-op when rtctl -v/-q set it
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = load(args)
     x0 = args.initial_position_mm * MM if args.initial_position_mm is not None else None
     options = RunOptions(driver=args.driver, port=args.port, controller=args.controller, log_path=args.log,
-                         duration_s=args.duration, socket_path=args.socket, initial_position_m=x0)
+                         duration_s=args.duration, socket_path=args.socket, initial_position_m=x0,
+                         overwrite=args.overwrite)
     return run_daemon(config, options)

@@ -37,3 +37,22 @@ def make_controller(name: str, config: "Config", dt_s: float) -> Controller:
         return PID.from_gains(gains, config.model, limit)
     from rtctl.controllers.smc import make_smc
     return make_smc(name, config.model, gains, dt_s, limit)
+
+
+def term_names_of(name: str) -> tuple[str, ...]:
+    """The per-cycle terms controller `name` reports (its class's `term_names`), unbuilt."""
+    if name == "pid":
+        from rtctl.controllers.pid import PID
+        return PID.term_names
+    from rtctl.controllers.smc import SmcSDOb, SmcSOb
+    if name not in CONTROLLER_NAMES:
+        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
+    return (SmcSOb if name == "smc-sob" else SmcSDOb).term_names
+
+
+def all_term_names() -> tuple[str, ...]:
+    """The union of every controller's terms, in CONTROLLER_NAMES order: the log's term columns."""
+    names: list[str] = []
+    for n in CONTROLLER_NAMES:
+        names.extend(t for t in term_names_of(n) if t not in names)
+    return tuple(names)
