@@ -43,7 +43,7 @@ from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
 from rtctl.safety import SafetyMonitor
 from rtctl.schema import ConfigError, Reader
-from rtctl.sdnotify import Notifier
+from rtctl.sdnotify import Notifier, status_for_event
 from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
 from rtctl.telemetry_writer import TelemetryConfig, TelemetryRing, TelemetryWriter, parse_telemetry_section
 
@@ -222,6 +222,7 @@ class Daemon:
         self.notifier = Notifier()
         self._house_stop = threading.Event()
         self._house: threading.Thread | None = None
+        self._ready_sent = False
         self.signal: int | None = None
         self.rt_state: rt_os.RtState | None = None
 
@@ -388,6 +389,9 @@ class Daemon:
             ev = events.get_nowait()
             level = logging.WARNING if ev.kind in ("fault", "fallback", "refused") else logging.INFO
             log.log(level, "%s at t=%.3f s (cycle %d): %s", ev.kind, ev.t_s, ev.cycle, ev.message)
+            status = status_for_event(ev.kind, ev.message, self.loop.controller.name)
+            if status is not None and self._ready_sent:   # before READY=1, READY's STATUS says it
+                self.notifier.status(status)   # `systemctl status rtctl` shows every state change
 
     def _housekeeping(self) -> None:
         n = self.notifier
@@ -406,6 +410,7 @@ class Daemon:
             if not ready and cycles > 0:
                 ready = True
                 n.ready(f"running {self.loop.controller.name} at {self.config.loop.rate_hz:g} Hz")
+                self._ready_sent = True
                 log.info("running: %s at %g Hz on %s", self.loop.controller.name, self.config.loop.rate_hz,
                          self.driver_name)
             healthy = loop_healthy(cycles - last_cycles, overruns - last_overruns,
@@ -469,6 +474,7 @@ class Daemon:
                     rt_os.restore(rt_state)
                 sys.setswitchinterval(switch_interval)
                 self._stop_housekeeping()
+            self._drain_events()      # the last STATUS= (stopping, or the fault) before STOPPING=1
             self.notifier.stopping()  # the valve is at the safe current now
         finally:
             self.driver.close()

@@ -1,5 +1,7 @@
 """systemd's notify protocol (sd_notify): READY, WATCHDOG, STOPPING, STATUS datagrams.
 
+The daemon sends STATUS= on every state change (`status_for_event`) and with READY=1.
+
 Sends are non-blocking and never raise: outside systemd ($NOTIFY_SOCKET unset) every
 call is a no-op. The watchdog interval comes from $WATCHDOG_USEC (honoured only when
 $WATCHDOG_PID is unset or names this process).
@@ -11,6 +13,29 @@ import math
 import os
 import socket
 from collections.abc import Mapping
+
+
+def status_for_event(kind: str, message: str, controller: str) -> str | None:
+    """The STATUS= text for a supervisor event (rtctl.supervisor.Event.kind), None for none.
+
+    `systemctl status rtctl` then shows the lifecycle state in one line: armed, running,
+    faulted with its cause, fallback active, stopping.
+    """
+    if kind == "arm":
+        return f"armed: {message or controller}, holding the measured position"
+    if kind == "fault":
+        return f"faulted: {message}; valve at the safe current until `rtctl ctl reset`"
+    if kind == "fallback":
+        return f"fallback active: {message}"
+    if kind == "reset":
+        return f"armed: fault cleared, {controller} holding the measured position"
+    if kind == "switch":
+        return f"running {controller} ({message})"
+    if kind == "reference":
+        return f"running {controller}: reference {message}"
+    if kind == "stop":
+        return "stopping: valve to the safe current"
+    return None
 
 
 class Notifier:
