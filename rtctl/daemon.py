@@ -474,7 +474,8 @@ class Daemon:
                     rt_os.restore(rt_state)
                 sys.setswitchinterval(switch_interval)
                 self._stop_housekeeping()
-            self._drain_events()      # the last STATUS= (stopping, or the fault) before STOPPING=1
+            self._drain_events()      # the last STATUS= lines (a fault, ...) before STOPPING=1
+            self.notifier.status(status_for_event("stop", "", self.loop.controller.name) or "stopping")
             self.notifier.stopping()  # the valve is at the safe current now
         finally:
             self.driver.close()

@@ -34,7 +34,7 @@ def status_for_event(kind: str, message: str, controller: str) -> str | None:
     if kind == "reference":
         return f"running {controller}: reference {message}"
     if kind == "stop":
-        return "stopping: valve to the safe current"
+        return "stopping: valve at the safe current"
     return None
 
 
