@@ -71,7 +71,16 @@ def _d_hat(run: "HilRun") -> np.ndarray | None:
 
 def plot_runs(runs: Sequence["HilRun"], path: str | Path, title: str | None = None,
               config: "Config | None" = None) -> None:
-    """One PNG: position with the reference, tracking error, valve current for each run; with a
+    """One PNG of `build_figure`."""
+    import matplotlib.pyplot as plt
+
+    fig = build_figure(runs, title, config)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build_figure(runs: Sequence["HilRun"], title: str | None = None, config: "Config | None" = None):
+    """Position with the reference, tracking error, valve current for each run; with a
     disturbance the force and, for controllers with a disturbance observer, d^ beside the d the
     logged force gives (rtctl.model.disturbance_m_s3 on the config's plant)."""
     require_matplotlib("plotting")
@@ -130,5 +139,4 @@ def plot_runs(runs: Sequence["HilRun"], path: str | Path, title: str | None = No
     fig.suptitle(title or f"{scenario.name}: {scenario.description} ({runs[0].rate_hz:g} Hz)", fontsize=10)
     fig.tight_layout(rect=(0, 0.02, 1, 1))
     fig.text(0.985, 0.004, _corner_text(runs, config), ha="right", va="bottom", fontsize=7, color="0.35")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
