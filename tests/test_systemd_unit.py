@@ -140,3 +140,26 @@ def test_notifier_sends_status(tmp_path):
     assert srv.recv(100) == b"STATUS=faulted: x"
     n.close()
     srv.close()
+
+
+def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
+    from conftest import shipped_config
+    from rtctl.daemon import Daemon, RunOptions
+    from rtctl.supervisor import Event
+
+    path = tmp_path / "n.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(str(path))
+    srv.settimeout(2.0)
+    d = Daemon(shipped_config(), RunOptions(serve=False))
+    d.notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    d._ready_sent = True
+    d.supervisor.events.put(Event(1.0, 1000, "fault", "feedback: stale: seq 7 repeated 5 times"))
+    d.supervisor.events.put(Event(2.0, 2000, "fallback", "controller smc-sdob raised ValueError; replaced by pid"))
+    d._drain_events()
+    got = [srv.recv(4096).decode(), srv.recv(4096).decode()]
+    assert got[0] == ("STATUS=faulted: feedback: stale: seq 7 repeated 5 times; valve at the safe current "
+                      "until `rtctl ctl reset`")
+    assert got[1] == "STATUS=fallback active: controller smc-sdob raised ValueError; replaced by pid"
+    d.notifier.close()
+    srv.close()
