@@ -643,7 +643,8 @@ def run(core: DspCore, link: Link, stop: threading.Event, duration_s: float | No
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m rtctl.hil.dsp", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="rtctl config (plant, encoder, limits, driver); default testbed.yaml")
+    ap.add_argument("--config", help="rtctl config (plant, encoder, limits, driver): a path or a shipped "
+                    "name such as serial-dsp.yaml (rtctl list configs); default the shipped testbed.yaml")
     ap.add_argument("--transport", choices=("serial", "slcan", "can"), required=True)
     ap.add_argument("--port", help="serial/slcan: device path, pyserial URL, or 'pty' to make one")
     ap.add_argument("--baud", type=int, help="serial/slcan baud rate (default: config or 921600)")

@@ -365,7 +365,7 @@ def test_serial_overrun_burst(serial_cfg):
 def daemon(serial_cfg: Path, port: str, tmp: Path) -> tuple[subprocess.Popen, Path]:
     sock = tmp / "d.sock"
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(serial_cfg), "--port", port,
-                             "--socket", str(sock), "--log", str(tmp / "d.csv")],
+                             "--socket", str(sock), "--log", str(tmp / "d.csv"), "--overwrite"],  # started twice
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     from test_daemon import wait_up
     wait_up(sock, proc)
