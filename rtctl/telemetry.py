@@ -2,7 +2,9 @@
 
 Columns are named in SI with the unit as suffix (`_m`, `_m_s`, `_a`, ...). The CSV log
 is an edge, so it is written in engineering units (mm, mA); `engineering_name` is the
-one rule that maps a column to its CSV header and scale.
+one rule that maps a column to its CSV header and scale. Logs are opened and given their
+metadata by rtctl.logfile; both `rtctl hil` and `rtctl run` write the columns of
+rtctl.telemetry_writer.log_ring.
 """
 
 from __future__ import annotations
@@ -93,13 +95,6 @@ def write_csv_rows(f: IO[str], rows: np.ndarray, scales: np.ndarray) -> None:
     """Append rows (SI) to an open CSV file in engineering units."""
     if len(rows):
         np.savetxt(f, rows * scales, delimiter=",", fmt="%.9g")
-
-
-def write_csv(path: str | Path, columns: Sequence[str], rows: np.ndarray) -> None:
-    """Write a whole log: header naming units, then one row per cycle."""
-    with open(path, "w", encoding="utf-8", newline="") as f:
-        f.write(csv_header(columns) + "\n")
-        write_csv_rows(f, rows, csv_scales(columns))
 
 
 def read_csv(path: str | Path) -> tuple[list[str], np.ndarray]:
