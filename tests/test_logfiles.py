@@ -104,14 +104,13 @@ def test_an_existing_log_is_refused_then_replaced_with_overwrite(tmp_path):
     assert read_metadata(log)["command"] == "hil" and len(pd.read_csv(log, **READ)) == 501
 
 
-def _quick_refusal(*args: str) -> None:
+def _quick_refusal(*args: str, words: tuple[str, ...] = ()) -> None:
     """A bad output path is refused BEFORE the run: a 30 s real-time run would otherwise start."""
     t0 = time.monotonic()
     proc = run_cli(*args)
     elapsed = time.monotonic() - t0
-    _one_line_exit_2(proc)
+    _one_line_exit_2(proc, *words)
     assert proc.stdout == "" and elapsed < 20.0, (elapsed, proc.stdout)
-    return proc
 
 
 @pytest.mark.parametrize("option,path,words", [
@@ -120,9 +119,7 @@ def _quick_refusal(*args: str) -> None:
     ("--log", "/dev/full", ("/dev/full", "not a regular file")),
 ])
 def test_hil_output_paths_are_checked_before_the_run(option, path, words):
-    proc = run_cli("hil", "--realtime", "--duration", "30", option, path)
-    _one_line_exit_2(proc, *words)
-    _quick_refusal("hil", "--realtime", "--duration", "30", option, path)
+    _quick_refusal("hil", "--realtime", "--duration", "30", option, path, words=words)
 
 
 def test_compare_out_in_proc_is_refused_before_the_runs():
