@@ -12,6 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
+# The scenario names the package ships, from the folder itself (so a new scenario needs no test edit).
+SHIPPED_SCENARIOS = sorted(p.stem for p in (CONFIGS / "scenarios").glob("*.yaml"))
 
 
 @functools.cache

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from conftest import CONFIGS, run_cli
+from conftest import CONFIGS, SHIPPED_SCENARIOS, run_cli
 from rtctl.cli import build_parser
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.drivers.faults import FAULT_NAMES
@@ -101,7 +101,7 @@ def test_shipped_names_resolve_from_any_directory_and_a_users_file_wins(tmp_path
     proc = run_cli("check-config", "can-dsp.yaml", cwd=tmp_path)
     assert proc.returncode == 0 and "500 Hz" in proc.stdout and "driver: loopback" in proc.stdout, proc.stderr
     proc = run_cli("hil", "--scenario", "nosuch", cwd=tmp_path)
-    _one_line_exit_2(proc, "unknown scenario", "disturbance-step, step, tracking")
+    _one_line_exit_2(proc, "unknown scenario", ", ".join(SHIPPED_SCENARIOS))
     proc = run_cli("check-config", "nosuch.yaml", cwd=tmp_path)
     _one_line_exit_2(proc, "nosuch.yaml", "file not found")
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, SHIPPED_SCENARIOS
 
 pytestmark = pytest.mark.wheel
 
@@ -113,7 +113,7 @@ def test_compare_check_config_and_list(run):
         proc.stderr
     proc = run("rtctl", "list", "scenarios")
     assert proc.returncode == 0, proc.stderr
-    assert [line.split()[0] for line in proc.stdout.splitlines()] == ["disturbance-step", "step", "tracking"]
+    assert [line.split()[0] for line in proc.stdout.splitlines()] == SHIPPED_SCENARIOS
     proc = run("rtctl", "dbc")
     assert proc.returncode == 0 and "BO_ 34 FEEDBACK: 8 DSP" in proc.stdout, proc.stderr
 
