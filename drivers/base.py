@@ -59,6 +59,11 @@ class DriverStatus:
 class Driver(ABC):
     """open / read feedback / write valve current / close, and a status."""
 
+    # Option name -> (lowest, highest) for the numeric options of the config's `driver:`
+    # section; rtctl.drivers.registry.check_options checks them, and the names and types
+    # against __init__, without opening anything.
+    OPTION_RANGES: dict[str, tuple[float, float]] = {}
+
     name: str = "driver"
 
     @abstractmethod

@@ -25,6 +25,9 @@ class CanDriver(ProtocolDriver):
     """Host end of the CAN link to one DSP node."""
 
     name = "can"
+    # 10 kbit/s (the slowest CiA rate) to 8 Mbit/s (a CAN FD data phase).
+    OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "bitrate": (10_000, 8_000_000),
+                     "node_id": (0, protocol.MAX_NODE_ID), "tx_timeout_s": (0.0, 10.0)}
 
     def __init__(self, interface: str, channel: str | int, bitrate: int | None = None, *,
                  node_id: int = 1, tx_timeout_s: float | None = None, kernel_filter: bool = False,

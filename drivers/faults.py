@@ -75,6 +75,11 @@ def _seconds(text: str, what: str, spec: str) -> float:
     return value
 
 
+# No run is longer (rtctl.scenario.MAX_TIME_S): a later start or a longer finite duration is a
+# typo, and 1e308 would overflow the cycle arithmetic.
+MAX_FAULT_TIME_S = 3600.0
+
+
 def parse_fault(spec: str) -> FaultSpec:
     """`FAULT@SECONDS[:DURATION]`, e.g. `rx-drop@1.0:0.001`; FaultSpecError with one line."""
     text = spec.strip()
@@ -90,9 +95,13 @@ def parse_fault(spec: str) -> FaultSpec:
     start = _seconds(start_text, "start", spec)
     if not (math.isfinite(start) and start >= 0.0):
         raise FaultSpecError(f"fault {spec!r}: start must be a finite number of seconds >= 0")
+    if start > MAX_FAULT_TIME_S:
+        raise FaultSpecError(f"fault {spec!r}: start must be at most {MAX_FAULT_TIME_S:g} seconds")
     duration = _seconds(dur_text, "duration", spec) if colon else DEFAULT_DURATION_S[name]
     if not duration > 0.0:
         raise FaultSpecError(f"fault {spec!r}: duration must be > 0 seconds")
+    if math.isfinite(duration) and duration > MAX_FAULT_TIME_S:
+        raise FaultSpecError(f"fault {spec!r}: duration must be at most {MAX_FAULT_TIME_S:g} seconds (or inf)")
     if name == "overrun" and not math.isfinite(duration):
         raise FaultSpecError(f"fault {spec!r}: an overrun needs a finite duration")
     return FaultSpec(name, start, duration)

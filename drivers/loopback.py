@@ -55,7 +55,7 @@ class LoopbackDriver(Driver):
         self.params = plant
         self.period_s = period_s
         self.x0_m = x0_m
-        self.plant = Plant(plant, x0_m)
+        self.plant = Plant(plant, x0_m, period_s=period_s)
         self.encoder = Encoder(encoder)
         self.disturbance = Disturbance(disturbance or DisturbanceParams(), period_s)
         self.feedback = Feedback()

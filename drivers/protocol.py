@@ -353,6 +353,8 @@ class ProtocolDriver(Driver):
     """
 
     name = "protocol"
+    OPTION_RANGES = {"resolution_mm": (1e-6, 10.0), "position_offset_mm": (-1e4, 1e4),
+                     "open_timeout_s": (1e-3, 60.0)}
 
     def __init__(self, *, resolution_mm: float | None = None, position_offset_mm: float = 0.0,
                  handshake: bool = True, open_timeout_s: float = 1.0) -> None:

@@ -19,6 +19,8 @@ class SerialDriver(ProtocolDriver):
     """Host end of the serial link to the DSP."""
 
     name = "serial"
+    # 50 baud to the 12 Mbaud of the fastest USB-serial bridges.
+    OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "baud": (50, 12_000_000), "write_timeout_s": (0.0, 10.0)}
 
     def __init__(self, port: str, baud: int = 921600, *, low_latency: bool = True,
                  write_timeout_s: float = 0.01, resolution_mm: float | None = None,

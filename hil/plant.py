@@ -20,6 +20,9 @@ from rtctl.hil.params import HydraulicParams
 # RK4 sub-step as a fraction of 1/|lambda_max|: |lambda| h = 0.3 keeps RK4's
 # amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.
 _SUBSTEP_FRACTION = 0.3
+# A parameter set that needs more RK4 sub-steps than this per control period is refused:
+# the testbed needs 13 at 1 kHz; 1000 keeps a simulated second under ~10 s of CPU.
+MAX_SUBSTEPS_PER_PERIOD = 1000
 
 
 class Plant:
@@ -32,7 +35,9 @@ class Plant:
     """
 
     def __init__(self, params: HydraulicParams, x0_m: float = 0.0, *,
-                 substep_s: float | None = None) -> None:
+                 substep_s: float | None = None, period_s: float | None = None) -> None:
+        """`period_s`: the step the plant will be advanced by; ValueError when that needs more
+        than MAX_SUBSTEPS_PER_PERIOD sub-steps."""
         for name in ("piston_area_m2", "discharge_coeff", "area_gradient_m",
                      "spool_gain_m_per_a", "supply_pressure_pa", "density_kg_m3",
                      "total_volume_m3", "mass_kg", "bulk_modulus_pa",
@@ -68,6 +73,10 @@ class Plant:
         if not substep_s > 0.0:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
+        if period_s is not None and self.substeps(period_s) > MAX_SUBSTEPS_PER_PERIOD:
+            raise ValueError(f"needs {self.substeps(period_s):.3g} RK4 sub-steps per {period_s * 1e3:g} ms "
+                             f"period (at most {MAX_SUBSTEPS_PER_PERIOD}): its fastest mode is "
+                             f"{self._lambda_max():.3g} rad/s; check bulk_modulus_pa, total_volume_m3, mass_kg")
         self._dt = -1.0
         self._n = 0
         self._h = 0.0
@@ -87,6 +96,10 @@ class Plant:
         cp = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
         return (p.hydraulic_natural_freq_rad_s + self._bm + math.sqrt(self._km)
                 + cp * (p.leakage_m5_per_n_s + kc))
+
+    def substeps(self, dt_s: float) -> float:
+        """RK4 sub-steps a step of `dt_s` takes (a float: may be astronomically large)."""
+        return max(1.0, math.ceil(dt_s / self._h_max - 1e-9))
 
     def _set_dt(self, dt_s: float) -> None:
         if not dt_s > 0.0:
@@ -277,3 +290,8 @@ class Plant:
         self._v = v
         self._stop = stop
         self.end_stop_hits += hits
+
+
+def check_substeps(params: HydraulicParams, period_s: float) -> None:
+    """ValueError (one line) unless the plant can be stepped by `period_s` within the sub-step bound."""
+    Plant(params, period_s=period_s)

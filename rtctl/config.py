@@ -13,7 +13,9 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from rtctl.drivers.protocol import COMMAND
 from rtctl.hil.params import EncoderParams, HydraulicParams
+from rtctl.hil.plant import check_substeps
 from rtctl.schema import ConfigError, Reader, load_yaml
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "LimitsConfig", "DriverConfig", "load_config",
@@ -62,24 +64,32 @@ class Config:
     raw: Mapping[str, Any] = field(repr=False, default_factory=dict)  # the parsed YAML, for sections read elsewhere
 
 
-# key -> (SI scale, bounds as Reader.number kwargs, HydraulicParams field or None if derived)
+# key -> (SI scale, bounds as Reader.number kwargs). The bounds are what an electro-hydraulic
+# servo of any size this controller could drive can physically have (a 1 mm^2 to 0.1 m^2
+# piston, 1-1000 bar, mineral oil to water-glycol, a gram to ten tonnes moving): they catch
+# a mistyped exponent, not an unusual design ("gt": 0 first, so a sign error reads as one).
+# How stiff the whole set is, is checked against the loop period by the plant's sub-step
+# bound (rtctl.hil.plant.check_substeps).
 _HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
-    "piston_area_m2": (1.0, {"gt": 0.0}),
-    "rated_flow_l_min": (L_MIN, {"gt": 0.0}),
-    "discharge_coeff": (1.0, {"gt": 0.0, "le": 1.0}),
-    "supply_pressure_bar": (BAR, {"gt": 0.0}),
-    "density_kg_m3": (1.0, {"gt": 0.0}),
-    "total_volume_m3": (1.0, {"gt": 0.0}),
-    "mass_kg": (1.0, {"gt": 0.0}),
-    "stroke_mm": (MM, {"gt": 0.0}),
-    "bulk_modulus_pa": (1.0, {"gt": 0.0}),
-    "leakage_m5_per_n_s": (1.0, {"ge": 0.0}),
-    "damping_n_s_per_m": (1.0, {"ge": 0.0}),
-    "spring_n_per_m": (1.0, {"ge": 0.0}),
-    "rated_current_ma": (MA, {"gt": 0.0}),
-    "spool_stroke_at_rated_mm": (MM, {"gt": 0.0}),
-    "spool_time_constant_ms": (MS, {"gt": 0.0}),
+    "piston_area_m2": (1.0, {"gt": 0.0, "ge": 1e-6, "le": 0.1}),
+    "rated_flow_l_min": (L_MIN, {"gt": 0.0, "ge": 1e-3, "le": 1e4}),
+    "discharge_coeff": (1.0, {"gt": 0.0, "ge": 0.1, "le": 1.0}),
+    "supply_pressure_bar": (BAR, {"gt": 0.0, "ge": 1.0, "le": 1000.0}),
+    "density_kg_m3": (1.0, {"gt": 0.0, "ge": 500.0, "le": 2000.0}),
+    "total_volume_m3": (1.0, {"gt": 0.0, "ge": 1e-9, "le": 1.0}),
+    "mass_kg": (1.0, {"gt": 0.0, "ge": 1e-3, "le": 1e4}),
+    "stroke_mm": (MM, {"gt": 0.0, "ge": 1.0, "le": 5000.0}),
+    "bulk_modulus_pa": (1.0, {"gt": 0.0, "ge": 1e7, "le": 3e9}),
+    "leakage_m5_per_n_s": (1.0, {"ge": 0.0, "le": 1e-8}),
+    "damping_n_s_per_m": (1.0, {"ge": 0.0, "le": 1e7}),
+    "spring_n_per_m": (1.0, {"ge": 0.0, "le": 1e9}),
+    "rated_current_ma": (MA, {"gt": 0.0, "ge": 0.1, "le": 2000.0}),
+    "spool_stroke_at_rated_mm": (MM, {"gt": 0.0, "ge": 1e-3, "le": 20.0}),
+    "spool_time_constant_ms": (MS, {"gt": 0.0, "ge": 0.01, "le": 1000.0}),
 }
+# The loop rate: below 50 Hz no loop can hold a servo valve (ms spool lag); above 20 kHz no
+# host-side loop runs in Python. `rtctl hil --rate-hz` takes the same range.
+LOOP_RATE_HZ_RANGE = (50.0, 20_000.0)
 
 
 def _read_hydraulics(r: Reader, fallback: Mapping[str, float] | None) -> dict[str, float]:
@@ -111,7 +121,7 @@ def _hydraulic_params(v: Mapping[str, float]) -> HydraulicParams:
 
 
 def _driver(r: Reader) -> DriverConfig:
-    from rtctl.drivers.registry import DRIVER_NAMES
+    from rtctl.drivers.registry import DRIVER_NAMES, DriverOptionError, check_options
 
     name = r.string("type", "loopback", choices=DRIVER_NAMES)
     options = {k: v for k, v in r.data.items() if k != "type"}
@@ -119,6 +129,10 @@ def _driver(r: Reader) -> DriverConfig:
         r.raw(k)
         if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
             raise r.error(k, f"must be a string, number or boolean, got {v!r}")
+    try:
+        check_options(name, options)   # the backend's declared options and ranges; opens nothing
+    except DriverOptionError as exc:
+        raise r.error(exc.key, str(exc)) from None
     return DriverConfig(name, MappingProxyType(options))
 
 
@@ -128,16 +142,22 @@ def parse_config(data: Mapping[str, Any], source: str) -> Config:
 
     top = Reader(source, data)
     loop_r = top.section("loop", required=True)
-    loop = LoopConfig(rate_hz=loop_r.number("rate_hz", gt=0.0, le=100_000.0))
+    lo, hi = LOOP_RATE_HZ_RANGE
+    loop = LoopConfig(rate_hz=loop_r.number("rate_hz", ge=lo, le=hi))
     loop_r.done()
 
     plant_values = _read_hydraulics(top.section("plant", required=True), None)
     model_values = _read_hydraulics(top.section("model"), plant_values)
     plant = _hydraulic_params(plant_values)
     model = _hydraulic_params(model_values)
+    try:
+        check_substeps(plant, loop.period_s)
+    except ValueError as exc:
+        raise top.error("plant", str(exc)) from None
 
     lim_r = top.section("limits", required=True)
-    limit = lim_r.number("current_limit_ma", gt=0.0) * MA
+    # The command can carry no more than the protocol's current field (drivers/protocol.py).
+    limit = lim_r.number("current_limit_ma", gt=0.0, le=COMMAND.field("current").maximum / MA) * MA
     safe = lim_r.number("safe_current_ma", 0.0) * MA
     if abs(safe) > limit:
         raise lim_r.error("safe_current_ma", f"must lie within +-current_limit_ma ({limit / MA:g})")
@@ -146,10 +166,10 @@ def parse_config(data: Mapping[str, Any], source: str) -> Config:
 
     enc_r = top.section("encoder", required=True)
     encoder = EncoderParams(
-        resolution_m=enc_r.number("resolution_mm", gt=0.0) * MM,
-        noise_std_m=enc_r.number("noise_std_mm", 0.0, ge=0.0) * MM,
+        resolution_m=enc_r.number("resolution_mm", ge=1e-6, le=10.0) * MM,
+        noise_std_m=enc_r.number("noise_std_mm", 0.0, ge=0.0, le=10.0) * MM,
         delay_samples=enc_r.integer("delay_samples", 0, ge=0, le=1000),
-        seed=enc_r.integer("seed", 0))
+        seed=enc_r.integer("seed", 0, ge=0, le=2**63 - 1))
     enc_r.done()
 
     ctl_r = top.section("controllers", required=True)
@@ -207,4 +227,4 @@ def default_config_path() -> Path:
     return configs_dir() / "testbed.yaml"
 
 
-__all__ += ["parse_config", "MM", "MA", "BAR", "MS"]
+__all__ += ["parse_config", "MM", "MA", "BAR", "MS", "LOOP_RATE_HZ_RANGE"]

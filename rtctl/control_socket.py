@@ -16,12 +16,21 @@ import selectors
 import socket
 import stat
 import threading
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
 log = logging.getLogger("rtctl.control")
 
 MAX_LINE_BYTES = 64 * 1024
+# Connections the kernel queues before accept(): a burst of clients beyond the default 8
+# got EAGAIN; the client also retries (`request`).
+LISTEN_BACKLOG = 128
+# Open connections served at once; a new one beyond this closes the least recently active
+# (idle or half-open clients cannot lock `status` and `stop` out).
+MAX_CLIENTS = 32
+# An integer literal longer than this is not a number any request needs (JSON allows any).
+_MAX_INT_DIGITS = 30
 _MAX_PATH_BYTES = 107  # sun_path is 108 bytes including the terminating NUL
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
@@ -50,14 +59,22 @@ def encode(obj: Mapping[str, Any]) -> bytes:
     return (json.dumps(_clean(obj), allow_nan=False, separators=(",", ":")) + "\n").encode()
 
 
+def _parse_int(text: str) -> int:
+    if len(text.lstrip("-")) > _MAX_INT_DIGITS:
+        raise RequestError(f"malformed request: an integer of {len(text)} digits")
+    return int(text)
+
+
 def parse_request(line: bytes) -> dict[str, Any]:
     """One request line -> its object; RequestError when it is not a JSON object with a string "cmd"."""
     try:
-        obj = json.loads(line.decode("utf-8"))
+        obj = json.loads(line.decode("utf-8"), parse_int=_parse_int)
     except UnicodeDecodeError:
         raise RequestError("malformed request: not UTF-8") from None
     except json.JSONDecodeError as exc:
         raise RequestError(f"malformed request: invalid JSON ({exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise RequestError("malformed request: nested too deeply") from None
     if not isinstance(obj, dict):
         raise RequestError(f"malformed request: expected a JSON object, got {type(obj).__name__}")
     if not isinstance(obj.get("cmd"), str):
@@ -109,7 +126,7 @@ def bind_unix(path: str) -> socket.socket:
         finally:
             os.umask(old)
         os.chmod(path, 0o600)
-        sock.listen(8)
+        sock.listen(LISTEN_BACKLOG)
     except OSError as exc:
         raise ControlSocketError(f"cannot create the control socket {path}: {exc.strerror or exc}") from None
     return sock
@@ -130,6 +147,7 @@ class ControlServer:
         self._sock: socket.socket | None = None
         self._sel = selectors.DefaultSelector()
         self._buffers: dict[socket.socket, bytearray] = {}
+        self._active: dict[socket.socket, float] = {}   # last activity (time.monotonic)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -179,11 +197,15 @@ class ControlServer:
         except OSError:
             return
         conn.settimeout(1.0)  # replies are small; a client that does not read is dropped
+        if len(self._buffers) >= MAX_CLIENTS:
+            self._drop(min(self._active, key=self._active.__getitem__))
         self._buffers[conn] = bytearray()
+        self._active[conn] = time.monotonic()
         self._sel.register(conn, selectors.EVENT_READ)
 
     def _drop(self, conn: socket.socket) -> None:
         self._buffers.pop(conn, None)
+        self._active.pop(conn, None)
         try:
             self._sel.unregister(conn)
         except (KeyError, ValueError):
@@ -198,6 +220,7 @@ class ControlServer:
         if not data:
             self._drop(conn)
             return
+        self._active[conn] = time.monotonic()
         buf = self._buffers[conn]
         buf += data
         while True:
@@ -229,14 +252,28 @@ class ControlServer:
 
 def request(path: str, obj: Mapping[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
     """Send one request to the daemon at `path` and return its reply (ControlSocketError if unreachable)."""
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(timeout_s)
-    try:
+    give_up = time.monotonic() + timeout_s
+    nap = 0.001
+    while True:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.settimeout(timeout_s)
         try:
             sock.connect(path)
+            break
+        except BlockingIOError:
+            # EAGAIN: the daemon's accept queue is full (a burst of clients); it drains within
+            # a few ms, so wait and try again (on a fresh socket) until the timeout.
+            sock.close()
+            if time.monotonic() + nap > give_up:
+                raise ControlSocketError(f"cannot connect to {path}: the daemon's queue stayed full "
+                                         f"for {timeout_s:g} s") from None
+            time.sleep(nap)
+            nap = min(2 * nap, 0.05)
         except OSError as exc:
+            sock.close()
             raise ControlSocketError(f"cannot connect to {path}: {exc.strerror or exc} "
                                      "(is `rtctl run` running?)") from None
+    try:
         try:
             sock.sendall(encode(obj))
             buf = bytearray()

@@ -15,6 +15,9 @@ daemon arms at start and holds the measured position until a reference request;
 lead-in from the current reference) and, on the loopback plant only, switches that
 scenario's disturbance on from the moment its reference starts.
 SIGTERM / SIGINT: the next cycle sends the safe current, the log is flushed, exit 0.
+A run that ends with a fault latched exits 4; a lost link (the driver's read or write
+failing) ends the run at once with exit 3, for the service manager to restart it. A reset
+is refused until the feedback has passed every check for `daemon.reset_healthy_ms`.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ class DaemonConfig:
     rt: rt_os.RtSettings = field(default_factory=rt_os.RtSettings)
     watchdog_max_miss_fraction: float = 0.1
     request_timeout_s: float = 2.0
+    reset_healthy_s: float = 0.1
 
 
 def parse_daemon_section(config: Config) -> DaemonConfig:
@@ -101,11 +105,13 @@ def parse_daemon_section(config: Config) -> DaemonConfig:
                           gc_freeze=r.boolean("gc_freeze", True))
     miss = r.number("watchdog_max_miss_fraction", 0.1, ge=0.0, le=1.0)
     timeout = r.number("request_timeout_s", 2.0, gt=0.0, le=60.0)
+    # As long as the DSP's own watchdog window (docs/protocol.md): one clean window before re-arming.
+    healthy = r.number("reset_healthy_ms", 100.0, ge=0.0, le=60_000.0) * 1e-3
     r.done()
     return DaemonConfig(socket_path=socket_path, controller=controller, fallback_controller=fallback,
                         loopback_initial_position_m=x0, setpoint_speed_m_s=speed, spin_s=spin,
                         gil_switch_interval_s=gil, rt=rt, watchdog_max_miss_fraction=miss,
-                        request_timeout_s=timeout)
+                        request_timeout_s=timeout, reset_healthy_s=healthy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +192,8 @@ class Daemon:
                 raise ConfigError(f"{config.source}: daemon.fallback_controller: {fb_name!r} is not available: "
                                   f"{self.unavailable.get(fb_name, 'unknown')}")
             fallback = first[fb_name] if fb_name != name else self.make_controller(fb_name)
-        self.supervisor = Supervisor(fallback=fallback, stop_on_fault=False)
+        self.supervisor = Supervisor(fallback=fallback, stop_on_fault=False,
+                                     reset_healthy_cycles=math.ceil(self.cfg.reset_healthy_s / self.period_s))
         self.ring = TelemetryRing(self.telemetry_cfg.ring_records,
                                   {controller_id(n): terms for n, terms in self.available.items()})
         self.clock = MonotonicClock(self.cfg.spin_s)
@@ -211,6 +218,7 @@ class Daemon:
         self._house_stop = threading.Event()
         self._house: threading.Thread | None = None
         self.signal: int | None = None
+        self.link_lost = False
         self.rt_state: rt_os.RtState | None = None
 
     # --- construction ---------------------------------------------------------------------
@@ -274,6 +282,12 @@ class Daemon:
         if self.supervisor.state == STOPPING or self.supervisor.stop_requested:
             raise RequestError("the daemon is stopping")
 
+    def _check_not_faulted(self, what: str) -> None:
+        sup = self.supervisor
+        if sup.state == FAULT:
+            raise RequestError(f"{what}: refused, the daemon is faulted ({sup.fault}); the valve stays at "
+                               "the safe current until `rtctl ctl reset`")
+
     def _switch(self, name: Any) -> dict[str, Any]:
         if not isinstance(name, str) or name not in CONTROLLER_NAMES:
             raise RequestError(f'switch: "controller" must be one of {", ".join(CONTROLLER_NAMES)}; got {name!r}')
@@ -293,6 +307,7 @@ class Daemon:
         if has_pos == has_scn:
             raise RequestError('reference: give exactly one of "position_mm" or "scenario"')
         self._check_live()
+        self._check_not_faulted("reference")
         speed = self.cfg.setpoint_speed_m_s
         on_commit = None
         if has_pos:
@@ -352,7 +367,7 @@ class Daemon:
             "compute_us": loop.compute.summary_us(),
             "position_mm": loop.y_m / MM,
             "reference_mm": loop.ref.x_m / MM,
-            "current_ma": loop.u_a * 1e3,
+            "current_ma": loop.u_out_a * 1e3,   # commanded in the last cycle (safe in a fault)
             "reference": getattr(loop.reference, "label", type(loop.reference).__name__),
             "fault": sup.fault,
             "faults": [{"t_s": t, "cycle": c, "cause": cause} for t, c, cause in list(sup.faults)],
@@ -387,9 +402,20 @@ class Daemon:
         last_dropped = 0
         ready = False
         unhealthy_logged = False
+        shown_fault: str | None = None
+        sup = self.supervisor
         while not self._house_stop.wait(interval):
             self.gate.wait(300e-6)
             self._drain_events()
+            fault = sup.fault
+            if fault != shown_fault:
+                shown_fault = fault
+                n.status(f"faulted: {fault}" if fault is not None else
+                         f"running {self.loop.controller.name} at {self.config.loop.rate_hz:g} Hz")
+                if fault is not None and fault.startswith("link:") and not sup.stop_requested:
+                    log.error("link lost (%s): stopping", fault)
+                    self.link_lost = True
+                    sup.request_stop()
             cycles, overruns = res.cycles, res.overruns
             if not ready and cycles > 0:
                 ready = True
@@ -428,15 +454,17 @@ class Daemon:
         switch_interval = sys.getswitchinterval()
         rt_state: rt_os.RtState | None = None
         try:
-            try:
-                self.writer.open()
-            except OSError as exc:
-                raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
+            # The control socket is the instance lock: taken before any output file is touched,
+            # so a second daemon on the same socket is refused before it truncates the log.
             if self.server is not None:
                 try:
                     self.server.start()
                 except ControlSocketError as exc:
                     raise ConfigError(str(exc)) from None
+            try:
+                self.writer.open()
+            except OSError as exc:
+                raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
             self.driver.open()
             self.writer.start()
             self._house = threading.Thread(target=self._housekeeping, name="rtctl-house", daemon=True)
@@ -477,6 +505,12 @@ class Daemon:
                  lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.fault)
         if self.ring.dropped:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
+        from rtctl.cli import EXIT_FAULT, EXIT_LINK
+
+        if self.link_lost or (self.supervisor.fault or "").startswith("link:"):
+            return EXIT_LINK
+        if self.supervisor.fault is not None:
+            return EXIT_FAULT
         return 0
 
 

@@ -115,7 +115,8 @@ class ControlLoop:
         self.sink = sink
         self.ref = RefSample()
         self.result = LoopResult()
-        self.u_a = limits.safe_current_a
+        self.u_a = limits.safe_current_a   # the last current written to the driver
+        self.u_out_a = limits.safe_current_a
         self.y_m = math.nan
         self.t_s = 0.0
         self.latency = TimingHistogram()   # wake-up latency: woken minus deadline
@@ -143,7 +144,7 @@ class ControlLoop:
         sup = self.supervisor
         if sup.state != FAULT:
             sup.state = STOPPING
-        self.u_a = self.limits.safe_current_a
+        self.u_a = self.u_out_a = self.limits.safe_current_a
         try:
             self.driver.write(self.u_a, False)
         except DriverError:
@@ -219,6 +220,11 @@ class ControlLoop:
                 except DriverError as exc:
                     y = nan
                     cause = f"link: {exc}"
+                if cause is None:
+                    sup.healthy_cycles += 1
+                else:
+                    sup.healthy_cycles = 0
+                    sup.last_cause = cause
                 self.y_m = y
                 reference.sample(t, ref)
                 if cause is not None and sup.state != FAULT:
@@ -267,6 +273,7 @@ class ControlLoop:
                 else:
                     u = safe
                     enable = False
+                self.u_out_a = u   # commanded this cycle, whether or not the write gets through
                 try:
                     drv.write(u, enable)
                 except DriverError as exc:

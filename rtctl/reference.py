@@ -8,6 +8,7 @@ differencing). `Reference.sample` runs once per control period: it fills a
 from __future__ import annotations
 
 import csv
+import io
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+
+from rtctl.schema import ConfigError, read_input_file
 
 
 @dataclass(slots=True)
@@ -305,39 +308,42 @@ class _RowError(ValueError):
     """A bad row; the caller adds the file and line."""
 
 
-def _read_profile_csv(path: Path) -> tuple[list[float], list[float]]:
+def read_profile_csv(path: Path) -> tuple[list[float], list[float]]:
     """Rows (time_s, position in the header's unit) -> (times s, positions m)."""
     times: list[float] = []
     pos: list[float] = []
     scale = None
     lineno = 0
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.reader(fh)
-            for row in reader:
-                lineno = reader.line_num
-                cells = [c.strip() for c in row]
-                if not any(cells) or cells[0].startswith("#"):
-                    continue
-                if scale is None:
-                    if (len(cells) != 2 or cells[0] != "time_s"
-                            or cells[1] not in _CSV_POSITION_UNITS):
-                        raise _RowError(f"header must be 'time_s,position_mm' (or position_m), "
-                                        f"got {','.join(cells)!r}")
-                    scale = _CSV_POSITION_UNITS[cells[1]]
-                    continue
-                if len(cells) != 2:
-                    raise _RowError(f"expected 2 columns, got {len(cells)}")
-                try:
-                    t, x = float(cells[0]), float(cells[1]) * scale
-                except ValueError:
-                    raise _RowError(f"not a number: {','.join(cells)!r}") from None
-                if not (math.isfinite(t) and math.isfinite(x)):
-                    raise _RowError("non-finite value")
-                if times and t <= times[-1]:
-                    raise _RowError(f"time {t} s is not after the previous {times[-1]} s")
-                times.append(t)
-                pos.append(x)
+        text = read_input_file(path)   # a regular file of bounded size, or one line why not
+    except ConfigError as exc:
+        raise ValueError(str(exc)) from None
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        for row in reader:
+            lineno = reader.line_num
+            cells = [c.strip() for c in row]
+            if not any(cells) or cells[0].startswith("#"):
+                continue
+            if scale is None:
+                if (len(cells) != 2 or cells[0] != "time_s"
+                        or cells[1] not in _CSV_POSITION_UNITS):
+                    raise _RowError(f"header must be 'time_s,position_mm' (or position_m), "
+                                    f"got {','.join(cells)[:60]!r}")
+                scale = _CSV_POSITION_UNITS[cells[1]]
+                continue
+            if len(cells) != 2:
+                raise _RowError(f"expected 2 columns, got {len(cells)}")
+            try:
+                t, x = float(cells[0]), float(cells[1]) * scale
+            except ValueError:
+                raise _RowError(f"not a number: {','.join(cells)[:60]!r}") from None
+            if not (math.isfinite(t) and math.isfinite(x)):
+                raise _RowError("non-finite value")
+            if times and t <= times[-1]:
+                raise _RowError(f"time {t} s is not after the previous {times[-1]} s")
+            times.append(t)
+            pos.append(x)
     except _RowError as exc:
         raise ValueError(f"{path}:{lineno}: {exc}") from None
     except (UnicodeDecodeError, csv.Error) as exc:  # raised while reading the next line
@@ -363,7 +369,7 @@ class CsvProfile(Reference):
     def __init__(self, path: str | Path, omega_rad_s: float, dt_s: float,
                  t0_s: float = 0.0) -> None:
         self.path = Path(path)
-        times, pos = _read_profile_csv(self.path)
+        times, pos = read_profile_csv(self.path)
         self.times_s = tuple(t0_s + t for t in times)
         self.positions_m = tuple(pos)
         self.omega_rad_s, self.dt_s = omega_rad_s, dt_s

@@ -15,6 +15,12 @@ from rtctl import reference as refgen
 from rtctl.config import MM, configs_dir
 from rtctl.schema import ConfigError, Reader, load_yaml
 
+# Bounds on the scenario's times, rates and forces: a run is at most an hour; nothing the
+# servo can follow is faster than 1 kHz; no water jet pushes a nozzle with more than a MN.
+MAX_TIME_S = 3600.0
+MAX_FREQUENCY_HZ = 1000.0
+MAX_OMEGA_RAD_S = 2.0 * 3.141592653589793 * MAX_FREQUENCY_HZ
+MAX_FORCE_N = 1e6
 REFERENCE_TYPES = ("hold", "minsnap-step", "prefilter-step", "sine", "setpoints", "csv")
 EVALUATIONS = ("step", "tracking")
 
@@ -63,17 +69,17 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
     elif kind in ("minsnap-step", "prefilter-step"):
         spec["x0_m"] = r.number("from_mm", ge=0.0) * MM
         spec["x1_m"] = r.number("to_mm", ge=0.0) * MM
-        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0)
+        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
         if kind == "minsnap-step":
-            spec["duration_s"] = r.number("duration_s", gt=0.0)
+            spec["duration_s"] = r.number("duration_s", gt=0.0, le=MAX_TIME_S)
         else:
-            spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0)
+            spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0, le=MAX_OMEGA_RAD_S)
     elif kind == "sine":
         spec["center_m"] = r.number("center_mm", ge=0.0) * MM
         spec["amplitude_m"] = r.number("amplitude_mm", ge=0.0) * MM
-        spec["frequency_hz"] = r.number("frequency_hz", gt=0.0)
-        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0)
-        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0)
+        spec["frequency_hz"] = r.number("frequency_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
+        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
     elif kind == "setpoints":
         times = r.numbers("times_s")
         positions = [x * MM for x in r.numbers("positions_mm")]
@@ -82,11 +88,17 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
         if any(b <= a for a, b in zip(times, times[1:])):
             raise r.error("times_s", "must be strictly increasing")
         spec["times_s"], spec["positions_m"] = times, positions
-        spec["transition_s"] = r.number("transition_s", gt=0.0)
+        spec["transition_s"] = r.number("transition_s", gt=0.0, le=MAX_TIME_S)
     else:  # csv
         path = Path(r.string("path"))
         spec["path"] = str(path if path.is_absolute() else base / path)
-        spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0)
+        spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0, le=MAX_OMEGA_RAD_S)
+        try:  # read here, so that a bad profile is a scenario error before any run
+            times, spec["positions_m"] = refgen.read_profile_csv(Path(spec["path"]))
+        except ValueError as exc:
+            raise r.error("path", str(exc)) from None
+        if times[-1] - times[0] > MAX_TIME_S:
+            raise r.error("path", f"the profile spans {times[-1] - times[0]:g} s, more than {MAX_TIME_S:g} s")
     r.done()
     return spec
 
@@ -110,16 +122,31 @@ def make_reference(spec: dict[str, Any], dt_s: float) -> refgen.Reference:
 
 def _disturbance(r: Reader) -> DisturbanceParams:
     d = DisturbanceParams(
-        constant_n=r.number("constant_n", 0.0),
-        sine_amplitude_n=r.number("sine_amplitude_n", 0.0, ge=0.0),
-        sine_frequency_hz=r.number("sine_frequency_hz", 0.0, ge=0.0),
-        turbulence_rms_n=r.number("turbulence_rms_n", 0.0, ge=0.0),
-        turbulence_bandwidth_hz=r.number("turbulence_bandwidth_hz", 1.0, gt=0.0),
-        step_n=r.number("step_n", 0.0),
-        step_time_s=r.number("step_time_s", 0.0, ge=0.0),
-        seed=r.integer("seed", 0))
+        constant_n=r.number("constant_n", 0.0, ge=-MAX_FORCE_N, le=MAX_FORCE_N),
+        sine_amplitude_n=r.number("sine_amplitude_n", 0.0, ge=0.0, le=MAX_FORCE_N),
+        sine_frequency_hz=r.number("sine_frequency_hz", 0.0, ge=0.0, le=MAX_FREQUENCY_HZ),
+        turbulence_rms_n=r.number("turbulence_rms_n", 0.0, ge=0.0, le=MAX_FORCE_N),
+        turbulence_bandwidth_hz=r.number("turbulence_bandwidth_hz", 1.0, gt=0.0, le=MAX_FREQUENCY_HZ),
+        step_n=r.number("step_n", 0.0, ge=-MAX_FORCE_N, le=MAX_FORCE_N),
+        step_time_s=r.number("step_time_s", 0.0, ge=0.0, le=MAX_TIME_S),
+        seed=r.integer("seed", 0, ge=0, le=2**32 - 1))
     r.done()
     return d
+
+
+def _positions(x0_m: float, reference: dict[str, Any]) -> list[tuple[str, float]]:
+    """(key, position m) of every place the scenario sends or starts the piston."""
+    out = [("initial_position_mm", x0_m)]
+    for k, v in reference.items():
+        if k.startswith("x") and k.endswith("_m"):
+            out.append((f"reference.{k}", v))
+    if reference["type"] == "sine":
+        c, a = reference["center_m"], reference["amplitude_m"]
+        out += [("reference.center_mm - amplitude_mm", c - a), ("reference.center_mm + amplitude_mm", c + a)]
+    for i, x in enumerate(reference.get("positions_m", ())):
+        key = f"reference.positions_mm[{i}]" if reference["type"] == "setpoints" else f"reference.path (row {i + 1})"
+        out.append((key, x))
+    return out
 
 
 def load_scenario(name_or_path: str, stroke_m: float | None = None) -> Scenario:
@@ -131,14 +158,14 @@ def load_scenario(name_or_path: str, stroke_m: float | None = None) -> Scenario:
     top = Reader(path, load_yaml(path))
     name = top.string("name", path.stem)
     description = top.string("description", "")
-    duration = top.number("duration_s", gt=0.0, le=3600.0)
+    duration = top.number("duration_s", gt=0.0, le=MAX_TIME_S)
     x0 = top.number("initial_position_mm", ge=0.0) * MM
     reference = _reference(top.section("reference", required=True), path.parent)
     disturbance = _disturbance(top.section("disturbance"))
     ev = top.section("evaluation", required=True)
     evaluation = ev.string("kind", choices=EVALUATIONS)
-    final_window = ev.number("final_window_s", 0.5, gt=0.0)
-    tracking_from = ev.number("from_s", 0.0, ge=0.0)
+    final_window = ev.number("final_window_s", 0.5, gt=0.0, le=MAX_TIME_S)
+    tracking_from = ev.number("from_s", 0.0, ge=0.0, le=MAX_TIME_S)
     ev.done()
     top.done()
     step = None
@@ -149,8 +176,7 @@ def load_scenario(name_or_path: str, stroke_m: float | None = None) -> Scenario:
         if final_window >= duration - reference["t0_s"]:
             raise top.error("evaluation.final_window_s", "must be shorter than the time after the step")
     if stroke_m is not None:
-        for key, value in (("initial_position_mm", x0),) + tuple(
-                (f"reference.{k}", v) for k, v in reference.items() if k.startswith("x") and k.endswith("_m")):
+        for key, value in _positions(x0, reference):
             if not 0.0 <= value <= stroke_m:
                 raise ConfigError(f"{path}: {key}: must lie within the stroke 0..{stroke_m / MM:g} mm")
     return Scenario(name=name, source=str(path), description=description, duration_s=duration,

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -27,17 +29,51 @@ class ConfigError(Exception):
     """A config or scenario file is unusable; the message is the one line a user sees."""
 
 
+# No config, scenario or reference profile comes near this; a device or a FIFO is refused.
+MAX_INPUT_FILE_BYTES = 4 * 1024 * 1024
+
+
+def read_input_file(path: str | Path, max_bytes: int = MAX_INPUT_FILE_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most `max_bytes`; ConfigError (one line) otherwise.
+
+    Opened non-blocking, so a FIFO cannot stall the caller, and checked with fstat before
+    reading, so /dev/zero and the like are refused without reading a byte.
+    """
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: file not found") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{p}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{p}: not a regular file")
+        if st.st_size > max_bytes:
+            raise ConfigError(f"{p}: {st.st_size} bytes, larger than the {max_bytes}-byte limit")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise ConfigError(f"{p}: larger than the {max_bytes}-byte limit")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: cannot read: not UTF-8 ({exc.reason} at byte {exc.start})") from None
+
+
 def load_yaml(path: str | Path) -> Mapping[str, Any]:
     """Read a YAML file whose top level is a mapping."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot read: {exc}") from None
+    text = read_input_file(p)
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except (ValueError, RecursionError) as exc:  # a 5000-digit integer; nesting too deep
+        raise ConfigError(f"{p}: invalid YAML: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
@@ -48,6 +84,15 @@ def load_yaml(path: str | Path) -> Mapping[str, Any]:
     if not isinstance(data, Mapping):
         raise ConfigError(f"{p}: top level must be a mapping, not {type(data).__name__}")
     return data
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """repr of a value cut to `limit` characters (an error line names it, it does not dump it)."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer too long for repr
+        return f"an integer of more than {limit} digits"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 class Reader:
@@ -87,8 +132,11 @@ class Reader:
         """A finite real number within the given bounds."""
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(name, f"must be a number, got {value!r}")
-        value = float(value)
+            raise self.error(name, f"must be a number, got {_short(value)}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            value = math.inf
         if not math.isfinite(value):
             raise self.error(name, f"must be finite, got {value}")
         for bound, ok, word in ((gt, lambda b: value > b, ">"), (ge, lambda b: value >= b, ">="),
@@ -101,39 +149,43 @@ class Reader:
                 le: int | None = None) -> int:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(name, f"must be an integer, got {value!r}")
+            raise self.error(name, f"must be an integer, got {_short(value)}")
         if ge is not None and value < ge:
-            raise self.error(name, f"must be >= {ge}, got {value}")
+            raise self.error(name, f"must be >= {ge}, got {_short(value)}")
         if le is not None and value > le:
-            raise self.error(name, f"must be <= {le}, got {value}")
+            raise self.error(name, f"must be <= {le}, got {_short(value)}")
         return value
 
     def boolean(self, name: str, default: Any = _MISSING) -> bool:
         value = self.raw(name, default)
         if not isinstance(value, bool):
-            raise self.error(name, f"must be true or false, got {value!r}")
+            raise self.error(name, f"must be true or false, got {_short(value)}")
         return value
 
     def string(self, name: str, default: Any = _MISSING, *,
                choices: Iterable[str] | None = None) -> str:
         value = self.raw(name, default)
         if not isinstance(value, str):
-            raise self.error(name, f"must be a string, got {value!r}")
+            raise self.error(name, f"must be a string, got {_short(value)}")
         if choices is not None:
             options = tuple(choices)
             if value not in options:
-                raise self.error(name, f"must be one of {', '.join(options)}; got {value!r}")
+                raise self.error(name, f"must be one of {', '.join(options)}; got {_short(value)}")
         return value
 
     def numbers(self, name: str, default: Any = _MISSING) -> list[float]:
         """A list of finite numbers."""
         value = self.raw(name, default)
         if not isinstance(value, list) or not value:
-            raise self.error(name, f"must be a non-empty list of numbers, got {value!r}")
+            raise self.error(name, f"must be a non-empty list of numbers, got {_short(value)}")
         out = []
         for i, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
-                raise self.error(f"{name}[{i}]", f"must be a finite number, got {item!r}")
+            try:
+                ok = not isinstance(item, bool) and isinstance(item, (int, float)) and math.isfinite(item)
+            except OverflowError:
+                ok = False
+            if not ok:
+                raise self.error(f"{name}[{i}]", f"must be a finite number, got {_short(item)}")
             out.append(float(item))
         return out
 

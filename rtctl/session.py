@@ -21,6 +21,9 @@ from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import STATE_NAMES, Event, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
+# The recorder holds every cycle in memory (~20 float64 columns): an hour at 1 kHz is ~600 MB.
+MAX_RECORDED_CYCLES = 4_000_000
+
 
 @dataclass
 class HilRun:
@@ -129,9 +132,12 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
         run_clock.sleep_until(run_clock.now() + seconds)
 
-    driver = LoopbackDriver(config.plant, config.encoder, period, scenario.disturbance,
-                            scenario.initial_position_m, faults=faults,
-                            safe_current_a=config.limits.safe_current_a, stall=stall)
+    try:
+        driver = LoopbackDriver(config.plant, config.encoder, period, scenario.disturbance,
+                                scenario.initial_position_m, faults=faults,
+                                safe_current_a=config.limits.safe_current_a, stall=stall)
+    except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
+        raise ConfigError(f"{config.source}: plant at {rate:g} Hz: {exc}") from None
     safety = _Tripwire(SafetyMonitor(config, period), driver)
     ctl = make_controller(controller, config, period)
     reference = make_reference(scenario.reference, period)
@@ -140,7 +146,11 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     if duration <= start + 2.0 * period:
         raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
                           f"{scenario.name} starts (t = {start:g} s)")
-    rec = ArrayRecorder(int(round(duration * rate)) + 1, ctl.term_names)
+    cycles = int(round(duration * rate)) + 1
+    if cycles > MAX_RECORDED_CYCLES:
+        raise ConfigError(f"{duration:g} s at {rate:g} Hz is {cycles} cycles, more than the {MAX_RECORDED_CYCLES} "
+                          "a run records; shorten the duration or lower the rate")
+    rec = ArrayRecorder(cycles, ctl.term_names)
     # After a fault the loop runs on with the valve safe: the latch holds to the end.
     sup = Supervisor(stop_on_fault=False)
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,

@@ -95,8 +95,13 @@ class Supervisor:
     """
 
     def __init__(self, *, fallback: Controller | None = None, stop_on_fault: bool = True,
-                 fault_history: int = 20) -> None:
+                 fault_history: int = 20, reset_healthy_cycles: int = 1) -> None:
         self.state = CONFIGURED
+        # A reset is refused until the feedback has passed every check for this many cycles
+        # in a row (the loop counts them in `healthy_cycles`; `last_cause` is the latest refusal).
+        self.reset_healthy_cycles = max(1, reset_healthy_cycles)
+        self.healthy_cycles = 0
+        self.last_cause: str | None = None
         self.fallback = fallback
         self.stop_on_fault = stop_on_fault
         self.fault: str | None = None       # the latched fault, None when clear
@@ -169,6 +174,10 @@ class Supervisor:
                 req.finish(cycle, f"not in fault (state {STATE_NAMES[self.state]})")
             elif not math.isfinite(y_m):
                 req.finish(cycle, "no valid position feedback: the fault stays latched")
+            elif self.healthy_cycles < self.reset_healthy_cycles:
+                req.finish(cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
+                                  f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
+                                  "the fault stays latched")
             else:
                 for check in loop.checks:
                     reset = getattr(check, "reset", None)

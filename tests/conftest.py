@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import subprocess
@@ -40,7 +41,36 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
 FAULT_TABLE: list[tuple[str, str, str, str]] = []
 
 
+# --- hostile-input suite (tests/test_hostile_*.py): inputs tried and failures per target ---
+HOSTILE_COUNTS: dict[str, list[int]] = {}
+
+
+@contextlib.contextmanager
+def hostile(target: str):
+    """Count one hostile input tried against `target`, and a failure if the body raises."""
+    counts = HOSTILE_COUNTS.setdefault(target, [0, 0])
+    counts[0] += 1
+    try:
+        yield
+    except BaseException:
+        counts[1] += 1
+        raise
+
+
+def _hostile_summary(terminalreporter) -> None:
+    if not HOSTILE_COUNTS:
+        return
+    terminalreporter.section("hostile input: inputs tried per target")
+    width = max(len(t) for t in HOSTILE_COUNTS)
+    for target, (tried, failed) in sorted(HOSTILE_COUNTS.items()):
+        terminalreporter.write_line(f"{target.ljust(width)}  tried {tried:6d}  failures {failed}")
+    total = sum(c[0] for c in HOSTILE_COUNTS.values())
+    terminalreporter.write_line(f"{'total'.ljust(width)}  tried {total:6d}  failures "
+                                f"{sum(c[1] for c in HOSTILE_COUNTS.values())}")
+
+
 def pytest_terminal_summary(terminalreporter):
+    _hostile_summary(terminalreporter)
     if not FAULT_TABLE:
         return
     rows = [("transport", "fault", "time to safe state", "logged cause"), *FAULT_TABLE]

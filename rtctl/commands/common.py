@@ -16,7 +16,11 @@ def add_config_arg(p: argparse.ArgumentParser) -> None:
 
 
 def add_rate_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rate-hz", type=positive_float, help="loop rate (default: the config's loop.rate_hz)")
+    from rtctl.config import LOOP_RATE_HZ_RANGE
+
+    lo, hi = LOOP_RATE_HZ_RANGE
+    p.add_argument("--rate-hz", type=bounded_float(lo, hi),
+                   help=f"loop rate, {lo:g}..{hi:g} (default: the config's loop.rate_hz)")
 
 
 def add_controller_arg(p: argparse.ArgumentParser, default: str | None = "pid") -> None:
@@ -32,6 +36,24 @@ def positive_float(text: str) -> float:
     if not math.isfinite(value) or value <= 0.0:
         raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
     return value
+
+
+def bounded_float(lo: float, hi: float):
+    """argparse type: a finite number in (0, hi] and >= lo (argparse exits 2 on anything else)."""
+    def parse(text: str) -> float:
+        value = positive_float(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must lie within {lo:g}..{hi:g}: {text!r}")
+        return value
+    parse.__name__ = "number"   # argparse names the type in its message
+    return parse
+
+
+def duration_float(text: str) -> float:
+    """argparse type of `hil --duration`: seconds, at most a scenario's longest duration_s."""
+    from rtctl.scenario import MAX_TIME_S
+
+    return bounded_float(0.0, MAX_TIME_S)(text)
 
 
 def load(args: argparse.Namespace):

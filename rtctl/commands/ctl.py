@@ -6,7 +6,7 @@ import argparse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from rtctl.commands.common import add_config_arg, positive_float
+    from rtctl.commands.common import add_config_arg, bounded_float
     from rtctl.controllers import CONTROLLER_NAMES
 
     p = sub.add_parser("ctl", help="control a running daemon: status, switch, reference, stop, reset",
@@ -14,7 +14,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "Exit 0 when the daemon accepted it, 2 when it refused, 3 when unreachable.")
     add_config_arg(p)
     p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
-    p.add_argument("--timeout", type=positive_float, default=5.0, metavar="S", help="reply timeout (default 5 s)")
+    p.add_argument("--timeout", type=bounded_float(0.0, 3600.0), default=5.0, metavar="S", help="reply timeout (default 5 s)")
     cmds = p.add_subparsers(dest="ctl_command", required=True, metavar="REQUEST")
     cmds.add_parser("status", help="controller, state, cycles, overruns, latency, position, current, faults")
     sw = cmds.add_parser("switch", help="switch the controller (bumpless)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from rtctl.commands.common import (add_config_arg, add_controller_arg, add_rate_arg, dump_json,
-                                   format_value, load, positive_float)
+                                   duration_float, format_value, load)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -14,7 +14,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="step", help="scenario name in configs/scenarios/ or a YAML path")
     add_config_arg(p)
     add_rate_arg(p)
-    p.add_argument("--duration", type=positive_float, help="seconds (default: the scenario's)")
+    p.add_argument("--duration", type=duration_float, help="seconds (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="run against the wall clock instead of simulated time")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.add_argument("--log", metavar="CSV", help="write one row per cycle")

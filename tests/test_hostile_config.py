@@ -1,0 +1,261 @@
+"""Hostile configs and scenarios: absurd values are refused by the loader with one line naming
+the key (exit 2 from `check-config`), and whatever the loader accepts runs and ends.
+
+The regression tests reproduce issue 11's rows 1 (a scenario that is a device), 6-7
+(physically impossible plant, limit, loop and scenario values), 10 (a bad CSV profile) and
+11 (bad `driver:` options). The fuzz tests walk every plant, limit, loop, encoder and
+scenario key with extreme values: each case must either be a ConfigError of one line naming
+that key, or a HIL run of the accepted values that finishes (its sub-step count bounded by
+rtctl.hil.plant.MAX_SUBSTEPS_PER_PERIOD, so its wall time is bounded too).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import CONFIGS, hostile, run_cli
+from rtctl.config import parse_config
+from rtctl.hil.plant import MAX_SUBSTEPS_PER_PERIOD, Plant
+from rtctl.scenario import load_scenario
+from rtctl.schema import ConfigError, load_yaml
+from rtctl.session import run_hil
+
+HOSTILE = settings(max_examples=250, derandomize=True, database=None, deadline=None,
+                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+# A fuzzed run simulates this long; with the sub-step bound it takes well under a second at 1 kHz.
+RUN_S = 0.3
+# Wall-time bound of one such run: the sub-step bound times RK4's cost (a few us per sub-step
+# in CPython) over RUN_S at the highest rate the loader accepts would be far more; what the
+# loader accepts at 1 kHz must finish in this.
+RUN_WALL_BOUND_S = 60.0
+
+# A 5000-digit integer: YAML and repr() refuse to write it, so it is spliced into the text.
+HUGE_INT = "__HUGE_INT__"
+EXTREMES = st.one_of(
+    st.sampled_from([0, -1, 1e-300, -1e-300, 1e-12, 1e12, 1e300, 1e308, -1e308, 10**30, HUGE_INT,
+                     math.nan, math.inf, -math.inf, True, "1e3", None, [], {}]),
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.integers(min_value=-(10**40), max_value=10**40))
+
+
+def testbed_data() -> dict[str, Any]:
+    return copy.deepcopy(dict(load_yaml(CONFIGS / "testbed.yaml")))
+
+
+def dump(data: dict[str, Any]) -> str:
+    return yaml.safe_dump(data, sort_keys=False).replace(HUGE_INT, "9" * 5000)
+
+
+def write(tmp: Path, data: dict[str, Any], name: str = "c.yaml") -> Path:
+    p = tmp / name
+    p.write_text(dump(data))
+    return p
+
+
+def assert_exit_2_naming(proc, key: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert proc.stderr.count("\n") == 1 and key in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+# --- rows 6 and 7: physically impossible values ---------------------------------------------
+
+@pytest.mark.parametrize("section, key, value", [
+    ("plant", "bulk_modulus_pa", 1e300),
+    ("plant", "bulk_modulus_pa", 7e11),
+    ("plant", "mass_kg", 1e308),
+    ("limits", "current_limit_ma", 1e9),
+    ("loop", "rate_hz", 1e-9),
+])
+def test_check_config_refuses_impossible_values(tmp_path, section, key, value):
+    data = testbed_data()
+    data[section][key] = value
+    assert_exit_2_naming(run_cli("check-config", str(write(tmp_path, data)), timeout=60), f"{section}.{key}")
+
+
+def test_current_limit_bound_is_the_protocols_current_range():
+    from rtctl.drivers.protocol import COMMAND
+
+    data = testbed_data()
+    top = COMMAND.field("current").maximum * 1e3
+    data["limits"]["current_limit_ma"] = top
+    parse_config(data, "x")
+    data["limits"]["current_limit_ma"] = top * 1.001
+    with pytest.raises(ConfigError, match="limits.current_limit_ma: must be <="):
+        parse_config(data, "x")
+
+
+def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tmp_path):
+    """Each key plausible, the set too stiff for the loop: the plant's sub-step bound refuses it."""
+    data = testbed_data()
+    data["plant"].update(bulk_modulus_pa=3e9, total_volume_m3=1e-7, mass_kg=0.01)
+    cfg_err = None
+    try:
+        parse_config(data, "x")
+    except ConfigError as exc:
+        cfg_err = str(exc)
+    assert cfg_err is not None and cfg_err.startswith("x: plant: needs") and "sub-steps" in cfg_err
+    proc = run_cli("hil", "--config", str(write(tmp_path, data)), "--duration", "0.5", timeout=60)
+    assert_exit_2_naming(proc, "plant: needs")
+
+
+def test_plant_refuses_more_substeps_than_its_bound(testbed_config):
+    p = testbed_config.plant
+    Plant(p, period_s=1e-3)  # the test bed: ~13 sub-steps per ms
+    with pytest.raises(ValueError, match=f"at most {MAX_SUBSTEPS_PER_PERIOD}"):
+        Plant(p, period_s=1.0)
+
+
+@pytest.mark.parametrize("reference, key", [
+    ({"type": "sine", "center_mm": 500.0, "amplitude_mm": 10.0, "frequency_hz": 0.2}, "center_mm"),
+    ({"type": "sine", "center_mm": 37.5, "amplitude_mm": 50.0, "frequency_hz": 0.2}, "amplitude_mm"),
+    ({"type": "setpoints", "times_s": [0.0, 1.0], "positions_mm": [10.0, 900.0], "transition_s": 0.5},
+     "reference.positions_mm[1]"),
+])
+def test_scenario_positions_beyond_the_stroke_are_refused(tmp_path, reference, key):
+    sc = dict(load_yaml(CONFIGS / "scenarios" / "tracking.yaml"))
+    sc["reference"] = reference
+    path = write(tmp_path, sc, "s.yaml")
+    proc = run_cli("check-config", str(CONFIGS / "testbed.yaml"), "--scenario", str(path), timeout=60)
+    assert_exit_2_naming(proc, key)
+
+
+# --- rows 1 and 10: files that are not what they claim ----------------------------------------
+
+def test_scenario_that_is_a_device_or_a_fifo_is_refused_without_reading(tmp_path):
+    fifo = tmp_path / "f.yaml"
+    os.mkfifo(fifo)
+    for path in ("/dev/zero", str(fifo)):
+        t0 = time.monotonic()
+        with pytest.raises(ConfigError, match="not a regular file"):
+            load_scenario(path, 0.075)
+        assert time.monotonic() - t0 < 1.0
+
+
+def test_oversized_scenario_is_refused(tmp_path):
+    big = tmp_path / "big.yaml"
+    big.write_text("# " + "x" * (5 * 1024 * 1024) + "\n")
+    with pytest.raises(ConfigError, match="limit"):
+        load_scenario(str(big), 0.075)
+
+
+def test_csv_profile_with_a_bad_header_is_a_scenario_error(tmp_path):
+    (tmp_path / "p.csv").write_text("time,pos\n0,10\n1,20\n")
+    sc = {"name": "csv", "duration_s": 2.0, "initial_position_mm": 10.0,
+          "reference": {"type": "csv", "path": "p.csv", "omega_rad_s": 30.0},
+          "evaluation": {"kind": "tracking"}}
+    path = write(tmp_path, sc, "s.yaml")
+    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "header must be")
+    (tmp_path / "p.csv").write_text("time_s,position_mm\n0,10\n1," + "9" * 5000 + "\n")
+    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "non-finite")
+    (tmp_path / "p.csv").write_text("time_s,position_mm\n0,10\n1,900\n")
+    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "reference.path (row 2)")
+
+
+def test_a_5000_digit_integer_in_a_config_is_one_line(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text((CONFIGS / "testbed.yaml").read_text().replace("mass_kg: 3.37", "mass_kg: " + "9" * 5000))
+    assert_exit_2_naming(run_cli("check-config", str(p), timeout=60), "c.yaml")
+
+
+# --- row 11: driver options ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("driver, key", [
+    ({"type": "serial", "port": "/dev/ttyUSB0", "baud": -5}, "driver.baud"),
+    ({"type": "serial", "port": "/dev/ttyUSB0", "bauds": 9600}, "driver.bauds"),
+    ({"type": "can", "interface": "virtual", "channel": "x", "node_id": 999}, "driver.node_id"),
+    ({"type": "serial", "port": "/dev/ttyUSB0", "baud": 10**9}, "driver.baud"),
+    ({"type": "loopback", "port": "/dev/ttyUSB0"}, "driver.port"),
+])
+def test_check_config_validates_driver_options(tmp_path, driver, key):
+    data = testbed_data()
+    data["driver"] = driver
+    assert_exit_2_naming(run_cli("check-config", str(write(tmp_path, data)), timeout=60), key)
+
+
+def test_driver_options_are_checked_without_opening_anything(tmp_path):
+    data = testbed_data()
+    data["driver"] = {"type": "serial", "port": str(tmp_path / "no-such-tty"), "baud": 115200}
+    proc = run_cli("check-config", str(write(tmp_path, data)), timeout=60)
+    assert proc.returncode == 0 and "driver: serial" in proc.stdout, proc.stderr
+
+
+# --- fuzz: every key, extreme values --------------------------------------------------------------
+
+CONFIG_KEYS = ([("plant", k) for k in testbed_data()["plant"]] + [("limits", k) for k in testbed_data()["limits"]]
+               + [("loop", "rate_hz")] + [("encoder", k) for k in testbed_data()["encoder"]])
+
+
+def run_bounded(cfg, scenario, duration_s: float = RUN_S) -> None:
+    t0 = time.monotonic()
+    run = run_hil(cfg, scenario, "pid", duration_s=duration_s)
+    wall = time.monotonic() - t0
+    assert run.result.cycles <= round(duration_s * cfg.loop.rate_hz) + 1
+    assert wall < RUN_WALL_BOUND_S, f"{wall:.1f} s for {duration_s} s simulated"
+
+
+@HOSTILE
+@given(key=st.sampled_from(CONFIG_KEYS), value=EXTREMES)
+def test_fuzz_config_keys(key, value):
+    with hostile("config loader: plant/limits/loop/encoder keys"):
+        data = testbed_data()
+        data[key[0]][key[1]] = 9 ** 5240 if value == HUGE_INT else value  # ~5000 digits
+        try:
+            cfg = parse_config(data, "f.yaml")
+        except ConfigError as exc:
+            msg = str(exc)
+            assert "\n" not in msg and len(msg) < 400 and msg.startswith("f.yaml: "), msg
+            assert f"{key[0]}.{key[1]}" in msg or msg.startswith("f.yaml: plant: needs") \
+                or (key[0] == "limits" and "limits." in msg), msg
+            return
+        try:  # what the run reads besides: safety (limits against the plant), the scenario
+            scenario = load_scenario("tracking", cfg.plant.stroke_m)
+            run_bounded(cfg, scenario)
+        except ConfigError as exc:
+            assert "\n" not in str(exc) and len(str(exc)) < 400, str(exc)
+
+
+def scenario_keys() -> list[tuple[str, tuple]]:
+    out = []
+    for name in ("step", "tracking", "disturbance-step"):
+        data = dict(load_yaml(CONFIGS / "scenarios" / f"{name}.yaml"))
+        for section, body in data.items():
+            if isinstance(body, dict):
+                out += [(name, (section, k)) for k in body if k not in ("type", "kind")]
+            elif section not in ("name", "description"):
+                out.append((name, (section,)))
+    return out
+
+
+@HOSTILE
+@given(case=st.sampled_from(scenario_keys()), value=EXTREMES)
+def test_fuzz_scenario_keys(tmp_path_factory, testbed_config, case, value):
+    with hostile("scenario loader: every key"):
+        name, path = case
+        data = copy.deepcopy(dict(load_yaml(CONFIGS / "scenarios" / f"{name}.yaml")))
+        node = data
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+        f = tmp_path_factory.mktemp("sc") / "s.yaml"
+        f.write_text(dump(data))
+        try:
+            sc = load_scenario(str(f), testbed_config.plant.stroke_m)
+        except ConfigError as exc:
+            msg = str(exc)
+            assert "\n" not in msg and len(msg) < 400 and msg.startswith(str(f)), msg
+            return
+        try:
+            run_bounded(testbed_config, sc, min(sc.duration_s, 1.0))
+        except ConfigError as exc:  # a duration that ends before the evaluation starts
+            assert "duration" in str(exc) and "\n" not in str(exc)
