@@ -151,12 +151,19 @@ class ControlServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    def bind(self) -> None:
+        """Take the socket (the daemon's instance lock); clients queue until `start()`."""
+        if self._sock is None:
+            self._sock = bind_unix(self.path)
+            self._sock.setblocking(False)
+            self._sel.register(self._sock, selectors.EVENT_READ)
+
     def start(self) -> None:
-        self._sock = bind_unix(self.path)
-        self._sock.setblocking(False)
-        self._sel.register(self._sock, selectors.EVENT_READ)
-        self._thread = threading.Thread(target=self._run, name="rtctl-control", daemon=True)
-        self._thread.start()
+        """Bind if not yet done, and serve from a thread."""
+        self.bind()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="rtctl-control", daemon=True)
+            self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()

@@ -15,8 +15,9 @@ daemon arms at start and holds the measured position until a reference request;
 lead-in from the current reference) and, on the loopback plant only, switches that
 scenario's disturbance on from the moment its reference starts.
 SIGTERM / SIGINT: the next cycle sends the safe current, the log is flushed, exit 0.
-A run that ends with a fault latched exits 4; a lost link (the driver's read or write
-failing) ends the run at once with exit 3, for the service manager to restart it. A reset
+A run that ends with a fault latched exits 4; a lost link (the driver's read failing in
+every cycle for a housekeeping interval) ends the run with exit 3, for the service manager
+to restart it. A reset
 is refused until the feedback has passed every check for `daemon.reset_healthy_ms`.
 """
 
@@ -43,6 +44,7 @@ from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
 from rtctl.safety import SafetyMonitor
+from rtctl.scenario import load_scenario, make_reference  # imported here, not by the first request
 from rtctl.schema import ConfigError, Reader
 from rtctl.sdnotify import Notifier
 from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
@@ -52,6 +54,7 @@ log = logging.getLogger("rtctl.daemon")
 
 DEFAULT_SOCKET_PATH = "/run/rtctl/rtctl.sock"
 COMMANDS = ("status", "switch", "reference", "stop", "reset")
+START_CYCLES = 20   # the control socket is served from this cycle on
 _DEVICE_FAULTS = ((FAULT_WATCHDOG, "device_watchdog"), (FAULT_END_STOP, "end_stop"),
                   (FAULT_SENSOR, "sensor"), (FAULT_OVERCURRENT, "overcurrent"))
 
@@ -321,8 +324,6 @@ class Daemon:
             name = req["scenario"]
             if not isinstance(name, str) or not name:
                 raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
-            from rtctl.scenario import load_scenario, make_reference
-
             try:
                 scenario = load_scenario(name, self.stroke_m)
                 then = make_reference(scenario.reference, self.period_s)
@@ -403,7 +404,14 @@ class Daemon:
         ready = False
         unhealthy_logged = False
         shown_fault: str | None = None
+        link_failing = False
         sup = self.supervisor
+        # Start-up work off the first cycles: requests queued while the daemon started (in the
+        # socket's backlog) are served only once the loop has run START_CYCLES cycles.
+        while self.server is not None and res.cycles < START_CYCLES and not self._house_stop.wait(0.005):
+            pass
+        if self.server is not None and not self._house_stop.is_set():
+            self.server.start()
         while not self._house_stop.wait(interval):
             self.gate.wait(300e-6)
             self._drain_events()
@@ -412,10 +420,15 @@ class Daemon:
                 shown_fault = fault
                 n.status(f"faulted: {fault}" if fault is not None else
                          f"running {self.loop.controller.name} at {self.config.loop.rate_hz:g} Hz")
-                if fault is not None and fault.startswith("link:") and not sup.stop_requested:
-                    log.error("link lost (%s): stopping", fault)
-                    self.link_lost = True
-                    sup.request_stop()
+            # The driver failing in every cycle since the last look (whatever fault was latched
+            # first): the link is gone, and only a restart reopens it.
+            failing = sup.healthy_cycles == 0 and (sup.last_cause or "").startswith("link:")
+            if failing and link_failing and not sup.stop_requested:
+                log.error("link lost (%s): stopping", sup.last_cause)
+                self.link_lost = True
+                n.status(f"faulted: {sup.last_cause}")
+                sup.request_stop()
+            link_failing = failing
             cycles, overruns = res.cycles, res.overruns
             if not ready and cycles > 0:
                 ready = True
@@ -458,7 +471,7 @@ class Daemon:
             # so a second daemon on the same socket is refused before it truncates the log.
             if self.server is not None:
                 try:
-                    self.server.start()
+                    self.server.bind()   # served once the loop has run its first cycles
                 except ControlSocketError as exc:
                     raise ConfigError(str(exc)) from None
             try:
@@ -507,7 +520,7 @@ class Daemon:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
         from rtctl.cli import EXIT_FAULT, EXIT_LINK
 
-        if self.link_lost or (self.supervisor.fault or "").startswith("link:"):
+        if self.link_lost:
             return EXIT_LINK
         if self.supervisor.fault is not None:
             return EXIT_FAULT
