@@ -261,7 +261,42 @@ class DspCore:
 
 # --- DSP-side links ---------------------------------------------------------------------
 
-class _FdPort:
+class _WholeFrames:
+    """Writes whole frames or none, as a UART with a transmit FIFO does: a frame the OS takes
+    only part of is completed before anything else is sent, and a frame that finds that
+    remainder still waiting is dropped whole (counted in `tx_dropped`). A reader that is slow
+    thus loses frames, never receives a truncated one."""
+
+    tx_dropped = 0
+    _pending = b""
+
+    def _raw_write(self, data: bytes) -> int:
+        raise NotImplementedError
+
+    def _try(self, data: bytes) -> int:
+        try:
+            return self._raw_write(data)
+        except (BlockingIOError, InterruptedError):
+            return 0
+
+    def _flush(self) -> bool:
+        """Send what is left of a begun frame; True when nothing is left."""
+        if self._pending:
+            self._pending = self._pending[self._try(self._pending):]
+        return not self._pending
+
+    def write(self, data: bytes) -> None:
+        if not self._flush():
+            self.tx_dropped += 1
+            return
+        n = self._try(data)
+        if n == 0:
+            self.tx_dropped += 1            # a UART does not wait for a reader either
+        elif n < len(data):
+            self._pending = data[n:]
+
+
+class _FdPort(_WholeFrames):
     """A non-blocking file descriptor (the master of a pty the DSP made itself)."""
 
     def __init__(self, fd: int, keep_fd: int | None = None) -> None:
@@ -272,6 +307,10 @@ class _FdPort:
 
     def read(self) -> bytes:
         try:
+            self._flush()
+        except OSError:
+            self._pending = b""
+        try:
             return os.read(self.fd, 4096)
         except BlockingIOError:
             return b""
@@ -280,13 +319,14 @@ class _FdPort:
                 return b""
             raise
 
-    def write(self, data: bytes) -> None:
+    def _raw_write(self, data: bytes) -> int:
         try:
-            n = os.write(self.fd, data)
-        except (BlockingIOError, OSError):
-            n = 0
-        if n < len(data):
-            self.tx_dropped += 1            # a UART does not wait for a reader either
+            return os.write(self.fd, data)
+        except OSError as exc:
+            if isinstance(exc, BlockingIOError):
+                raise
+            self._pending = b""
+            return len(data)                # no reader at all: the frame is gone, not half sent
 
     def close(self) -> None:
         for fd in (self.fd, self._keep):
@@ -297,7 +337,7 @@ class _FdPort:
                     pass
 
 
-class _PyserialPort:
+class _PyserialPort(_WholeFrames):
     """A serial device or pyserial URL, non-blocking both ways."""
 
     def __init__(self, port: str, baud: int) -> None:
@@ -309,19 +349,14 @@ class _PyserialPort:
         self.tx_dropped = 0
 
     def read(self) -> bytes:
+        self._flush()
         n = self._ser.in_waiting
         return self._ser.read(n) if n else b""
 
-    def write(self, data: bytes) -> None:
+    def _raw_write(self, data: bytes) -> int:
         if self._fd >= 0:     # pyserial's non-blocking write spins on EAGAIN
-            try:
-                n = os.write(self._fd, data)
-            except BlockingIOError:
-                n = 0
-        else:
-            n = self._ser.write(data) or 0
-        if n < len(data):
-            self.tx_dropped += 1
+            return os.write(self._fd, data)
+        return self._ser.write(data) or 0
 
     def close(self) -> None:
         self._ser.close()
