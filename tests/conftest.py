@@ -36,6 +36,22 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
                           timeout=timeout, cwd=cwd or ROOT, env=env)
 
 
+def run_main(*args: str) -> subprocess.CompletedProcess:
+    """`rtctl ARGS` in this process (the same code path as `run_cli`, without the start-up
+    cost of a new interpreter): exit code, stdout and stderr."""
+    import io
+
+    from rtctl.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(list(args))
+        except SystemExit as exc:   # argparse's usage errors
+            rc = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(list(args), rc, out.getvalue(), err.getvalue())
+
+
 # --- fault-injection suite (tests/test_faults_suite.py): a summary table at the end of the run ---
 # Rows of (transport, fault, time to the safe state, logged cause), added by the suite's tests.
 FAULT_TABLE: list[tuple[str, str, str, str]] = []

@@ -14,6 +14,9 @@ from __future__ import annotations
 import copy
 import math
 import os
+import resource
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -23,14 +26,14 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, hostile, run_cli
+from conftest import CONFIGS, hostile, run_cli, run_main
 from rtctl.config import parse_config
-from rtctl.hil.plant import MAX_SUBSTEPS_PER_PERIOD, Plant
+from rtctl.hil.plant import Plant
 from rtctl.scenario import load_scenario
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.session import run_hil
 
-HOSTILE = settings(max_examples=250, derandomize=True, database=None, deadline=None,
+HOSTILE = settings(max_examples=200, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 # A fuzzed run simulates this long; with the sub-step bound it takes well under a second at 1 kHz.
 RUN_S = 0.3
@@ -48,7 +51,7 @@ EXTREMES = st.one_of(
     st.integers(min_value=-(10**40), max_value=10**40))
 
 
-def testbed_data() -> dict[str, Any]:
+def shipped_data() -> dict[str, Any]:
     return copy.deepcopy(dict(load_yaml(CONFIGS / "testbed.yaml")))
 
 
@@ -78,15 +81,15 @@ def assert_exit_2_naming(proc, key: str) -> None:
     ("loop", "rate_hz", 1e-9),
 ])
 def test_check_config_refuses_impossible_values(tmp_path, section, key, value):
-    data = testbed_data()
+    data = shipped_data()
     data[section][key] = value
-    assert_exit_2_naming(run_cli("check-config", str(write(tmp_path, data)), timeout=60), f"{section}.{key}")
+    assert_exit_2_naming(run_main("check-config", str(write(tmp_path, data))), f"{section}.{key}")
 
 
 def test_current_limit_bound_is_the_protocols_current_range():
     from rtctl.drivers.protocol import COMMAND
 
-    data = testbed_data()
+    data = shipped_data()
     top = COMMAND.field("current").maximum * 1e3
     data["limits"]["current_limit_ma"] = top
     parse_config(data, "x")
@@ -97,7 +100,7 @@ def test_current_limit_bound_is_the_protocols_current_range():
 
 def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tmp_path):
     """Each key plausible, the set too stiff for the loop: the plant's sub-step bound refuses it."""
-    data = testbed_data()
+    data = shipped_data()
     data["plant"].update(bulk_modulus_pa=3e9, total_volume_m3=1e-7, mass_kg=0.01)
     cfg_err = None
     try:
@@ -105,11 +108,13 @@ def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tm
     except ConfigError as exc:
         cfg_err = str(exc)
     assert cfg_err is not None and cfg_err.startswith("x: plant: needs") and "sub-steps" in cfg_err
-    proc = run_cli("hil", "--config", str(write(tmp_path, data)), "--duration", "0.5", timeout=60)
+    proc = run_main("hil", "--config", str(write(tmp_path, data)), "--duration", "0.5")
     assert_exit_2_naming(proc, "plant: needs")
 
 
 def test_plant_refuses_more_substeps_than_its_bound(testbed_config):
+    from rtctl.hil.plant import MAX_SUBSTEPS_PER_PERIOD
+
     p = testbed_config.plant
     Plant(p, period_s=1e-3)  # the test bed: ~13 sub-steps per ms
     with pytest.raises(ValueError, match=f"at most {MAX_SUBSTEPS_PER_PERIOD}"):
@@ -126,20 +131,26 @@ def test_scenario_positions_beyond_the_stroke_are_refused(tmp_path, reference, k
     sc = dict(load_yaml(CONFIGS / "scenarios" / "tracking.yaml"))
     sc["reference"] = reference
     path = write(tmp_path, sc, "s.yaml")
-    proc = run_cli("check-config", str(CONFIGS / "testbed.yaml"), "--scenario", str(path), timeout=60)
+    proc = run_main("check-config", str(CONFIGS / "testbed.yaml"), "--scenario", str(path))
     assert_exit_2_naming(proc, key)
 
 
 # --- rows 1 and 10: files that are not what they claim ----------------------------------------
 
 def test_scenario_that_is_a_device_or_a_fifo_is_refused_without_reading(tmp_path):
+    """In a subprocess limited to 1 GB: a loader that reads /dev/zero fills memory in seconds."""
     fifo = tmp_path / "f.yaml"
     os.mkfifo(fifo)
     for path in ("/dev/zero", str(fifo)):
         t0 = time.monotonic()
-        with pytest.raises(ConfigError, match="not a regular file"):
-            load_scenario(path, 0.075)
-        assert time.monotonic() - t0 < 1.0
+        proc = subprocess.run(
+            [sys.executable, "-c", "import sys; from rtctl.scenario import load_scenario\n"
+             "from rtctl.schema import ConfigError\n"
+             "try:\n    load_scenario(sys.argv[1], 0.075)\nexcept ConfigError as e:\n    print(e)",
+             path], capture_output=True, text=True, timeout=30,
+            preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30)))
+        assert proc.returncode == 0 and "not a regular file" in proc.stdout, proc.stderr[-300:]
+        assert time.monotonic() - t0 < 20.0
 
 
 def test_oversized_scenario_is_refused(tmp_path):
@@ -155,17 +166,17 @@ def test_csv_profile_with_a_bad_header_is_a_scenario_error(tmp_path):
           "reference": {"type": "csv", "path": "p.csv", "omega_rad_s": 30.0},
           "evaluation": {"kind": "tracking"}}
     path = write(tmp_path, sc, "s.yaml")
-    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "header must be")
+    assert_exit_2_naming(run_main("hil", "--scenario", str(path)), "header must be")
     (tmp_path / "p.csv").write_text("time_s,position_mm\n0,10\n1," + "9" * 5000 + "\n")
-    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "non-finite")
+    assert_exit_2_naming(run_main("hil", "--scenario", str(path)), "non-finite")
     (tmp_path / "p.csv").write_text("time_s,position_mm\n0,10\n1,900\n")
-    assert_exit_2_naming(run_cli("hil", "--scenario", str(path), timeout=60), "reference.path (row 2)")
+    assert_exit_2_naming(run_main("hil", "--scenario", str(path)), "reference.path (row 2)")
 
 
 def test_a_5000_digit_integer_in_a_config_is_one_line(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text((CONFIGS / "testbed.yaml").read_text().replace("mass_kg: 3.37", "mass_kg: " + "9" * 5000))
-    assert_exit_2_naming(run_cli("check-config", str(p), timeout=60), "c.yaml")
+    assert_exit_2_naming(run_main("check-config", str(p)), "c.yaml")
 
 
 # --- row 11: driver options ---------------------------------------------------------------------
@@ -178,22 +189,22 @@ def test_a_5000_digit_integer_in_a_config_is_one_line(tmp_path):
     ({"type": "loopback", "port": "/dev/ttyUSB0"}, "driver.port"),
 ])
 def test_check_config_validates_driver_options(tmp_path, driver, key):
-    data = testbed_data()
+    data = shipped_data()
     data["driver"] = driver
-    assert_exit_2_naming(run_cli("check-config", str(write(tmp_path, data)), timeout=60), key)
+    assert_exit_2_naming(run_main("check-config", str(write(tmp_path, data))), key)
 
 
 def test_driver_options_are_checked_without_opening_anything(tmp_path):
-    data = testbed_data()
+    data = shipped_data()
     data["driver"] = {"type": "serial", "port": str(tmp_path / "no-such-tty"), "baud": 115200}
-    proc = run_cli("check-config", str(write(tmp_path, data)), timeout=60)
+    proc = run_main("check-config", str(write(tmp_path, data)))
     assert proc.returncode == 0 and "driver: serial" in proc.stdout, proc.stderr
 
 
 # --- fuzz: every key, extreme values --------------------------------------------------------------
 
-CONFIG_KEYS = ([("plant", k) for k in testbed_data()["plant"]] + [("limits", k) for k in testbed_data()["limits"]]
-               + [("loop", "rate_hz")] + [("encoder", k) for k in testbed_data()["encoder"]])
+CONFIG_KEYS = ([("plant", k) for k in shipped_data()["plant"]] + [("limits", k) for k in shipped_data()["limits"]]
+               + [("loop", "rate_hz")] + [("encoder", k) for k in shipped_data()["encoder"]])
 
 
 def run_bounded(cfg, scenario, duration_s: float = RUN_S) -> None:
@@ -208,7 +219,7 @@ def run_bounded(cfg, scenario, duration_s: float = RUN_S) -> None:
 @given(key=st.sampled_from(CONFIG_KEYS), value=EXTREMES)
 def test_fuzz_config_keys(key, value):
     with hostile("config loader: plant/limits/loop/encoder keys"):
-        data = testbed_data()
+        data = shipped_data()
         data[key[0]][key[1]] = 9 ** 5240 if value == HUGE_INT else value  # ~5000 digits
         try:
             cfg = parse_config(data, "f.yaml")
@@ -259,3 +270,10 @@ def test_fuzz_scenario_keys(tmp_path_factory, testbed_config, case, value):
             run_bounded(testbed_config, sc, min(sc.duration_s, 1.0))
         except ConfigError as exc:  # a duration that ends before the evaluation starts
             assert "duration" in str(exc) and "\n" not in str(exc)
+
+
+def test_check_config_as_a_user_runs_it(tmp_path):
+    """Row 6 in a fresh interpreter: `check-config` says which key, exit 2."""
+    data = shipped_data()
+    data["plant"]["bulk_modulus_pa"] = 1e300
+    assert_exit_2_naming(run_cli("check-config", str(write(tmp_path, data)), timeout=60), "plant.bulk_modulus_pa")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -53,6 +54,11 @@ def daemon_config(tmp: Path, **safety) -> Path:
     return path
 
 
+def _limit_memory() -> None:
+    """A daemon that reads a device without bound must fail, not fill the machine's memory."""
+    resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+
+
 class Daemon:
     """`rtctl run` in a subprocess, with a NOTIFY_SOCKET listener."""
 
@@ -72,8 +78,12 @@ class Daemon:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "rtctl", "run", "--config", str(config or daemon_config(tmp)),
                  "--socket", str(self.sock), "--log", str(self.log), *extra],
-                cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL)
-        self.wait_up()
+                cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL, preexec_fn=_limit_memory)
+        try:
+            self.wait_up()
+        except BaseException:
+            self.close()
+            raise
 
     def _pump(self) -> None:
         while self._listen:
