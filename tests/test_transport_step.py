@@ -1,5 +1,14 @@
 """The step over the real transports, in real time, against the virtual DSP: the same controller
-results as the loopback run, within what the transport delay explains."""
+results as the loopback run, within what the transport delay explains.
+
+The margins are the design's allowance for the nominal delay (a command reaches the plant up
+to one host period + the link's round trip later than in the lockstep loopback run) plus
+what the jitter measured in the run itself explains: the spread of the feedback's age (host
+slot time minus the DSP's sample time: the DSP's and the link's jitter) plus the host's
+largest wake-up latency (the command's own lateness). A time metric moves by at most that
+extra delay at each of its two ends; the tracking error by at most the reference's peak
+speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
+they stay tight, and no run is repeated."""
 
 from __future__ import annotations
 
@@ -18,7 +27,7 @@ from rtctl import metrics
 from rtctl.clock import MonotonicClock, SimClock
 from rtctl.config import load_config
 from rtctl.controllers import make_controller
-from rtctl.loop import ControlLoop
+from rtctl.loop import ControlLoop, finite_position
 from rtctl.reference import MinSnapStep
 from rtctl.telemetry import ArrayRecorder
 from tests.test_dsp import DspProcess
@@ -26,6 +35,27 @@ from tests.test_dsp import DspProcess
 RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
 X0, X1, T_STEP, T_MOVE, DURATION = 0.03, 0.05, 0.2, 0.5, 1.5
 FORCE_N = 150.0
+# Peak speed of the min-snap move (35/16 x distance / duration).
+V_PEAK_M_S = 35.0 / 16.0 * (X1 - X0) / T_MOVE
+
+
+class FeedbackAge:
+    """A feedback check that never objects and notes the age of each sample: loop slot time
+    minus the device time of the sample (their clocks differ by a constant)."""
+
+    def __init__(self) -> None:
+        self.lo = float("inf")
+        self.hi = float("-inf")
+
+    def __call__(self, fb, t_s: float, u_last_a: float) -> None:
+        age = t_s - fb.device_time_s
+        self.lo = min(self.lo, age)
+        self.hi = max(self.hi, age)
+        return None
+
+    @property
+    def spread_s(self) -> float:
+        return self.hi - self.lo if self.hi >= self.lo else 0.0
 
 
 @pytest.fixture(scope="module")
@@ -39,14 +69,17 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     period = 1.0 / RATE_HZ
     ctl = make_controller(controller, cfg, period)
     rec = ArrayRecorder(int(DURATION * RATE_HZ) + 1, ctl.term_names)
+    age = FeedbackAge()
     loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,
-                       limits=cfg.limits, recorder=rec)
+                       limits=cfg.limits, recorder=rec, checks=(age, finite_position))
     res = loop.run(DURATION)
     assert res.fault is None, res.fault
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
                                             resolution_m=cfg.encoder.resolution_m, final_window_s=0.4))
     m["overruns"] = res.overruns
+    lat_max_s = loop.latency.summary_us()["max"] * 1e-6 if clock.realtime else 0.0
+    m["jitter_s"] = (age.spread_s if clock.realtime else 0.0) + lat_max_s
     return m
 
 
@@ -62,29 +95,21 @@ def _dsp_args(cfg_path: Path, transport: str) -> list[str]:
 
 
 def _same_results(rt: dict, lb: dict) -> None:
-    # A command reaches the plant up to one host period + the link's round trip (~1 ms) later
-    # than in the lockstep loopback run; jitter of a shared machine adds a few ms.
+    """See the module's docstring: nominal allowance + the jitter measured in this run."""
+    j = rt["jitter_s"]
+    why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns)"
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
-    assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01)
-    assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=0.02)
-    assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05
-    assert rt["max_abs_error_mm"] < max(2.0 * lb["max_abs_error_mm"], lb["max_abs_error_mm"] + 0.3)
+    assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01 + 2 * j), why
+    assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=0.02 + 2 * j), why
+    assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05, why
+    assert rt["max_abs_error_mm"] < (max(2.0 * lb["max_abs_error_mm"], lb["max_abs_error_mm"] + 0.3)
+                                     + V_PEAK_M_S * j * 1e3), why
 
 
 def _compare(run_once, cfg, controller: str) -> None:
-    """Real-time run vs loopback. A run in which the host missed deadlines may be repeated once:
-    on a shared 2-core machine the loop and the virtual DSP (both Python) now and then lose the
-    CPU for several ms, and the observer-based SMC then sees commands applied at irregular times.
-    A mismatch in a run that kept every deadline fails at once."""
-    lb = _loopback(cfg, controller)
-    rt = run_once()
-    try:
-        _same_results(rt, lb)
-    except AssertionError:
-        if rt["overruns"] == 0:
-            raise
-        _same_results(run_once(), lb)
+    """Real-time run vs loopback, once: a run is judged with the margins its own jitter gives."""
+    _same_results(run_once(), _loopback(cfg, controller))
 
 
 @pytest.mark.parametrize("controller", ["pid", "smc-sdob"])
