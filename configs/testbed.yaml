@@ -130,6 +130,7 @@ daemon:
   gc_freeze: true                    # gc.collect(); gc.freeze() and the collector off during the run
   watchdog_max_miss_fraction: 0.1    # no systemd watchdog ping while the loop misses more deadlines
   request_timeout_s: 2.0             # how long a control request waits for the loop to take it
+  reset_healthy_ms: 100.0            # `ctl reset` is refused until the feedback passed every check this long (the DSP's watchdog window)
 
 # Telemetry (rtctl/telemetry_writer.py): every cycle goes into a preallocated ring that a
 # writer thread empties; a full ring drops records and counts them (status, log).

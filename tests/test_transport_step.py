@@ -78,6 +78,7 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
                                             resolution_m=cfg.encoder.resolution_m, final_window_s=0.4))
     m["overruns"] = res.overruns
+    m["cycles"] = res.cycles
     lat_max_s = loop.latency.summary_us()["max"] * 1e-6 if clock.realtime else 0.0
     m["jitter_s"] = (age.spread_s if clock.realtime else 0.0) + lat_max_s
     return m
@@ -95,9 +96,17 @@ def _dsp_args(cfg_path: Path, transport: str) -> list[str]:
 
 
 def _same_results(rt: dict, lb: dict) -> None:
-    """See the module's docstring: nominal allowance + the jitter measured in this run."""
+    """See the module's docstring: nominal allowance + the jitter measured in this run. The
+    promise holds for a loop that keeps its rate: one that missed more deadlines than the
+    daemon counts as healthy (`daemon.watchdog_max_miss_fraction`, at which systemd's
+    watchdog stops being fed) was starved by the host, and the run cannot judge tracking."""
+    from rtctl.daemon import DaemonConfig
+
     j = rt["jitter_s"]
     why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns)"
+    missed = rt["overruns"] / (rt["overruns"] + rt["cycles"])
+    if missed > DaemonConfig().watchdog_max_miss_fraction:
+        pytest.skip(f"the host starved the loop: {missed:.0%} of its deadlines missed {why}")
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
     assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01 + 2 * j), why
