@@ -21,7 +21,8 @@ from rtctl.hil.params import HydraulicParams
 # amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.
 _SUBSTEP_FRACTION = 0.3
 # A parameter set that needs more RK4 sub-steps than this per control period is refused:
-# the testbed needs 13 at 1 kHz; 1000 keeps a simulated second under ~10 s of CPU.
+# the test bed needs 12 at 1 kHz; at ~4 us per sub-step (CPython) 1000 bounds a simulated
+# second at 1 kHz to ~4 s of CPU.
 MAX_SUBSTEPS_PER_PERIOD = 1000
 
 

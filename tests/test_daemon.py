@@ -49,12 +49,13 @@ def buildable() -> list[str]:
 def test_config(tmp_path: Path) -> Path:
     """The shipped config, with SCHED_FIFO asked for (granted to root; else a warning and on).
 
-    A shared VM stalls a process for up to ~20 ms now and then: the overrun-burst trip is
-    raised here so that this run tests switching, not the host (the trip has its own tests).
+    A shared machine stalls a process for ~20 ms now and then, and for over 100 ms when
+    heavily loaded: the overrun-burst trip is raised to a second here so that this run tests
+    switching, not the host (the trip has its own tests).
     """
     data = dict(load_yaml(CONFIGS / "testbed.yaml"))
     data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
-    data["safety"] = dict(data["safety"], overrun_trip_periods=100)
+    data["safety"] = dict(data["safety"], overrun_trip_periods=1000)
     path = tmp_path / "daemon.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

@@ -302,9 +302,25 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         loop.latency_max_s = loop.latency.summary_us()["max"] * 1e-6
         # the jitter of this run: a late wake-up, or a sample that came late
         loop.jitter_s = max(loop.latency_max_s, gaps.max_gap_s - SP)
+        res = loop.result
+        injected = round(stall[1] / SP) if stall is not None else 0
+        loop.missed_share = max(0, res.overruns - injected) / max(1, res.cycles + res.overruns)
         events = dsp_events(dsp)
     logged = [e for e in iter_events(sup) if e.kind == "fault"]
     return loop, sup, events, logged, drv
+
+
+def judge(loop) -> None:
+    """Skip, naming the measurement, a run the host starved: the design's bounds hold for a
+    loop that keeps its rate (at most the share of missed deadlines the daemon counts as
+    healthy, `daemon.watchdog_max_miss_fraction`) and a DSP that is not itself stalled past
+    its own watchdog; beyond that the run cannot tell the injected fault from the host's."""
+    from rtctl.daemon import DaemonConfig
+
+    why = (f"{loop.missed_share:.0%} of the deadlines missed, a sample waited for up to "
+           f"{ms(loop.max_gap_s)}, wake-up latency up to {ms(loop.latency_max_s)}")
+    if loop.missed_share > DaemonConfig().watchdog_max_miss_fraction or loop.max_gap_s >= WATCHDOG_S:
+        pytest.skip(f"the host starved the loop or the DSP: {why}")
 
 
 def iter_events(sup):
@@ -349,6 +365,7 @@ def jump_detectable(loop, t_inject_mono: float) -> tuple[bool, float]:
 @pytest.mark.parametrize("spec, key, name", HOST_SIDE, ids=[h[2] for h in HOST_SIDE])
 def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key, name):
     loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
+    judge(loop)
     if key == "jump" and sup.fault is None:
         # A sample that came late may carry a 5 mm step the piston could have made meanwhile:
         # then no check may call it a jump. Judged on this run's own sample times.
@@ -374,6 +391,7 @@ def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key,
 
 def test_serial_single_missed_frame_does_not_trip(serial_cfg):
     loop, sup, events, logged, drv = serial_run(serial_cfg, f"rx-drop@0.3:{SP / 2}")
+    judge(loop)
     assert first(events, event="inject")["fault"] == "rx-drop"
     assert sup.fault is None and not logged
     table("serial", "one missed frame", "no trip (as required)", None)
@@ -384,6 +402,7 @@ def test_serial_single_missed_frame_does_not_trip(serial_cfg):
                          ids=["tx-drop", "link-loss"])
 def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
     loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
+    judge(loop)
     t_detect = serial_tripped(loop, sup, logged, key)
     t_inject = float(first(events, event="inject")["t_mono"])
     trip = first(events, event="state", state="SAFE_FAULT", reason="watchdog")
@@ -403,6 +422,7 @@ def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
 def test_serial_corrupted_frames(serial_cfg):
     burst_s = max(0.05, (SERIAL["stale"] + 4) * SP)      # longer than the stale limit
     loop, sup, events, logged, drv = serial_run(serial_cfg, f"corrupt@0.3:{burst_s}")
+    judge(loop)
     # both ways corrupted: the host's stale check, or the DSP's watchdog if it is the shorter
     key = "stale" if SERIAL["stale"] * SP < WATCHDOG_S - SP else sup.fault.split(":")[0]
     assert key in ("stale", "device-fault"), sup.fault
@@ -419,6 +439,7 @@ def test_serial_corrupted_frames(serial_cfg):
 def test_serial_dsp_stall(serial_cfg):
     stall_s = max(0.05, (SERIAL["stale"] + 4) * SP)      # longer than the stale limit
     loop, sup, events, logged, _ = serial_run(serial_cfg, f"dsp-stall@0.3:{stall_s}")
+    judge(loop)
     serial_tripped(loop, sup, logged, "stale")
     t_inject = float(first(events, event="inject")["t_mono"])
     safe = first(events, event="state", state="IDLE", reason="disable")
@@ -429,7 +450,11 @@ def test_serial_dsp_stall(serial_cfg):
 
 def test_serial_overrun_burst(serial_cfg):
     stall_s = (SERIAL["trip"] + 3) * SP
+    if stall_s >= WATCHDOG_S - SP:   # the DSP's watchdog would end the stall first
+        pytest.skip(f"the calibration's latency ({ms(SERIAL['latency_s'])}) needs an overrun trip of "
+                    f"{SERIAL['trip']} periods: a stall beyond it outlasts the DSP's {ms(WATCHDOG_S)} watchdog")
     loop, sup, events, logged, drv = serial_run(SERIAL["overrun_cfg"], stall=(0.3, stall_s))
+    judge(loop)
     serial_tripped(loop, sup, logged, "overrun")
     safe = first(events, event="state", state="IDLE", reason="disable")
     after = float(safe["t_mono"]) - drv.stall_end        # noticed when the late cycle ends

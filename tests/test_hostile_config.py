@@ -37,9 +37,8 @@ HOSTILE = settings(max_examples=200, derandomize=True, database=None, deadline=N
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 # A fuzzed run simulates this long; with the sub-step bound it takes well under a second at 1 kHz.
 RUN_S = 0.3
-# Wall-time bound of one such run: the sub-step bound times RK4's cost (a few us per sub-step
-# in CPython) over RUN_S at the highest rate the loader accepts would be far more; what the
-# loader accepts at 1 kHz must finish in this.
+# Wall-time bound of one such run: the sub-step bound (1000 per period, ~4 us each) makes
+# RUN_S at 1 kHz at most ~1.2 s of CPU; a loaded 2-core host may stretch that several-fold.
 RUN_WALL_BOUND_S = 60.0
 
 # A 5000-digit integer: YAML and repr() refuse to write it, so it is spliced into the text.
