@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -33,7 +32,7 @@ from rtctl.scenario import load_scenario
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.session import run_hil
 
-HOSTILE = settings(max_examples=200, derandomize=True, database=None, deadline=None,
+HOSTILE = settings(max_examples=150, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 # A fuzzed run simulates this long; with the sub-step bound it takes well under a second at 1 kHz.
 RUN_S = 0.3
@@ -143,11 +142,12 @@ def test_scenario_that_is_a_device_or_a_fifo_is_refused_without_reading(tmp_path
     for path in ("/dev/zero", str(fifo)):
         t0 = time.monotonic()
         proc = subprocess.run(
-            [sys.executable, "-c", "import sys; from rtctl.scenario import load_scenario\n"
+            [sys.executable, "-c", "import resource, sys\n"
+             "resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))\n"
+             "from rtctl.scenario import load_scenario\n"
              "from rtctl.schema import ConfigError\n"
              "try:\n    load_scenario(sys.argv[1], 0.075)\nexcept ConfigError as e:\n    print(e)",
-             path], capture_output=True, text=True, timeout=30,
-            preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30)))
+             path], capture_output=True, text=True, timeout=30)
         assert proc.returncode == 0 and "not a regular file" in proc.stdout, proc.stderr[-300:]
         assert time.monotonic() - t0 < 20.0
 

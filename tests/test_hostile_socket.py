@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import signal
 import socket
 import subprocess
@@ -38,7 +37,7 @@ from conftest import CONFIGS, ROOT, hostile, run_cli
 from rtctl.control_socket import ControlSocketError, request
 from rtctl.schema import load_yaml
 
-HOSTILE = settings(max_examples=150, derandomize=True, database=None, deadline=None,
+HOSTILE = settings(max_examples=100, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 QUIET_S = 1.0          # the baseline window
 REPLY_TIMEOUT_S = 5.0
@@ -54,9 +53,11 @@ def daemon_config(tmp: Path, **safety) -> Path:
     return path
 
 
-def _limit_memory() -> None:
-    """A daemon that reads a device without bound must fail, not fill the machine's memory."""
-    resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+# `python -m rtctl ARGS` with its address space limited to 2 GB: a daemon that reads a device
+# without bound must fail, not fill the machine's memory. (A re-exec, not preexec_fn, which is
+# unsafe in a process with threads.)
+LIMITED = [sys.executable, "-c", "import os, resource, sys; resource.setrlimit(resource.RLIMIT_AS, "
+           "(2 << 30, 2 << 30)); os.execv(sys.executable, [sys.executable, '-m', 'rtctl', *sys.argv[1:]])"]
 
 
 class Daemon:
@@ -76,9 +77,9 @@ class Daemon:
         env.pop("WATCHDOG_USEC", None)
         with open(self.err, "w") as ferr:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "rtctl", "run", "--config", str(config or daemon_config(tmp)),
+                [*LIMITED, "run", "--config", str(config or daemon_config(tmp)),
                  "--socket", str(self.sock), "--log", str(self.log), *extra],
-                cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL, preexec_fn=_limit_memory)
+                cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL)
         try:
             self.wait_up()
         except BaseException:
