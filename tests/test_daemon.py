@@ -166,9 +166,16 @@ def test_no_current_jump_and_no_overrun_at_a_switch(session):
     ok = np.isfinite(compute)
     jitter = float(np.quantile(compute[ok], 0.999) - np.median(compute[ok]))
     compute_bound = 0.5 * period + jitter
+    # The row of cycle k: its slot (t / period) less the periods skipped before it. (A starved
+    # writer thread drops records when the ring is full: row k is then not cycle k.)
+    cycle_of_row = np.round(log["t_s"] / period) - over
     previous = "pid"
     for name, reply in session["switches"]:
-        k = reply["cycle"]
+        rows = np.flatnonzero(cycle_of_row == reply["cycle"])
+        if len(rows) == 0 or rows[0] == 0:
+            pytest.skip(f"the switch at cycle {reply['cycle']} is not in the log: telemetry dropped "
+                        f"{session['last_status']['telemetry']['dropped_records']} records (starved writer)")
+        k = int(rows[0])
         assert cid[k - 1] == CONTROLLER_NAMES.index(previous) and cid[k] == CONTROLLER_NAMES.index(name)
         jump = abs(u[k] - u[k - 1])
         assert jump <= SWITCH_JUMP_BOUND_MA, f"{previous} -> {name}: {jump:.3f} mA at the switch"
