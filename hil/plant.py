@@ -24,6 +24,10 @@ _SUBSTEP_FRACTION = 0.3
 # (stable to 2.78 on the negative real axis) accurate there without shrinking the
 # sub-step for the default friction.
 _FRICTION_SUBSTEP_FRACTION = 1.0
+# A parameter set that needs more RK4 sub-steps than this per control period is refused:
+# the test bed needs 12 at 1 kHz; at ~4 us per sub-step (CPython) 1000 bounds a simulated
+# second at 1 kHz to ~4 s of CPU.
+MAX_SUBSTEPS_PER_PERIOD = 1000
 
 
 class Plant:
@@ -36,7 +40,9 @@ class Plant:
     """
 
     def __init__(self, params: HydraulicParams, x0_m: float = 0.0, *,
-                 substep_s: float | None = None) -> None:
+                 substep_s: float | None = None, period_s: float | None = None) -> None:
+        """`period_s`: the step the plant will be advanced by; ValueError when that needs more
+        than MAX_SUBSTEPS_PER_PERIOD sub-steps."""
         for name in ("piston_area_m2", "discharge_coeff", "area_gradient_m",
                      "spool_gain_m_per_a", "supply_pressure_pa", "density_kg_m3",
                      "total_volume_m3", "mass_kg", "bulk_modulus_pa",
@@ -86,6 +92,10 @@ class Plant:
         if not substep_s > 0.0:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
+        if period_s is not None and self.substeps(period_s) > MAX_SUBSTEPS_PER_PERIOD:
+            raise ValueError(f"needs {self.substeps(period_s):.3g} RK4 sub-steps per {period_s * 1e3:g} ms "
+                             f"period (at most {MAX_SUBSTEPS_PER_PERIOD}): its fastest mode is "
+                             f"{self._lambda_max():.3g} rad/s; check bulk_modulus_pa, total_volume_m3, mass_kg")
         self._dt = -1.0
         self._n = 0
         self._h = 0.0
@@ -111,6 +121,9 @@ class Plant:
         p = self._p
         slope = p.static_friction_n / p.friction_smoothing_m_s
         return (p.damping_n_s_per_m + slope) / p.mass_kg
+    def substeps(self, dt_s: float) -> float:
+        """RK4 sub-steps a step of `dt_s` takes (a float: may be astronomically large)."""
+        return max(1.0, math.ceil(dt_s / self._h_max - 1e-9))
 
     def _set_dt(self, dt_s: float) -> None:
         if not dt_s > 0.0:
@@ -316,3 +329,8 @@ class Plant:
         self._v = v
         self._stop = stop
         self.end_stop_hits += hits
+
+
+def check_substeps(params: HydraulicParams, period_s: float) -> None:
+    """ValueError (one line) unless the plant can be stepped by `period_s` within the sub-step bound."""
+    Plant(params, period_s=period_s)
