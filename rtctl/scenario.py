@@ -6,6 +6,7 @@ The same scenario runs against any config. `load_scenario("step")` reads
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ from rtctl import reference as refgen
 from rtctl.config import MM, configs_dir
 from rtctl.schema import ConfigError, Reader, load_yaml
 
-REFERENCE_TYPES = ("hold", "minsnap-step", "prefilter-step", "sine", "setpoints", "csv")
+REFERENCE_TYPES = ("hold", "minsnap-step", "prefilter-step", "sine", "multisine", "setpoints", "csv")
 EVALUATIONS = ("step", "tracking")
 
 
@@ -74,6 +75,23 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
         spec["frequency_hz"] = r.number("frequency_hz", gt=0.0)
         spec["t0_s"] = r.number("start_s", 0.0, ge=0.0)
         spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0)
+    elif kind == "multisine":
+        spec["center_m"] = r.number("center_mm", ge=0.0) * MM
+        freqs = r.numbers("frequencies_hz")
+        amps = r.numbers("amplitudes_mm")
+        if not freqs or len(freqs) != len(amps):
+            raise r.error("amplitudes_mm", f"needs one entry per frequency ({len(freqs)}), got {len(amps)}")
+        if any(not (f > 0.0 and math.isfinite(f)) for f in freqs):
+            raise r.error("frequencies_hz", "must all be > 0")
+        if any(not (a >= 0.0 and math.isfinite(a)) for a in amps):
+            raise r.error("amplitudes_mm", "must all be >= 0")
+        spec["frequencies_hz"] = freqs
+        spec["amplitudes_m"] = [a * MM for a in amps]
+        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0)
+        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0)
+        # The reference's extremes, for the stroke check of load_scenario.
+        spec["x_min_m"] = spec["center_m"] - sum(spec["amplitudes_m"])
+        spec["x_max_m"] = spec["center_m"] + sum(spec["amplitudes_m"])
     elif kind == "setpoints":
         times = r.numbers("times_s")
         positions = [x * MM for x in r.numbers("positions_mm")]
@@ -103,6 +121,9 @@ def make_reference(spec: dict[str, Any], dt_s: float) -> refgen.Reference:
     if kind == "sine":
         return refgen.Sine(spec["center_m"], spec["amplitude_m"], spec["frequency_hz"],
                            spec["t0_s"], spec["ramp_s"])
+    if kind == "multisine":
+        return refgen.MultiSine(spec["center_m"], spec["amplitudes_m"], spec["frequencies_hz"],
+                                spec["t0_s"], spec["ramp_s"])
     if kind == "setpoints":
         return refgen.Setpoints(spec["times_s"], spec["positions_m"], spec["transition_s"])
     return refgen.CsvProfile(spec["path"], omega_rad_s=spec["omega_rad_s"], dt_s=dt_s)

@@ -1,0 +1,106 @@
+"""`rtctl identify LOG.csv`: fit the plant's physical model to a logged run, write the model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="fit the valve and cylinder model to a logged run (grey box)")
+    p.add_argument("log", metavar="LOG.csv", help="per-cycle log of rtctl hil --log or rtctl run --log")
+    p.add_argument("--validate", metavar="LOG2.csv", help="a second log to report the fit %% on")
+    p.add_argument("--config", help="the config the run used (default: configs/testbed.yaml); its model "
+                   "section is the starting point and holds what the log cannot tell")
+    p.add_argument("--model-out", metavar="YAML", help="write a config overlay (extends --config) with the "
+                   "identified model and a narrowed uncertainty set")
+    p.add_argument("--out", metavar="DIR|YAML", help="directory for the residual plots (and model.yaml "
+                   "when --model-out is not given); a path ending in .yaml is taken as --model-out")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=main)
+
+
+def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """(model overlay path, plots dir) from --model-out / --out."""
+    from rtctl.schema import ConfigError
+
+    model, plots = (Path(args.model_out) if args.model_out else None), None
+    if args.out:
+        out = Path(args.out)
+        if out.suffix in (".yaml", ".yml"):
+            if model is not None:
+                raise ConfigError("--out FILE.yaml and --model-out both name the model file; give one")
+            model = out
+        else:
+            if out.exists() and not out.is_dir():
+                raise ConfigError(f"--out {out}: exists and is not a directory")
+            plots = out
+            model = model or out / "model.yaml"
+    if model is not None and model.is_dir():
+        raise ConfigError(f"--model-out {model}: is a directory")
+    return model, plots
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.commands.common import dump_json, load
+    from rtctl.config import default_config_path
+    from rtctl.identification.fit import held_spread, identify
+    from rtctl.identification.log import LogError, check_excitation, read_log
+    from rtctl.schema import ConfigError
+    from rtctl.supervisor import STATE_NAMES
+
+    config = load(args)
+    model_path, plots = _outputs(args)
+    running = STATE_NAMES.index("running")
+    period = config.loop.period_s
+    try:
+        log = read_log(args.log, period, running_state=running)
+        check_excitation(log, resolution_m=config.encoder.resolution_m,
+                         current_limit_a=config.limits.current_limit_a, min_duration_s=2.0)
+        validation = None
+        if args.validate:
+            validation = read_log(args.validate, period, running_state=running)
+            check_excitation(validation, resolution_m=config.encoder.resolution_m,
+                             current_limit_a=config.limits.current_limit_a, min_duration_s=1.0)
+        result = identify(log, config.model, resolution_m=config.encoder.resolution_m,
+                          validation=validation, spread=held_spread(config.model, config.uncertainty))
+    except (LogError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
+    files = []
+    if model_path is not None:
+        from rtctl.identification.output import overlay_text
+
+        model_path.parent.mkdir(parents=True, exist_ok=True)
+        model_path.write_text(overlay_text(result, args.config or default_config_path(), model_path,
+                                           config.uncertainty), encoding="utf-8")
+        files.append(str(model_path))
+    if plots is not None:
+        from rtctl.identification.output import plot_residuals
+
+        files += plot_residuals(result, plots)
+    summary = result.summary()
+    if summary["validation"]:
+        summary["validation"] = {k: v for k, v in summary["validation"].items() if k != "trace"}
+    summary["files"] = files
+    if args.json:
+        print(dump_json(summary))
+        return 0
+    print(f"identified from {log.source}: {result.segments} segments of 0.1 s, residual "
+          f"{result.residual_rms_m * 1e6:.3g} um RMS, fit {result.fit_percent:.2f} % ({result.wall_s:.1f} s)")
+    print(f"  {'parameter':24s} {'value':>12s} {'se (fit)':>10s} {'se (held)':>10s} {'prior':>10s}")
+    for k in result.names:
+        prior = result.prior.get(k)
+        print(f"  {k:24s} {result.values[k]:12.5g} {result.se[k]:10.3g} {result.se_held.get(k, 0.0):10.3g} "
+              f"{'-' if prior is None else f'{prior:.5g}':>10s}")
+    print("  correlation: " + "  ".join(f"{n.split('_')[0]:>7s}" for n in result.names))
+    for n, row in zip(result.names, result.correlation):
+        print(f"    {n.split('_')[0]:>10s} " + "  ".join(f"{c:7.3f}" for c in row))
+    for k, info in result.not_identified.items():
+        print(f"  {k}: {info['reason']}")
+    if result.validation:
+        v = result.validation
+        print(f"  validation on {v['log']}: fit {v['fit_percent']:.2f} % ({v['segments']} simulations of "
+              f"{v['segment_s']:g} s from the measured position), error {v['rms_error_um']:.3g} um RMS")
+    for f in files:
+        print(f"  wrote {f}")
+    return 0

@@ -1,0 +1,134 @@
+"""Reading a per-cycle CSV log for identification, and the checks that make it usable.
+
+Columns are selected by name (the headers `rtctl.telemetry` writes, in engineering units);
+lines starting with `#` are metadata and skipped wherever they are. Every problem is a
+`LogError` with one line naming the file and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rtctl.telemetry import engineering_name
+
+# SI column -> what the fit uses it for
+TIME, POSITION, CURRENT = "t_s", "y_meas_m", "u_a"
+STATE = "state_id"           # daemon logs only: the supervisor's state per cycle
+REQUIRED = (TIME, POSITION, CURRENT)
+
+
+class LogError(ValueError):
+    """The log cannot be used for identification (one line, exit 2)."""
+
+
+@dataclass(frozen=True)
+class IdentLog:
+    """The samples a fit uses (SI), one per loop period: y[k] read at the start of cycle k,
+    u[k] applied over the period that follows; `valid[k]` marks usable cycles."""
+
+    source: str
+    period_s: float
+    t_s: np.ndarray
+    y_m: np.ndarray
+    u_a: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0]) if len(self.t_s) > 1 else 0.0
+
+
+def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
+    try:
+        fh = open(path, encoding="utf-8")
+    except FileNotFoundError:
+        raise LogError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise LogError(f"{path}: is a directory, not a CSV log") from None
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror}") from None
+    with fh:
+        try:
+            header: list[str] | None = None
+            lines = []
+            for line in fh:
+                s = line.strip()
+                if not s or s.startswith("#"):
+                    continue
+                if header is None:
+                    header = [c.strip() for c in s.split(",")]
+                else:
+                    lines.append(s)
+        except UnicodeDecodeError:
+            raise LogError(f"{path}: not a text CSV log") from None
+    if header is None:
+        raise LogError(f"{path}: empty log, expected a header line")
+    if not lines:
+        return header, np.empty((0, len(header)))
+    try:
+        data = np.loadtxt(lines, delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise LogError(f"{path}: unreadable row: {str(exc).splitlines()[0]}") from None
+    if data.shape[1] != len(header):
+        raise LogError(f"{path}: {data.shape[1]} values per row, but the header names {len(header)}")
+    return header, data
+
+
+def read_log(path: str | Path, period_s: float, *, running_state: int | None = None) -> IdentLog:
+    """The log at `path`, checked against the config's loop period `period_s`.
+
+    `running_state`: the daemon's state code in which the controller drives the valve; rows
+    of a daemon log in any other state are not used.
+    """
+    p = Path(path)
+    header, data = _read_table(p)
+    cols = {}
+    for name in REQUIRED + (STATE,):
+        csv_name, scale = engineering_name(name)
+        if csv_name in header:
+            cols[name] = data[:, header.index(csv_name)] * (1.0 / scale)
+        elif name in REQUIRED:
+            raise LogError(f"{p}: no column {csv_name!r} (has: {', '.join(header)}); "
+                           "expected a log of rtctl hil --log or rtctl run --log")
+    t, y, u = cols[TIME], cols[POSITION], cols[CURRENT]
+    if len(t) < 3:
+        raise LogError(f"{p}: too short: {len(t)} rows")
+    dt = np.diff(t)
+    if not np.all(np.isfinite(t)) or np.any(dt <= 0.0):
+        raise LogError(f"{p}: the {engineering_name(TIME)[0]} column is not strictly increasing")
+    step = float(np.median(dt))
+    if abs(step - period_s) > 0.01 * period_s:
+        raise LogError(f"{p}: logged at {1.0 / step:.6g} Hz, but the config's loop.rate_hz is "
+                       f"{1.0 / period_s:.6g} Hz (give the config the run used: --config)")
+    valid = np.isfinite(y) & np.isfinite(u)
+    if running_state is not None and STATE in cols:
+        valid &= cols[STATE] == running_state
+    # A cycle whose period was stretched (an overrun) breaks the uniform sampling the model assumes.
+    regular = np.abs(dt - period_s) <= 0.05 * period_s
+    valid[1:] &= regular
+    valid[:-1] &= regular
+    return IdentLog(str(p), period_s, t, y, u, valid)
+
+
+def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: float,
+                     min_duration_s: float) -> None:
+    """Refuse logs that cannot identify anything: too short, unexcited, or saturated."""
+    v = log.valid
+    n = int(v.sum())
+    if n * log.period_s < min_duration_s:
+        raise LogError(f"{log.source}: too short: {n * log.period_s:.3g} s of usable cycles, "
+                       f"need at least {min_duration_s:g} s")
+    u, y = log.u_a[v], log.y_m[v]
+    if float(np.std(u)) < 0.005 * current_limit_a or float(np.ptp(y)) < 10.0 * resolution_m:
+        raise LogError(f"{log.source}: no excitation: current std {np.std(u) * 1e3:.3g} mA, position range "
+                       f"{np.ptp(y) * 1e3:.3g} mm (run the identify scenario: --scenario identify)")
+    saturated = np.abs(u) >= 0.99 * current_limit_a
+    if float(saturated.mean()) > 0.5:
+        raise LogError(f"{log.source}: current saturated at the limit in {100 * saturated.mean():.0f} % "
+                       "of the cycles: the valve's response is not seen")
+    if not math.isfinite(float(np.sum(y))):
+        raise LogError(f"{log.source}: non-finite positions")
