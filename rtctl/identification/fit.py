@@ -10,10 +10,15 @@ motion. The measured position is the simulated one `delay` periods earlier (frac
 linear interpolation): the encoder's and the link's transport delay.
 
 Fitted: the valve's no-load flow at rated current (the gain the SMCs divide by), its null
-bias, the spool time constant, the delay, and the leakage (the spring load through the
-leakage is a position-dependent velocity, which would otherwise pass for a bias). The
-other physical parameters are checked for identifiability and kept at the config's values
-when the log cannot tell them (`FitResult.not_identified` says why, with figures).
+bias, the spool time constant, the delay, and the leakage with the two loads that drive
+flow through it, the centring spring and the seal friction. The piston of a stiff servo
+moves at v ~ (Q(xv, P_L) - Ctl P_L) / Ap with Ap P_L ~ k x + b v + F_friction(v): the
+leakage flow of the spring load is a position-dependent speed that would pass for a null
+bias, that of the friction a dead band that would pass for a lower flow gain, so all three
+are fitted (their products with Ctl are what the log pins down; the SEs and correlations
+say how well each alone is). The breakaway friction keeps its ratio to the sliding one.
+Mass, bulk modulus and damping are checked for identifiability and kept at the config's
+values when the log cannot tell them (`FitResult.not_identified` says why, with figures).
 
 Standard errors: cov = s^2 (J^T J)^-1 from the Jacobian at the solution; because the
 residuals within a segment are correlated (quantisation, unmodelled load), the segment-
@@ -86,8 +91,9 @@ _ACCESS: dict[str, tuple[Any, Any]] = {
                        lambda p, v: dataclasses.replace(p, spring_n_per_m=v)),
 }
 DELAY_KEY = "delay_samples"
-FITTED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms", "leakage_m5_per_n_s")
-CHECKED = ("coulomb_friction_n", "bulk_modulus_pa", "mass_kg", "damping_n_s_per_m", "spring_n_per_m")
+FITTED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms", "leakage_m5_per_n_s",
+          "spring_n_per_m", "coulomb_friction_n")
+CHECKED = ("bulk_modulus_pa", "mass_kg", "damping_n_s_per_m")
 
 
 def held_spread(prior: HydraulicParams, uncertainty: Any) -> dict[str, float]:
@@ -101,15 +107,20 @@ def held_spread(prior: HydraulicParams, uncertainty: Any) -> dict[str, float]:
     return out
 
 
-def _parameters(prior: HydraulicParams) -> list[Parameter]:
+def _parameters(prior: HydraulicParams, fitted: Sequence[str] = ()) -> list[Parameter]:
     flow = _flow(prior)
     tau = prior.spool_time_constant_s / MS
     ctl = max(prior.leakage_m5_per_n_s, 1e-13)
-    return [Parameter("rated_flow_l_min", 0.2 * flow, 5.0 * flow, 1e-4 * flow),
+    every = [Parameter("rated_flow_l_min", 0.2 * flow, 5.0 * flow, 1e-4 * flow),
             Parameter("valve_null_bias_ma", -0.25 * prior.rated_current_a / MA,
                       0.25 * prior.rated_current_a / MA, 1e-4 * prior.rated_current_a / MA),
             Parameter("spool_time_constant_ms", 0.02 * tau, 20.0 * tau, 1e-3 * tau),
-            Parameter("leakage_m5_per_n_s", 0.0, 100.0 * ctl, 1e-2 * ctl)]
+            Parameter("leakage_m5_per_n_s", 0.0, 100.0 * ctl, 1e-2 * ctl),
+            Parameter("spring_n_per_m", 0.0, 20.0 * max(prior.spring_n_per_m, 100.0),
+                      1e-2 * max(prior.spring_n_per_m, 100.0)),
+            Parameter("coulomb_friction_n", 0.0, 20.0 * max(prior.coulomb_friction_n, 10.0),
+                      1e-2 * max(prior.coulomb_friction_n, 10.0))]
+    return [p for p in every if p.key in (fitted or FITTED)]
 
 
 def with_values(prior: HydraulicParams, values: dict[str, float]) -> HydraulicParams:
@@ -323,7 +334,8 @@ def _identifiability(problem: _Problem, theta: np.ndarray, J: np.ndarray, r: np.
     deviation of the fitted values that the held parameters cause over their `spread` (the
     standard deviation of each held value in the uncertainty set): dtheta = -J^+ j_k dk."""
     prior = problem.candidate(theta)
-    keys = [k for k in CHECKED if _ACCESS[k][0](prior) > 0.0]
+    free = {p.key for p in problem.params}
+    keys = [k for k in CHECKED if _ACCESS[k][0](prior) > 0.0 and k not in free]
     cands = [prior] + [_ACCESS[k][1](prior, 1.01 * _ACCESS[k][0](prior)) for k in keys]
     sims = problem.simulate(cands)
     pred, _ = _predict(sims, float(theta[-1]), problem.seg.pad, problem.seg.length)
@@ -352,7 +364,8 @@ def _identifiability(problem: _Problem, theta: np.ndarray, J: np.ndarray, r: np.
 
 
 def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
-             validation: IdentLog | None = None, spread: dict[str, float] | None = None) -> FitResult:
+             validation: IdentLog | None = None, spread: dict[str, float] | None = None,
+             fitted: Sequence[str] = ()) -> FitResult:
     """Fit `FITTED` and the delay to `log`, starting from (and around) `prior`.
 
     `spread`: standard deviation (key's unit) of each held parameter over the uncertainty
@@ -362,7 +375,7 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
 
     start = time.perf_counter()
     seg = cut_segments(log, SEGMENT_S, prior.stroke_m)
-    params = _parameters(prior)
+    params = _parameters(prior, fitted)
     if seg.count < 2 * (len(params) + 1):
         raise ValueError(f"{log.source}: only {seg.count} usable {SEGMENT_S:g} s segments "
                          f"(need {2 * (len(params) + 1)}; the end stops and invalid cycles are left out)")
@@ -371,8 +384,10 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     theta0 = np.clip(theta0, [p.low for p in params] + [0.0], [p.high for p in params] + [MAX_DELAY])
     lower = np.array([p.low for p in params] + [0.0])
     upper = np.array([p.high for p in params] + [float(MAX_DELAY)])
+    # dogbox: the leakage-spring-friction valley is long and flat; trf crawls along it for
+    # ~50 evaluations where dogbox stops after ~15 at the same flow gain, bias and lag.
     sol = least_squares(problem.fun, theta0, jac=problem.jac, bounds=(lower, upper), x_scale="jac",
-                        method="trf", xtol=1e-8, ftol=1e-8, max_nfev=60)
+                        method="dogbox", xtol=1e-8, ftol=1e-8, max_nfev=40)
     theta = sol.x
     r, J = problem.evaluate(theta)
     names = [p.key for p in params] + [DELAY_KEY]

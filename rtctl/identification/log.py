@@ -7,7 +7,6 @@ lines starting with `#` are metadata and skipped wherever they are. Every proble
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,12 +122,10 @@ def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: flo
         raise LogError(f"{log.source}: too short: {n * log.period_s:.3g} s of usable cycles, "
                        f"need at least {min_duration_s:g} s")
     u, y = log.u_a[v], log.y_m[v]
-    if float(np.std(u)) < 0.005 * current_limit_a or float(np.ptp(y)) < 10.0 * resolution_m:
-        raise LogError(f"{log.source}: no excitation: current std {np.std(u) * 1e3:.3g} mA, position range "
-                       f"{np.ptp(y) * 1e3:.3g} mm (run the identify scenario: --scenario identify)")
     saturated = np.abs(u) >= 0.99 * current_limit_a
     if float(saturated.mean()) > 0.5:
         raise LogError(f"{log.source}: current saturated at the limit in {100 * saturated.mean():.0f} % "
                        "of the cycles: the valve's response is not seen")
-    if not math.isfinite(float(np.sum(y))):
-        raise LogError(f"{log.source}: non-finite positions")
+    if float(np.std(u)) < 0.005 * current_limit_a or float(np.ptp(y)) < 10.0 * resolution_m:
+        raise LogError(f"{log.source}: no excitation: current std {np.std(u) * 1e3:.3g} mA, position range "
+                       f"{np.ptp(y) * 1e3:.3g} mm (run the identify scenario: --scenario identify)")

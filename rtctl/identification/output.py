@@ -37,16 +37,22 @@ def overlay_text(result: FitResult, base_config: str | Path, out_path: str | Pat
         "",
         "model:       # what the controllers believe: the identified rig",
     ]
+    # the breakaway friction follows the sliding one (same ratio as the base config)
+    static = ([f"  static_friction_n: {_fmt(result.params.static_friction_n)}"]
+              if "coulomb_friction_n" in keys else [])
     for k in keys:
         lines.append(f"  {k}: {_fmt(result.values[k])}   # +- {_fmt(result.total_se(k))}")
+    lines += static
     lines.append("plant:       # the simulated rig of rtctl hil / rtctl robustness: the same")
     for k in keys:
         lines.append(f"  {k}: {_fmt(result.values[k])}")
+    lines += static
     lines += ["encoder:",
               f"  delay_samples: {max(0, int(round(delay)))}   # identified {delay:.3g} +- "
               f"{result.total_se(DELAY_KEY):.2g} periods (encoder + link)",
               "", "uncertainty: # narrowed around the identified values: +-3 standard errors"]
-    basis = f"rtctl identify on {Path(result.source).name}: +-{NARROW_SIGMAS:g} standard errors of the fit"
+    basis = (f"rtctl identify on {Path(result.source).name}: +-{NARROW_SIGMAS:g} standard errors "
+             "(fit and held parameters)")
     for k in keys:
         v, s = result.values[k], NARROW_SIGMAS * result.total_se(k)
         if kinds.get(k, "factor") == "factor" and v != 0.0:

@@ -58,8 +58,9 @@ def evaluate_model(config: Config, variant: Variant, model) -> dict[str, float]:
     return out
 
 
-def plant_row(config: Config, variant: Variant) -> dict[str, Any]:
-    """One plant: truth, identified values, validation fit, S/D-Ob with both models."""
+def plant_row(config: Config, variant: Variant, with_true_model: bool = False) -> dict[str, Any]:
+    """One plant: truth, identified values, validation fit, S/D-Ob with both models (and with
+    the plant itself as the model: what S/D-Ob's robustness allows at best)."""
     fit, rig = identify_plant(config, variant)
     p = rig.plant
     truth = {"rated_flow_l_min": p.rated_flow_m3_s / L_MIN, "valve_null_bias_ma": p.valve_null_bias_a / MA,
@@ -67,12 +68,13 @@ def plant_row(config: Config, variant: Variant) -> dict[str, Any]:
              "delay_samples": float(rig.encoder.delay_samples)}
     nominal = evaluate_model(config, variant, config.model)
     identified = evaluate_model(config, variant, fit.params)
+    true = evaluate_model(config, variant, rig.plant) if with_true_model else None
     return {"variant": variant.index, "truth": truth, "fit": fit, "values": fit.values, "se": fit.se,
             "flow_error_percent": 100.0 * (fit.values["rated_flow_l_min"] / truth["rated_flow_l_min"] - 1.0),
             "bias_error_ma": fit.values["valve_null_bias_ma"] - truth["valve_null_bias_ma"],
             "tau_error_percent": 100.0 * (fit.values["spool_time_constant_ms"] / truth["spool_time_constant_ms"] - 1.0),
             "validation_fit_percent": fit.validation["fit_percent"] if fit.validation else float("nan"),
-            "nominal": nominal, "identified": identified}
+            "nominal": nominal, "identified": identified, "true": true}
 
 
 def study(config: Config, n: int, seed: int) -> list[dict[str, Any]]:
@@ -92,14 +94,22 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"{t['spool_time_constant_ms']:.2f} / {v['spool_time_constant_ms']:.2f} | "
             f"{t['delay_samples']:.0f} / {v['delay_samples']:.2f} | {r['validation_fit_percent']:.2f} % | "
             f"{r['nominal']['step']:.4f} / {r['identified']['step']:.4f} | "
-            f"{r['nominal']['tracking']:.3f} / {r['identified']['tracking']:.3f} | {r['fit'].wall_s:.1f} |")
+            f"{r['nominal']['tracking']:.3f} / {r['identified']['tracking']:.3f} | "
+            + (f"{r['true']['step']:.4f} / {r['true']['tracking']:.3f} | " if r["true"] else "- | ")
+            + f"{r['fit'].wall_s:.1f} |")
     return "\n".join(lines)
 
 
 def main(argv: list[str]) -> int:
     n = int(argv[0]) if argv else 8
     seed = int(argv[1]) if len(argv) > 1 else 2026
-    print(table(study(load_config(default_config_path()), n, seed)))
+    config = load_config(default_config_path())
+    excite = load_scenario("identify", config.plant.stroke_m)
+    rows = []
+    for v in latin_hypercube(config, excite, n, seed):
+        rows.append(plant_row(config, v, with_true_model=True))
+        print(table(rows[-1:]).splitlines()[-1], flush=True)
+    print(table(rows))
     return 0
 
 

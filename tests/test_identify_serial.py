@@ -1,0 +1,85 @@
+"""Identification from a log recorded in real time over the serial link to the virtual DSP.
+
+The daemon (`rtctl run`, serial driver) drives the virtual DSP's plant; `rtctl ctl reference
+--scenario identify` plays the excitation; `rtctl identify` fits that log. The same plant
+identified from a lockstep loopback run must give the same flow gain, null bias and spool
+time constant within the fits' standard errors (3 sigma of the difference). The transport
+delay differs between the two (the link adds up to a period or two) and is not compared.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIGS, ROOT, run_cli
+from rtctl.config import load_config
+from rtctl.scenario import load_scenario
+from rtctl.session import run_hil
+from rtctl.telemetry import write_csv
+from tests.test_daemon import ctl, wait_up
+from tests.test_dsp import DspProcess
+
+COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
+
+
+def _config(tmp: Path) -> Path:
+    """serial-dsp.yaml, with the overrun-burst trip raised: a shared 2-core machine stalls a
+    Python process for tens of ms now and then, which is not what this test is about (the
+    fit leaves out the stretched periods; the trip has its own tests)."""
+    path = tmp / "serial.yaml"
+    path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
+                                    "safety": {"overrun_trip_periods": 100, "stale_periods": 20}}))
+    return path
+
+
+def test_identification_over_serial_matches_loopback(tmp_path):
+    cfg_path = _config(tmp_path)
+    cfg = load_config(cfg_path)
+    sc = load_scenario("identify", cfg.plant.stroke_m)
+    sock, log = tmp_path / "ctl.sock", tmp_path / "serial.csv"
+    with DspProcess("--config", str(cfg_path), "--transport", "serial", "--port", "pty",
+                    "--x0-mm", "37.5", "--watchdog-ms", "500") as dsp:
+        with open(tmp_path / "daemon.err", "w") as err:
+            proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(cfg_path),
+                                     "--port", dsp.port, "--socket", str(sock), "--log", str(log)],
+                                    cwd=ROOT, stderr=err, stdout=subprocess.DEVNULL)
+        try:
+            wait_up(sock, proc)
+            reply = ctl(sock, "reference", "--scenario", "identify")
+            time.sleep(reply["move_s"] + sc.duration_s + 0.5)
+            status = ctl(sock, "status")
+            assert status["state"] == "running", json.dumps(status)[:3000]
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=30) == 0, (tmp_path / "daemon.err").read_text()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    serial = run_cli("identify", str(log), "--config", str(cfg_path), "--json", timeout=600)
+    assert serial.returncode == 0, serial.stderr
+
+    lb_log = tmp_path / "loopback.csv"
+    run = run_hil(cfg, sc, "pid")
+    write_csv(lb_log, run.recorder.columns, run.recorder.rows())
+    loopback = run_cli("identify", str(lb_log), "--config", str(cfg_path), "--json", timeout=600)
+    assert loopback.returncode == 0, loopback.stderr
+
+    a = json.loads(serial.stdout)["parameters"]
+    b = json.loads(loopback.stdout)["parameters"]
+    report = {k: (a[k]["value"], b[k]["value"], a[k]["se"], b[k]["se"]) for k in COMPARED}
+    for k in COMPARED:
+        diff = abs(a[k]["value"] - b[k]["value"])
+        assert diff <= 3.0 * np.hypot(a[k]["se"], b[k]["se"]), (k, report)
+    # and both are the plant's (the virtual DSP simulates the config's plant)
+    assert a["rated_flow_l_min"]["value"] == pytest.approx(cfg.plant.rated_flow_m3_s * 6e4, rel=0.03)
+    assert abs(a["valve_null_bias_ma"]["value"] - cfg.plant.valve_null_bias_a * 1e3) < 0.05
+    assert a["delay_samples"]["value"] >= b["delay_samples"]["value"] - 0.1
