@@ -20,6 +20,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "transport": ("rtctl.drivers.bench_transport", "bench_transports"),
     "codecs": ("rtctl.drivers.bench_codecs", "bench_codecs"),
     "latency": ("rtctl.bench_latency", "bench_latency"),
+    "identify": ("rtctl.bench_identify", "bench_identify"),
 }
 
 

@@ -44,9 +44,11 @@ from rtctl.units import L_MIN, MA, MS
 SEGMENT_S = 0.1                 # fit segments: short enough that drift is small, long for the bias
 VALIDATION_SEGMENT_S = 0.5      # validation simulations: longer, from the measured position only
 MAX_DELAY = 3                   # periods of transport delay the fit allows
+MIN_DELAY = -0.9                # (see identify: no bound at the physical 0)
 STOP_MARGIN_M = 2e-3            # segments that come this close to an end stop are not used
 FIT_SUBSTEPS_MIN = 4            # RK4 sub-steps per period in the fit (tests/test_identify_simulate.py)
-IDENTIFIABLE_REL_SE = 0.1       # a parameter is called identifiable when its relative SE is below this
+IDENTIFIABLE_REL_SE = 0.1
+METHOD = "trf"       # a parameter is called identifiable when its relative SE is below this
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +120,7 @@ def _parameters(prior: HydraulicParams, fitted: Sequence[str] = ()) -> list[Para
             Parameter("leakage_m5_per_n_s", 0.0, 100.0 * ctl, 1e-2 * ctl),
             Parameter("spring_n_per_m", 0.0, 20.0 * max(prior.spring_n_per_m, 100.0),
                       1e-2 * max(prior.spring_n_per_m, 100.0)),
-            Parameter("coulomb_friction_n", 0.0, 20.0 * max(prior.coulomb_friction_n, 10.0),
+            Parameter("coulomb_friction_n", 0.0, 5.0 * max(prior.coulomb_friction_n, 10.0),
                       1e-2 * max(prior.coulomb_friction_n, 10.0))]
     return [p for p in every if p.key in (fitted or FITTED)]
 
@@ -134,7 +136,7 @@ def with_values(prior: HydraulicParams, values: dict[str, float]) -> HydraulicPa
 def fit_substeps(p: HydraulicParams, period_s: float) -> int:
     """RK4 sub-steps per period for the fit: |lambda| h <= 2.5 on the fastest rate (the friction's
     slope at rest or the hydraulic mode; RK4 is stable to 2.78), at least FIT_SUBSTEPS_MIN.
-    The friction is not fitted, so this holds for every candidate of a fit."""
+    The fit takes the largest over the candidates it evaluates together."""
     friction_rate = (p.damping_n_s_per_m + p.static_friction_n / p.friction_smoothing_m_s) / p.mass_kg
     rate = max(friction_rate, p.hydraulic_natural_freq_rad_s)
     return max(FIT_SUBSTEPS_MIN, math.ceil(period_s * rate / 2.5))
@@ -228,7 +230,6 @@ class _Problem:
                  resolution_m: float) -> None:
         self.log, self.seg, self.prior, self.params = log, seg, prior, params
         self.scale = 1.0 / resolution_m         # residuals in encoder counts
-        self.substeps = fit_substeps(prior, log.period_s)
         rows = seg.starts[:, None] + seg.pad + np.arange(seg.length)[None, :]
         self.y = log.y_m[rows]                  # (S, length)
         self.x0 = log.y_m[seg.starts]
@@ -240,8 +241,10 @@ class _Problem:
 
     def simulate(self, cands: Sequence[HydraulicParams]) -> np.ndarray:
         self.evaluations += 1
+        # the fitted friction sets the stiffest rate: the sub-step follows the candidates
+        substeps = max(fit_substeps(c, self.log.period_s) for c in cands)
         return simulate_segments(cands, self.log.u_a, self.seg.starts, self.seg.length + self.seg.pad,
-                                 self.x0, self.log.period_s, self.substeps)
+                                 self.x0, self.log.period_s, substeps)
 
     def _project(self, e: np.ndarray) -> np.ndarray:
         """Remove each segment's mean along the last axis (the unknown offset)."""
@@ -313,7 +316,7 @@ def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: flo
     seg = cut_segments(log, VALIDATION_SEGMENT_S, stroke_m)
     if seg.count == 0:
         raise ValueError(f"{log.source}: no {VALIDATION_SEGMENT_S:g} s stretch of usable cycles to validate on")
-    d = int(round(delay))
+    d = max(0, int(round(delay)))
     x0 = log.y_m[np.minimum(seg.starts + d, len(log.y_m) - 1)]
     sims = simulate_segments([params], log.u_a, seg.starts, seg.length + seg.pad, x0, log.period_s,
                              fit_substeps(params, log.period_s))
@@ -381,13 +384,15 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
                          f"(need {2 * (len(params) + 1)}; the end stops and invalid cycles are left out)")
     problem = _Problem(log, seg, prior, params, resolution_m)
     theta0 = np.array([_ACCESS[p.key][0](prior) for p in params] + [0.5])
-    theta0 = np.clip(theta0, [p.low for p in params] + [0.0], [p.high for p in params] + [MAX_DELAY])
-    lower = np.array([p.low for p in params] + [0.0])
+    # The delay may go a little below 0 (prediction ahead): a bound at the true value (0 on
+    # the loopback plant) would slow the trust region down near it and bias the estimate.
+    lower = np.array([p.low for p in params] + [MIN_DELAY])
     upper = np.array([p.high for p in params] + [float(MAX_DELAY)])
-    # dogbox: the leakage-spring-friction valley is long and flat; trf crawls along it for
-    # ~50 evaluations where dogbox stops after ~15 at the same flow gain, bias and lag.
-    sol = least_squares(problem.fun, theta0, jac=problem.jac, bounds=(lower, upper), x_scale="jac",
-                        method="dogbox", xtol=1e-8, ftol=1e-8, max_nfev=40)
+    # trf: the leakage-spring-friction valley is long and flat; trf follows it (~30-40
+    # evaluations), dogbox stops early in it with the flow gain up to 3 % off.
+    scale = np.array([max(abs(v), 100.0 * p.step) for p, v in zip(params, theta0)] + [1.0])
+    sol = least_squares(problem.fun, theta0, jac=problem.jac, bounds=(lower, upper), x_scale=scale,
+                        method=METHOD, xtol=1e-8, ftol=1e-8, max_nfev=40)
     theta = sol.x
     r, J = problem.evaluate(theta)
     names = [p.key for p in params] + [DELAY_KEY]
