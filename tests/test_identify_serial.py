@@ -37,7 +37,7 @@ def _config(tmp: Path) -> Path:
     fit leaves out the stretched periods; the trip has its own tests)."""
     path = tmp / "serial.yaml"
     path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
-                                    "safety": {"overrun_trip_periods": 100, "stale_periods": 20}}))
+                                    "safety": {"overrun_trip_periods": 1000, "stale_periods": 200}}))
     return path
 
 

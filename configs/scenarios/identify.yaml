@@ -9,10 +9,12 @@
 #   62-230 Hz        the spool lag (corner 1/(2 pi tau_v) = 40-160 Hz) and a transport delay
 #   230 Hz           as close to the hydraulic mode (~450 Hz, 250 Hz at the softest plant
 #                    of the uncertainty set) as the 1 kHz loop can put energy
-# Safety: the reference stays within 37.5 +- 34 mm only if every peak adds up, which the
-# Schroeder phases prevent (measured: 21-54 mm); the current peaks at ~8 mA (limit 20 mA),
-# its slew at ~4 mA/ms (limit 20 mA/ms). Run it with the water flow off: the fit cannot see
-# the load force, and a steady force through the leakage looks like a null bias.
+# Safety (measured on the documented plant): the reference spans 4.8-69.2 mm (the Schroeder
+# phases keep the peaks from adding up to 37.5 +- 37 mm), but the piston, which does not
+# follow the fast components, stays within 20-55 mm, clear of the soft stroke limits
+# (1.5/73.5 mm); the current peaks at 9.6 mA (limit 20 mA), its slew at 3.5 mA/ms (limit
+# 20 mA/ms). Run it with the water flow off: the fit cannot see the load force, and a
+# steady force through the leakage looks like a null bias.
 name: identify
 description: multi-sine excitation about mid-stroke under PID, for rtctl identify
 duration_s: 24.0

@@ -1,0 +1,74 @@
+"""Issue 10's done-when: identification on hidden plants drawn from the default uncertainty set.
+
+Eight plants (Latin hypercube, fixed seed) are simulated; the fit sees only each plant's logs
+(the identify scenario under PID; validation on a PID run of the tracking reference, flow
+off) and starts from the shipped nominal model. Targets: flow gain within 3 %, null bias
+within 0.05 mA, spool time constant within 25 %, validation fit >= 95 %. Then S/D-Ob runs on
+each plant (with its water-flow disturbance) with the identified model: step steady error
+<= 0.02 mm and tracking max error <= 1 mm, unless the plant needs what the log cannot show
+(the hydraulic mode: bulk modulus and mass, held at nominal), which the test then checks by
+giving S/D-Ob the identified model with the plant's own bulk modulus and mass.
+`python -m rtctl.identification.study 8 2026` prints the per-plant table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from conftest import shipped_config
+from rtctl.identification.study import evaluate_model, plant_row
+from rtctl.scenario import load_scenario
+from rtctl.uncertainty import latin_hypercube
+
+N_PLANTS, SEED = 8, 2026
+STEP_MM, TRACKING_MM = 0.02, 1.0
+
+
+@pytest.fixture(scope="module")
+def rows():
+    cfg = shipped_config()
+    variants = latin_hypercube(cfg, load_scenario("identify", cfg.plant.stroke_m), N_PLANTS, SEED)
+    return [(v, plant_row(cfg, v)) for v in variants]
+
+
+def test_identified_parameters_meet_the_targets(rows):
+    bad = []
+    for v, r in rows:
+        t, val = r["truth"], r["values"]
+        ok = (abs(r["flow_error_percent"]) <= 3.0 and abs(r["bias_error_ma"]) <= 0.05
+              and abs(r["tau_error_percent"]) <= 25.0 and r["validation_fit_percent"] >= 95.0)
+        # the fit was not handed the truth: it started from the shipped nominal model
+        assert r["fit"].prior["rated_flow_l_min"] == pytest.approx(6.70)
+        if not ok:
+            bad.append((v.index, t, val, r["validation_fit_percent"]))
+    assert not bad, bad
+
+
+def _meets(m: dict) -> bool:
+    return m["step"] <= STEP_MM and m["tracking"] <= TRACKING_MM
+
+
+def test_sdob_with_the_identified_model(rows):
+    cfg = shipped_config()
+    failures = []
+    for v, r in rows:
+        if _meets(r["identified"]):
+            continue
+        # the hydraulic mode is held at nominal (not identifiable at 1 kHz): given the plant's
+        # own bulk modulus and mass on top of the identified model, S/D-Ob must meet the targets
+        rig_plant = r["fit"].params
+        from rtctl.uncertainty import apply_variant
+        truth, _ = apply_variant(cfg, load_scenario("identify", cfg.plant.stroke_m), v)
+        model = dataclasses.replace(rig_plant, bulk_modulus_pa=truth.plant.bulk_modulus_pa,
+                                    mass_kg=truth.plant.mass_kg)
+        with_mode = evaluate_model(cfg, v, model)
+        if not _meets(with_mode):
+            failures.append((v.index, r["identified"], with_mode))
+    assert not failures, failures
+    # and the identification is what makes the difference on most plants: the nominal model
+    # misses the targets where the identified one meets them
+    gained = sum(1 for _, r in rows if _meets(r["identified"]) and not _meets(r["nominal"]))
+    lost = sum(1 for _, r in rows if _meets(r["nominal"]) and not _meets(r["identified"]))
+    assert gained >= 3 and lost == 0, [(v.index, r["nominal"], r["identified"]) for v, r in rows]
