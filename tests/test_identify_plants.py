@@ -18,7 +18,7 @@ import dataclasses
 import pytest
 
 from conftest import shipped_config
-from rtctl.identification.study import evaluate_model, plant_row
+from rtctl.identification.study import evaluate_model, plant_row, table
 from rtctl.scenario import load_scenario
 from rtctl.uncertainty import latin_hypercube
 
@@ -30,7 +30,11 @@ STEP_MM, TRACKING_MM = 0.02, 1.0
 def rows():
     cfg = shipped_config()
     variants = latin_hypercube(cfg, load_scenario("identify", cfg.plant.stroke_m), N_PLANTS, SEED)
-    return [(v, plant_row(cfg, v)) for v in variants]
+    out = []
+    for v in variants:
+        out.append((v, plant_row(cfg, v)))
+        print("\n" + table([out[-1][1]]).splitlines()[-1], flush=True)   # the table, with -s
+    return out
 
 
 def test_identified_parameters_meet_the_targets(rows):
