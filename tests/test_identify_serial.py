@@ -28,7 +28,7 @@ from conftest import CONFIGS, ROOT, run_cli
 from rtctl.config import load_config
 from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
-from rtctl.telemetry import write_csv
+from rtctl.telemetry import read_csv, write_csv
 from tests.test_daemon import ctl, wait_up
 from tests.test_dsp import DspProcess
 
@@ -36,12 +36,14 @@ COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
 
 
 def _config(tmp: Path) -> Path:
-    """serial-dsp.yaml, with the overrun-burst trip raised: a shared 2-core machine stalls a
-    Python process for tens of ms now and then, which is not what this test is about (the
-    fit leaves out the stretched periods; the trip has its own tests)."""
+    """serial-dsp.yaml, with the overrun-burst, stale-feedback and heartbeat trips raised: a
+    shared 2-core machine stalls a Python process for tens of ms now and then, which is not
+    what this test is about (the fit leaves out the stretched periods; the trips have their
+    own tests)."""
     path = tmp / "serial.yaml"
     path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
-                                    "safety": {"overrun_trip_periods": 1000, "stale_periods": 200}}))
+                                    "safety": {"overrun_trip_periods": 1000, "stale_periods": 200,
+                                               "heartbeat_timeout_ms": 5000.0}}))
     return path
 
 
@@ -67,6 +69,11 @@ def test_identification_over_serial_matches_loopback(tmp_path):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+    header, rows = read_csv(log)
+    cycles, overruns = len(rows), rows[-1, header.index("overruns")]
+    assert overruns < 0.05 * (cycles + overruns), (
+        f"the daemon missed {overruns:.0f} of {cycles + overruns:.0f} periods: the machine is too "
+        "loaded for a real-time run (not a failure of the identification)")
     serial = run_cli("identify", str(log), "--config", str(cfg_path), "--json", timeout=600)
     assert serial.returncode == 0, serial.stderr
 
