@@ -73,7 +73,10 @@ def test_quiet_and_verbose(tmp_path):
     quiet = run_cli("-q", "run", "--duration", "0.3", "--socket", str(tmp_path / "b"), timeout=60)
     quiet_after = run_cli("run", "-q", "--duration", "0.3", "--socket", str(tmp_path / "c"), timeout=60)
     verbose = run_cli("run", "-v", "--duration", "0.3", "--socket", str(tmp_path / "d"), timeout=60)
-    assert loud.returncode == quiet.returncode == quiet_after.returncode == verbose.returncode == 0, loud.stderr
+    # The log levels are judged here, not the loop's timing: on a loaded machine the daemon may
+    # stop on an overrun burst (exit 4, README's exit codes), which still logs at every level.
+    for proc in (loud, quiet, quiet_after, verbose):
+        assert proc.returncode in (0, 4), proc.stderr
     assert " INFO " in loud.stderr and " DEBUG " not in loud.stderr
     assert " INFO " not in quiet.stderr and " INFO " not in quiet_after.stderr
     assert " INFO " in verbose.stderr
