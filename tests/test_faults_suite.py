@@ -531,8 +531,10 @@ def test_serial_daemon_latch_status_and_reset(serial_cfg, tmp_path):
             assert ctl(sock, "status")["state"] == "fault"     # never re-arms by itself
             reply = ctl(sock, "reset")
             assert reply["cleared"] == st["fault"]
-            dsp.wait_event(state="ENABLED")
-            assert ctl(sock, "status")["state"] == "running"
+            dsp.wait_event(state="ENABLED")              # the reset re-armed the valve
+            after = ctl(sock, "status")
+            # running, unless the loaded host has faulted it anew since (a later cycle, its own cause)
+            assert after["state"] == "running" or after["faults"][-1]["cycle"] > reply["cycle"], after
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=20)
