@@ -282,10 +282,11 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
     args = ["--config", str(cfg_path), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
             "--watchdog-ms", str(WATCHDOG_S * 1e3), *[f"--inject={s}" for s in inject]]
     with DspProcess(*args) as dsp:
+        # a starved DSP process may take seconds to send its first frame: not what is under test
         if stall is None:
-            drv = SerialDriver(dsp.port)
+            drv = SerialDriver(dsp.port, open_timeout_s=10.0)
         else:
-            drv = Stall(dsp.port, stall_at_s=stall[0], stall_s=stall[1])
+            drv = Stall(dsp.port, stall_at_s=stall[0], stall_s=stall[1], open_timeout_s=10.0)
         drv.open()
         mon = SafetyMonitor(cfg, SP, drv)
         sup = Supervisor(stop_on_fault=False)
