@@ -209,6 +209,7 @@ def _serial_config(path: Path, stale: int, trip: int) -> Path:
     data["extends"] = str(CONFIGS / "testbed.yaml")
     data["loop"] = {"rate_hz": SERIAL_RATE_HZ}
     data["safety"] = {"stale_periods": stale, "overrun_trip_periods": trip}
+    data["driver"] = dict(data["driver"], open_timeout_s=10.0)   # the daemons': as serial_run's
     path.write_text(yaml.safe_dump(data))
     return path
 
