@@ -96,3 +96,12 @@ def pytest_terminal_summary(terminalreporter):
     terminalreporter.section("fault injection: time to the safe state")
     for r in rows:
         terminalreporter.write_line("  ".join(c.ljust(w) for c, w in zip(r[:3], widths)) + "  " + r[3])
+
+
+def write_recorder_csv(path, columns, rows) -> None:
+    """A HIL recorder's rows as a CSV log in the log's engineering units (header, then rows)."""
+    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
+
+    with open(path, "w", encoding="utf-8", newline="") as f:
+        f.write(csv_header(columns) + "\n")
+        write_csv_rows(f, rows, csv_scales(columns))

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, run_cli, shipped_config
+from conftest import CONFIGS, run_cli, shipped_config, write_recorder_csv
 from rtctl.config import load_config
 from rtctl.reference import MultiSine, RefSample
 from rtctl.scenario import load_scenario
 from rtctl.schema import ConfigError
 from rtctl.session import run_hil
-from rtctl.telemetry import read_csv, write_csv
+from rtctl.telemetry import read_csv
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
         run = run_hil(cfg, sc, "pid", duration_s=duration)
         assert run.result.fault is None
         path = tmp / f"{name}.csv"
-        write_csv(path, run.recorder.columns, run.recorder.rows())
+        write_recorder_csv(path, run.recorder.columns, run.recorder.rows())
         out[name] = path
     out["dir"] = tmp
     return out

@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, run_cli
+from conftest import CONFIGS, ROOT, run_cli, write_recorder_csv
 from rtctl.config import load_config
 from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
-from rtctl.telemetry import read_csv, write_csv
+from rtctl.telemetry import read_csv
 from tests.test_daemon import ctl, wait_up
 from tests.test_dsp import DspProcess
 
@@ -79,7 +79,7 @@ def test_identification_over_serial_matches_loopback(tmp_path):
 
     lb_log = tmp_path / "loopback.csv"
     run = run_hil(cfg, sc, "pid")
-    write_csv(lb_log, run.recorder.columns, run.recorder.rows())
+    write_recorder_csv(lb_log, run.recorder.columns, run.recorder.rows())
     loopback = run_cli("identify", str(lb_log), "--config", str(cfg_path), "--json", timeout=600)
     assert loopback.returncode == 0, loopback.stderr
 
