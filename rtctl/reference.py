@@ -95,6 +95,17 @@ class MinSnapStep(Reference):
         out.j_m_s3 = k3 * dddp
 
 
+class RawStep(Reference):
+    """x0 before t0, x1 from t0 on, all derivatives 0: the paper's unshaped step."""
+
+    def __init__(self, x0_m: float, x1_m: float, t0_s: float) -> None:
+        self.x0_m, self.x1_m, self.t0_s = x0_m, x1_m, t0_s
+
+    def sample(self, t_s: float, out: RefSample) -> None:
+        out.x_m = self.x1_m if t_s >= self.t0_s else self.x0_m
+        out.v_m_s = out.a_m_s2 = out.j_m_s3 = 0.0
+
+
 # --- exact 4th-order prefilter ----------------------------------------------------------
 
 # Peak speed of the unit step response of omega^4/(s+omega)^4, per omega:

@@ -15,7 +15,7 @@ from rtctl import reference as refgen
 from rtctl.config import MM, configs_dir
 from rtctl.schema import ConfigError, Reader, load_yaml
 
-REFERENCE_TYPES = ("hold", "minsnap-step", "prefilter-step", "sine", "setpoints", "csv")
+REFERENCE_TYPES = ("hold", "step", "minsnap-step", "prefilter-step", "sine", "setpoints", "csv")
 EVALUATIONS = ("step", "tracking")
 
 
@@ -60,13 +60,13 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
     spec: dict[str, Any] = {"type": kind}
     if kind == "hold":
         spec["x_m"] = r.number("position_mm", ge=0.0) * MM
-    elif kind in ("minsnap-step", "prefilter-step"):
+    elif kind in ("step", "minsnap-step", "prefilter-step"):
         spec["x0_m"] = r.number("from_mm", ge=0.0) * MM
         spec["x1_m"] = r.number("to_mm", ge=0.0) * MM
         spec["t0_s"] = r.number("start_s", 0.0, ge=0.0)
         if kind == "minsnap-step":
             spec["duration_s"] = r.number("duration_s", gt=0.0)
-        else:
+        elif kind == "prefilter-step":
             spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0)
     elif kind == "sine":
         spec["center_m"] = r.number("center_mm", ge=0.0) * MM
@@ -96,6 +96,8 @@ def make_reference(spec: dict[str, Any], dt_s: float) -> refgen.Reference:
     kind = spec["type"]
     if kind == "hold":
         return refgen.Setpoints([0.0], [spec["x_m"]], 1.0)
+    if kind == "step":
+        return refgen.RawStep(spec["x0_m"], spec["x1_m"], spec["t0_s"])
     if kind == "minsnap-step":
         return refgen.MinSnapStep(spec["x0_m"], spec["x1_m"], spec["t0_s"], spec["duration_s"])
     if kind == "prefilter-step":
@@ -143,8 +145,9 @@ def load_scenario(name_or_path: str, stroke_m: float | None = None) -> Scenario:
     top.done()
     step = None
     if evaluation == "step":
-        if reference["type"] not in ("minsnap-step", "prefilter-step"):
-            raise top.error("evaluation.kind", "step evaluation needs a minsnap-step or prefilter-step reference")
+        if reference["type"] not in ("step", "minsnap-step", "prefilter-step"):
+            raise top.error("evaluation.kind",
+                            "step evaluation needs a step, minsnap-step or prefilter-step reference")
         step = StepSpec(reference["t0_s"], reference["x0_m"], reference["x1_m"])
         if final_window >= duration - reference["t0_s"]:
             raise top.error("evaluation.final_window_s", "must be shorter than the time after the step")

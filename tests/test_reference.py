@@ -254,3 +254,17 @@ def test_csv_profile_binary_file(tmp_path):
     with pytest.raises(ValueError) as exc:
         CsvProfile(p, 10.0, 1e-3)
     assert str(p) in str(exc.value)
+
+
+def test_raw_step_jumps_with_zero_derivatives_and_the_step_raw_scenario_uses_it():
+    from rtctl.reference import RawStep
+    from rtctl.scenario import load_scenario, make_reference
+
+    ref, out = RawStep(0.01875, 0.05625, 0.2), RefSample()
+    ref.sample(0.2 - 1e-9, out)
+    assert (out.x_m, out.v_m_s, out.a_m_s2, out.j_m_s3) == (0.01875, 0.0, 0.0, 0.0)
+    ref.sample(0.2, out)
+    assert (out.x_m, out.v_m_s, out.a_m_s2, out.j_m_s3) == (0.05625, 0.0, 0.0, 0.0)
+    sc = load_scenario("step-raw", 0.075)
+    assert sc.step is not None and sc.step.target_m - sc.step.y0_m == pytest.approx(0.0375)
+    assert isinstance(make_reference(sc.reference, 1e-3), RawStep)

@@ -44,6 +44,9 @@ class PID(Controller):
     Anti-windup: the integrator moves towards saturation only until the output
     reaches the current limit, never beyond, and its own magnitude stays within
     the limit (as simple-pid clamps it).
+    The model's valve null bias is compensated: the command is the PID's current minus
+    the bias (the valve's spool is centred at -bias), so an identified bias costs no
+    integral action.
     """
 
     name: ClassVar[str] = "pid"
@@ -51,7 +54,8 @@ class PID(Controller):
     term_names: ClassVar[tuple[str, ...]] = ("pid_p", "pid_i", "pid_d")
 
     def __init__(self, kp: float, ki_per_s: float, kd_s: float, derivative_filter_s: float,
-                 stroke_m: float, rated_current_a: float, current_limit_a: float) -> None:
+                 stroke_m: float, rated_current_a: float, current_limit_a: float,
+                 null_bias_a: float = 0.0) -> None:
         if min(kp, ki_per_s, kd_s, derivative_filter_s) < 0.0:
             raise ValueError("PID gains and the derivative filter time must be >= 0")
         if stroke_m <= 0.0 or rated_current_a <= 0.0 or current_limit_a <= 0.0:
@@ -60,6 +64,10 @@ class PID(Controller):
         self.derivative_filter_s = derivative_filter_s
         self.stroke_m, self.rated_current_a = stroke_m, rated_current_a
         self.current_limit_a = current_limit_a
+        if not (math.isfinite(null_bias_a) and abs(null_bias_a) < current_limit_a):
+            raise ValueError("null_bias_a must be finite and inside the current limit")
+        self.null_bias_a = null_bias_a
+        self._bias = null_bias_a / rated_current_a   # fraction of rated
         self._inv_stroke = 1.0 / stroke_m
         self._lim = current_limit_a / rated_current_a   # output limit, fraction of rated
         self._i = 0.0            # integral term for the next output
@@ -73,7 +81,8 @@ class PID(Controller):
     def from_gains(cls, gains: PIDGains, model: HydraulicParams, current_limit_a: float) -> PID:
         """Build from configured gains; stroke and rated current come from the nominal model."""
         return cls(gains.kp, gains.ki_per_s, gains.kd_s, gains.derivative_filter_s,
-                   model.stroke_m, model.rated_current_a, current_limit_a)
+                   model.stroke_m, model.rated_current_a, current_limit_a,
+                   model.valve_null_bias_a)
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
         """Seed the state so that the next output, for unchanged inputs, is `u_a`."""
@@ -81,7 +90,7 @@ class PID(Controller):
         lim = self._lim
         self._y_prev = y_m * self._inv_stroke
         self._d = 0.0
-        self._i = min(max(u_a / self.rated_current_a - self.kp * e, -lim), lim)
+        self._i = min(max(u_a / self.rated_current_a + self._bias - self.kp * e, -lim), lim)
         self._p_out, self._i_out, self._d_out = self.kp * e, self._i, 0.0
 
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
@@ -116,7 +125,7 @@ class PID(Controller):
         self._d = d
         self._y_prev = y
         self._p_out, self._i_out, self._d_out = p, i, d
-        return min(max(u, -lim), lim) * self.rated_current_a
+        return min(max(u - self._bias, -lim), lim) * self.rated_current_a
 
     def terms(self) -> tuple[float, ...]:
         return (self._p_out, self._i_out, self._d_out)

@@ -112,6 +112,12 @@ class SmcSOb(Controller):
         self.inv_phi = 1.0 / cfg.boundary_layer_m_s2
         self.mode = SWITCHING.index(cfg.switching)   # 0 sign, 1 sat, 2 implicit
         self.inv_ku = 1.0 / model.k_u
+        # The valve's spool is centred at -bias: the law computes the current the valve must
+        # see (which the observer's model takes as its input), the command is that minus the
+        # nominal bias.
+        self.bias = nominal.valve_null_bias_a
+        if not (math.isfinite(self.bias) and abs(self.bias) < current_limit_a):
+            raise ValueError("the model's valve null bias must be finite and inside the current limit")
         warn_gains(cfg.observer, self.name)
         self.obs = SlidingModeObserver(model, cfg.observer, self._make_dob(),
                                        nominal.spool_time_constant_s)
@@ -165,6 +171,7 @@ class SmcSOb(Controller):
         return (reach + ref.j_m_s3 + c2 * e3 + c1 * e2 + f - o.d_hat) * self.inv_ku
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
+        u_a += self.bias     # as the valve sees it
         self.obs.reset(y_m, ref.v_m_s, ref.a_m_s2, 0.0, u_a)
         u0 = self._law(ref, self.dt_s)
         self._bumpless(u0, u_a)
@@ -174,7 +181,7 @@ class SmcSOb(Controller):
         self._off = u_a - u0
 
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
-        self.obs.step(y_m, u_last_a, dt_s)
+        self.obs.step(y_m, u_last_a + self.bias, dt_s)
         u = self._law(ref, dt_s)
         off = self._off
         self.u_off = off
@@ -182,6 +189,7 @@ class SmcSOb(Controller):
             u += off
             off *= math.exp(-dt_s / self.cfg.bumpless_tau_s)
             self._off = off if abs(off) > 1e-12 else 0.0
+        u -= self.bias
         lim = self.limit
         if u > lim:
             u = lim
