@@ -114,8 +114,10 @@ controllers:
     bumpless_tau_ms: 20.0            # decay of the start-up offset that makes the first output the current already applied
     observer:
       variant: levant                # homogeneous exponents 2/3, 1/3, 0 (the proven form); the paper's 1/2, 1/2, 0 does as well with matched gains
-      lipschitz_m_s3: 1.0e5          # L: without a DOB the sign term carries all of d plus the model error in motion; at 3e4 the step error peaks at 0.33 mm
-      disturbance_bound_m_s3: 3.0e4  # C_h (Eq. 21-22): |d| ~ 1.1e4 plus flow-gain and spool-lag model error during the step
+      lipschitz_m_s3: 1.0e5          # L at rest (the nominal tuning): without a DOB the sign term carries all of d plus the model error in motion; at 3e4 the step error peaks at 0.33 mm
+      disturbance_bound_m_s3: 3.0e4  # C_h (Eq. 21-22): |d| ~ 1.1e4 plus spool-lag model error during the step
+      input_gain_error: 0.45         # rho: L grows by rho k_u |u| / 1.1 (observers.py), tuned over the uncertainty set (python -m rtctl.tuning_robust): flow x0.6-1.4 times sqrt(supply x0.9-1.05) is |k_u,true/k_u - 1| <= 0.43; unscheduled, L = 1e5 ran away at flow x0.8 and x1.2
+      gain_hold_ms: 100.0            # the schedule's peak current decays over 0.1 s: the spool-lag and DOB residuals outlive a drop of the current
       substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
       model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (MODEL.md 2 leaves it out): without it smc-sob fails at L = 3e4
   smc-sdob:
@@ -128,8 +130,10 @@ controllers:
     bumpless_tau_ms: 20.0            # as smc-sob (d^ takes the start-up mismatch first, within mu3 - C_h)
     observer:
       variant: levant                # as smc-sob
-      lipschitz_m_s3: 3.0e4          # L: with d^ in the observer's model the sign term carries only d - d^ and model error; 9e3 still works
+      lipschitz_m_s3: 3.0e4          # L at rest (the nominal tuning): with d^ in the observer's model the sign term carries only d - d^ and model error; 9e3 still works
       disturbance_bound_m_s3: 1.0e4  # C_h: the residual d - d^ plus model error
+      input_gain_error: 0.45         # as smc-sob: the DOB (kd = 30 rad/s) cannot follow the input-gain error when the current jumps; unscheduled, L = 2e5 ran away on step-raw at flow x0.6 and x1.4
+      gain_hold_ms: 100.0            # as smc-sob (~3 / kd: d^ has caught up with a drop of the current)
       substeps: 4                    # as smc-sob; ~8 us per update
       model_valve_lag: true          # as smc-sob: margin in L (without it the loop fails at L = 9e3)
     dob:

@@ -13,6 +13,17 @@ linear between samples, so the nominal model adds no truncation error at any ste
 Variants of the corrections (e = y - xi1^):
   paper:  z1 = mu1 |e|^(1/2) sgn e,  z2 = mu2 |e|^(1/2) sgn e,  z3 = mu3 sgn e   (Eq. 18 as printed)
   levant: z1 = mu1 |e|^(2/3) sgn e,  z2 = mu2 |e|^(1/3) sgn e,  z3 = mu3 sgn e   (homogeneous)
+
+Input-gain error (levant only, `input_gain_error` = rho > 0). The model's k_u u is wrong by
+(k_u,true - k_u) u when the valve's flow gain differs from the model's: a perturbation of the
+xi3 channel that grows with the current, up to rho k_u i_max (~5e5 m/s^3 for rho = 0.4 at
+20 mA), far above a gain tuned for the disturbance alone. Once it exceeds mu3 the observer
+leaves its sliding mode, x1^ drifts from y, the law saturates the current on the wrong state
+and so raises the perturbation further: a runaway. The gains are therefore scheduled on the
+current (a variable-gain differentiator): L(t) = L + rho k_u g(t) / 1.1, mu_i = k_i L(t)^(i/3),
+where g is |u| held at its peak and released with the time constant `gain_hold_s` (the
+residual of a DOB, or of the spool lag, outlives a drop of the current). At rest the gains are
+those of L: the steady-state accuracy of the nominal tuning is kept.
 """
 
 from __future__ import annotations
@@ -51,6 +62,8 @@ class ObserverGains:
     disturbance_bound_m_s3: float
     substeps: int = 1
     model_valve_lag: bool = False   # feed the model k_u * (u through the nominal spool lag tau_v)
+    input_gain_error: float = 0.0   # rho: |k_u,true / k_u - 1| the gains are scheduled for (levant)
+    gain_hold_s: float = 0.1        # release time constant of the current's peak in the schedule
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -63,11 +76,23 @@ class ObserverGains:
             raise ValueError("observer disturbance_bound_m_s3 must be >= 0")
         if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 64):
             raise ValueError(f"observer substeps must be an integer in 1..64, got {self.substeps!r}")
+        if not (math.isfinite(self.input_gain_error) and 0.0 <= self.input_gain_error <= 10.0):
+            raise ValueError("observer input_gain_error must be in 0..10 (a fraction of k_u)")
+        if self.input_gain_error > 0.0 and self.variant != "levant":
+            raise ValueError("observer input_gain_error schedules levant gains only")
+        if not (math.isfinite(self.gain_hold_s) and self.gain_hold_s > 0.0):
+            raise ValueError("observer gain_hold_s must be > 0")
+
+    @property
+    def lipschitz_m_s3(self) -> float:
+        """L of the levant gains (mu3 / 1.1)."""
+        return self.mu3 / LEVANT_COEFFS[2]
 
     @classmethod
     def levant(cls, lipschitz_m_s3: float, substeps: int = 1,
                disturbance_bound_m_s3: float | None = None,
-               model_valve_lag: bool = False) -> ObserverGains:
+               model_valve_lag: bool = False, input_gain_error: float = 0.0,
+               gain_hold_s: float = 0.1) -> ObserverGains:
         """Levant gains mu_i = k_i L^(i/3), k = (2, 2.12, 1.1)."""
         lip = float(lipschitz_m_s3)
         if not lip > 0.0:
@@ -75,13 +100,13 @@ class ObserverGains:
         k1, k2, k3 = LEVANT_COEFFS
         bound = lip if disturbance_bound_m_s3 is None else disturbance_bound_m_s3
         return cls("levant", k1 * lip ** (1 / 3), k2 * lip ** (2 / 3), k3 * lip, bound, substeps,
-                   model_valve_lag)
+                   model_valve_lag, input_gain_error, gain_hold_s)
 
     @classmethod
     def from_reader(cls, r: Reader) -> ObserverGains:
         """From a config section: `variant`, `substeps`, `model_valve_lag`,
-        `disturbance_bound_m_s3`, and either `lipschitz_m_s3` (levant: gains scaled from L)
-        or `mu1`, `mu2`, `mu3`."""
+        `disturbance_bound_m_s3`, and either `lipschitz_m_s3` (levant: gains scaled from L,
+        optionally scheduled by `input_gain_error` and `gain_hold_ms`) or `mu1`, `mu2`, `mu3`."""
         variant = r.string("variant", "levant", choices=VARIANTS)
         substeps = r.integer("substeps", 1, ge=1, le=64)
         lag = r.boolean("model_valve_lag", False)
@@ -93,7 +118,9 @@ class ObserverGains:
                 raise r.error("lipschitz_m_s3", "give either lipschitz_m_s3 or mu1..mu3, not both")
             lip = r.number("lipschitz_m_s3", gt=0.0)
             bound = r.number("disturbance_bound_m_s3", lip, ge=0.0)
-            g = cls.levant(lip, substeps, bound, lag)
+            rho = r.number("input_gain_error", 0.0, ge=0.0, le=10.0)
+            hold = r.number("gain_hold_ms", 100.0, gt=0.0, le=1e5) * 1e-3
+            g = cls.levant(lip, substeps, bound, lag, rho, hold)
         else:
             if not all(has_mu):
                 raise r.error(None, "give mu1, mu2 and mu3 (or lipschitz_m_s3 for variant levant)")
@@ -165,12 +192,19 @@ class SlidingModeObserver:
     """
 
     __slots__ = ("a1", "a2", "a3", "k_u", "mu1", "mu2", "mu3", "substeps", "paper", "dob",
-                 "tau_v", "u_f", "xi1", "xi2", "xi3", "x1", "x2", "x3", "d_hat", "z3", "y_prev")
+                 "tau_v", "u_f", "xi1", "xi2", "xi3", "x1", "x2", "x3", "d_hat", "z3", "y_prev",
+                 "lip0", "rho_ku", "hold_s", "u_peak", "lip")
 
     def __init__(self, model: ThirdOrderModel, gains: ObserverGains,
                  dob: ChenDOB | None = None, valve_lag_s: float = 0.0) -> None:
         self.a1, self.a2, self.a3, self.k_u = model.a1, model.a2, model.a3, model.k_u
         self.mu1, self.mu2, self.mu3 = gains.mu1, gains.mu2, gains.mu3
+        # Scheduled gains (input_gain_error > 0): L(t) = lip0 + rho k_u g(t) / 1.1.
+        self.lip0 = gains.lipschitz_m_s3
+        self.rho_ku = gains.input_gain_error * model.k_u / LEVANT_COEFFS[2]
+        self.hold_s = gains.gain_hold_s
+        self.u_peak = 0.0
+        self.lip = self.lip0
         self.substeps = gains.substeps
         self.paper = gains.variant == "paper"
         self.dob = dob
@@ -186,6 +220,8 @@ class SlidingModeObserver:
         """Seed at x1 = y with the given velocity, acceleration, d^ (with a DOB) and the
         current now applied (the spool-lag state, with model_valve_lag)."""
         self.u_f = u_a
+        self.u_peak = abs(u_a)
+        self._schedule()
         self.y_prev = y_m
         self.xi1 = y_m
         self.xi2 = x2_m_s + self.a3 * y_m
@@ -197,6 +233,14 @@ class SlidingModeObserver:
         else:
             self.d_hat = 0.0
         self._recover(y_m)
+
+    def _schedule(self) -> None:
+        if self.rho_ku > 0.0:
+            lip = self.lip0 + self.rho_ku * self.u_peak
+            self.lip = lip
+            k1, k2, k3 = LEVANT_COEFFS
+            c = math.cbrt(lip)
+            self.mu1, self.mu2, self.mu3 = k1 * c, k2 * c * c, k3 * lip
 
     def set_d_hat(self, d_hat_m_s3: float) -> None:
         """Re-seed the DOB output (bumpless start) without touching the states."""
@@ -212,6 +256,11 @@ class SlidingModeObserver:
     def step(self, y_m: float, u_a: float, dt_s: float) -> None:
         """Advance from the previous sample to this one: `y_m` measured now, `u_a` applied
         over the period just ended."""
+        if self.rho_ku > 0.0:
+            au = abs(u_a)
+            held = self.u_peak * math.exp(-dt_s / self.hold_s)
+            self.u_peak = au if au > held else held
+            self._schedule()
         a1 = self.a1
         a2 = self.a2
         a3 = self.a3

@@ -296,7 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="CTL.KEY=VALUE")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--nominal", action="store_true", help="the documented plant only")
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    ap.add_argument("--json-out", default=None, metavar="FILE", help="also write the JSON to FILE")
     args = ap.parse_args(argv)
     if args.samples < 1 or args.workers < 1:
         print("tuning_robust: --samples and --workers must be >= 1", file=sys.stderr)
@@ -308,8 +309,13 @@ def main(argv: list[str] | None = None) -> int:
                               args.workers, args.duration_s, args.nominal, progress=True)
     summary = summarise(runs)
     obj = objective(runs)
+    doc = {"samples": args.samples, "seed": args.seed, "candidate": {"gains": cand.gains,
+           "model": cand.model}, "objective": obj, "summary": summary}
+    if args.json_out:
+        with open(args.json_out, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
     if args.json:
-        print(json.dumps({"objective": obj, "summary": summary}, indent=1))
+        print(json.dumps(doc, indent=1))
         return 0
     for c, per in summary.items():
         for s, row in per.items():
