@@ -99,13 +99,18 @@ model: {}
 controllers:
   pid:
     # Paper gains, applied to normalised signals: error as a fraction of full
-    # stroke, output as a fraction of rated current (MODEL.md 3.1).
-    kp: 2.0
-    ki: 0.5                          # 1/s
-    kd: 0.1                          # s
-    derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement
+    # stroke, output as a fraction of rated current (MODEL.md 3.1). Kept as printed: over the
+    # uncertainty set (python -m rtctl.tuning_robust --samples 200) they neither run away nor
+    # touch a soft limit, and the baseline is the paper's. The command subtracts the model's
+    # valve_null_bias_ma (so do the SMCs).
+    kp: 2.0                          # paper; checked over the set
+    ki: 0.5                          # 1/s; paper; checked over the set
+    kd: 0.1                          # s; paper; checked over the set
+    derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement; checked over the set
   smc-sob:
-    # Tuned by `python -m rtctl.tuning` (one change at a time) on the documented plant at 1 kHz.
+    # Surface, c3, beta, phi: tuned by `python -m rtctl.tuning` (one change at a time) on the
+    # documented plant at 1 kHz, then checked over the uncertainty set; the observer's schedule
+    # (input_gain_error, gain_hold_ms) tuned over the set (`python -m rtctl.tuning_robust`).
     surface: hydraulic               # c1 = a2, c2 = a3: s ~ a2 x position error, the ~450 Hz hydraulic mode left in place (placing the poles at 100 rad/s instead goes unstable)
     c3_1_s: 100.0                    # position-loop bandwidth, 5x below the spool's 1/tau_v = 500 rad/s; 50..200 all meet the targets, 200 doubles sum|du|
     beta_m_s3: 1.1e4                 # ~ sup|d| (Eq. 16): 31.4 m/s^3 per N of F_d x (150 + 80 + 3 x 40 N)
@@ -116,12 +121,13 @@ controllers:
       variant: levant                # homogeneous exponents 2/3, 1/3, 0 (the proven form); the paper's 1/2, 1/2, 0 does as well with matched gains
       lipschitz_m_s3: 1.0e5          # L at rest (the nominal tuning): without a DOB the sign term carries all of d plus the model error in motion; at 3e4 the step error peaks at 0.33 mm
       disturbance_bound_m_s3: 3.0e4  # C_h (Eq. 21-22): |d| ~ 1.1e4 plus spool-lag model error during the step
-      input_gain_error: 0.45         # rho: L grows by rho k_u |u| / 1.1 (observers.py), tuned over the uncertainty set (python -m rtctl.tuning_robust): flow x0.6-1.4 times sqrt(supply x0.9-1.05) is |k_u,true/k_u - 1| <= 0.43; unscheduled, L = 1e5 ran away at flow x0.8 and x1.2
-      gain_hold_ms: 100.0            # the schedule's peak current decays over 0.1 s: the spool-lag and DOB residuals outlive a drop of the current
+      input_gain_error: 0.45         # rho, tuned over the uncertainty set: L grows by rho k_u |u| / 1.1 (observers.py); flow x0.6-1.4 times sqrt(supply x0.9-1.05) gives |k_u,true/k_u - 1| <= 0.43; rho = 0.25 runs away on step-raw at flow x1.4, 0.8 holds but chatters more; unscheduled, L = 1e5 ran away at flow x0.8 and x1.2
+      gain_hold_ms: 100.0            # tuned over the set's flow-gain corners: the peak current decays over 0.1 s (the spool-lag and DOB residuals outlive a drop of the current); 20 ms also holds there
       substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
       model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (MODEL.md 2 leaves it out): without it smc-sob fails at L = 3e4
   smc-sdob:
-    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.tuning`).
+    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.tuning` on the
+    # documented plant, the observer's schedule over the uncertainty set by rtctl.tuning_robust).
     surface: hydraulic               # as smc-sob
     c3_1_s: 100.0                    # as smc-sob, so that the two differ by the DOB only
     beta_m_s3: 3000.0                # ~ sup|d - d^|: the turbulence above kd and the 0.3 Hz swing's lag
