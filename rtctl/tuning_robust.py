@@ -45,7 +45,7 @@ import numpy as np
 
 from rtctl.units import MM
 
-__all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "objective",
+__all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "read_log", "objective",
            "summarise", "main", "LOST_MM", "FAIL_PENALTY", "TARGETS_MM"]
 
 LOST_MM = 5.0          # step: error at the end beyond which the controller has lost the reference
@@ -202,26 +202,48 @@ def _job(args: tuple[str, str, int]) -> RunFigures:
 def evaluate_candidate(config_path: str, cand: Candidate, controllers: Sequence[str],
                        scenarios: Sequence[str], samples: int, seed: int = 1, workers: int = 2,
                        duration_s: float | None = None, nominal: bool = False,
-                       progress: bool = False) -> list[RunFigures]:
+                       progress: bool = False, log_path: str | None = None) -> list[RunFigures]:
     """Every (controller, scenario, variant) of the campaign; `nominal` runs the documented
-    plant alone (variant -1) instead of the samples."""
+    plant alone (variant -1) instead of the samples. `log_path` gets one JSON line per run
+    as it completes (`--summarise FILE` reads it back)."""
     indices = [-1] if nominal else list(range(samples))
-    jobs = [(c, s, i) for c in controllers for s in scenarios for i in indices]
+    # variant-major: a campaign cut short still covers every (controller, scenario) pair
+    jobs = [(c, s, i) for i in indices for c in controllers for s in scenarios]
     init = (config_path, cand, tuple(scenarios), max(samples, 1), seed, duration_s)
-    if workers <= 1:
-        _init_worker(*init)
-        return [_job(j) for j in jobs]
-    import multiprocessing as mp
-
     out: list[RunFigures] = []
-    with mp.get_context("fork").Pool(workers, _init_worker, init) as pool:
-        for k, r in enumerate(pool.imap(_job, jobs, chunksize=2)):
-            out.append(r)
-            if progress:
-                print(f"\r{k + 1}/{len(jobs)}", end="", file=sys.stderr, flush=True)
+    log = open(log_path, "a", encoding="utf-8") if log_path else None
+    try:
+        if workers <= 1:
+            _init_worker(*init)
+            _collect(map(_job, jobs), len(jobs), out, log, progress)
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("fork").Pool(workers, _init_worker, init) as pool:
+                _collect(pool.imap(_job, jobs, chunksize=2), len(jobs), out, log, progress)
+    finally:
+        if log is not None:
+            log.close()
+    return out
+
+
+def _collect(results: Iterable[RunFigures], n: int, out: list[RunFigures], log: Any,
+             progress: bool) -> None:
+    for k, r in enumerate(results):
+        out.append(r)
+        if log is not None:
+            log.write(json.dumps(dataclasses.asdict(r)) + "\n")
+            log.flush()
+        if progress:
+            print(f"\r{k + 1}/{n}", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    return out
+
+
+def read_log(path: str) -> list[RunFigures]:
+    """The runs a `log_path` file holds (a campaign cut short is summarised as far as it got)."""
+    with open(path, encoding="utf-8") as f:
+        return [RunFigures(**json.loads(line)) for line in f if line.strip()]
 
 
 def _pct(values: Iterable[float], q: float) -> float:
@@ -298,6 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nominal", action="store_true", help="the documented plant only")
     ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
     ap.add_argument("--json-out", default=None, metavar="FILE", help="also write the JSON to FILE")
+    ap.add_argument("--log", default=None, metavar="FILE", help="append one JSON line per run")
+    ap.add_argument("--summarise", default=None, metavar="FILE",
+                    help="summarise the runs of a --log FILE instead of running")
     args = ap.parse_args(argv)
     if args.samples < 1 or args.workers < 1:
         print("tuning_robust: --samples and --workers must be >= 1", file=sys.stderr)
@@ -305,8 +330,12 @@ def main(argv: list[str] | None = None) -> int:
     controllers = args.controller or ["pid", "smc-sob", "smc-sdob"]
     scenarios = args.scenario or ["step", "tracking"]
     cand = Candidate(_parse_kv(args.set), _parse_kv(args.model))
-    runs = evaluate_candidate(args.config, cand, controllers, scenarios, args.samples, args.seed,
-                              args.workers, args.duration_s, args.nominal, progress=True)
+    if args.summarise:
+        runs = read_log(args.summarise)
+    else:
+        runs = evaluate_candidate(args.config, cand, controllers, scenarios, args.samples,
+                                  args.seed, args.workers, args.duration_s, args.nominal,
+                                  progress=True, log_path=args.log)
     summary = summarise(runs)
     obj = objective(runs)
     doc = {"samples": args.samples, "seed": args.seed, "candidate": {"gains": cand.gains,

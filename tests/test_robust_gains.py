@@ -15,7 +15,8 @@ from rtctl.model import third_order_model
 from rtctl.observers import LEVANT_COEFFS, ObserverGains, SlidingModeObserver
 from rtctl.scenario import load_scenario
 from rtctl.schema import ConfigError
-from rtctl.tuning_robust import Candidate, evaluate_candidate, objective, run_figures, summarise
+from rtctl.tuning_robust import (Candidate, evaluate_candidate, objective, read_log, run_figures,
+                                 summarise)
 from smc_support import make_params
 from test_smc import CONFIG_PATH
 
@@ -86,11 +87,13 @@ def test_unscheduled_observer_runs_away_where_the_scheduled_one_holds(config):
     assert f.failed
 
 
-def test_objective_counts_failures_over_a_small_campaign():
+def test_objective_counts_failures_over_a_small_campaign(tmp_path):
     """Four rigs of the default set: the shipped gains fail none; pinning the unscheduled L of
     the old tuning fails some, and the objective charges each failure FAIL_PENALTY."""
+    log = tmp_path / "runs.jsonl"
     shipped = evaluate_candidate(str(CONFIG_PATH), Candidate(), ["smc-sdob"], ["step-raw"],
-                                 samples=4, seed=3, workers=1)
+                                 samples=4, seed=3, workers=1, log_path=str(log))
+    assert read_log(str(log)) == shipped          # a campaign cut short can be summarised
     old = evaluate_candidate(str(CONFIG_PATH), Candidate(
         gains={"smc-sdob.observer.input_gain_error": 0.0}), ["smc-sdob"], ["step-raw"],
         samples=4, seed=3, workers=1)
