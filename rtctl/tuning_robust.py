@@ -26,6 +26,14 @@ sees), because they must also judge runs that the honest metrics would call "not
 Objective (smaller is better): for each scenario the p95 over the variants of its figure
 divided by its target, summed, plus ``FAIL_PENALTY`` per failed run, so that no accuracy
 can buy a single runaway.
+
+How the shipped SMC gains were found (32 samples, seed 1, scenarios step, step-raw, tracking
+and disturbance-step, `--duration-s 6`): the nominal tuning failed 23/32 (smc-sob) and 25/32
+(smc-sdob) steps; the runs that failed had the valve's flow gain off by 20 % or more, and the
+observer's x1^ ran away (observers.py explains why). A fixed L = 5e5 m/s^3 (mu3 above the
+input-gain error at full current) failed none but cost the nominal steady state (S/D-Ob 0.008
+instead of 0.0001 mm); scheduling L on the current (`--set smc-sdob.observer.input_gain_error=R`)
+keeps both: R = 0.25 runs away at flow x1.4, 0.45 (the set's |k_u error|) fails none.
 """
 
 from __future__ import annotations
