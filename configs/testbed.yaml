@@ -99,12 +99,11 @@ model: {}
 controllers:
   pid:
     # Paper gains, applied to normalised signals: error as a fraction of full
-    # stroke, output as a fraction of rated current (MODEL.md 3.1). Kept as printed: over the
-    # uncertainty set (python -m rtctl.tuning_robust --samples 200) they neither run away nor
-    # touch a soft limit, and the baseline is the paper's. The command subtracts the model's
+    # stroke, output as a fraction of rated current (MODEL.md 3.1), but for ki, lowered over
+    # the uncertainty set (python -m rtctl.tuning_robust). The command subtracts the model's
     # valve_null_bias_ma (so do the SMCs).
     kp: 2.0                          # paper; checked over the set
-    ki: 0.5                          # 1/s; paper; checked over the set
+    ki: 0.3                          # 1/s; tuned over the set: the paper's 0.5 overshoots the tracking's 2.5 mm turn into the 1.5 mm soft zone (x1.4 disturbance, -0.33 mA bias: min 1.4996 mm; 0.3: 2.19 mm); the step's error at 3 s grows
     kd: 0.1                          # s; paper; checked over the set
     derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement; checked over the set
   smc-sob:
