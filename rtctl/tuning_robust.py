@@ -210,11 +210,13 @@ def _job(args: tuple[str, str, int]) -> RunFigures:
 def evaluate_candidate(config_path: str, cand: Candidate, controllers: Sequence[str],
                        scenarios: Sequence[str], samples: int, seed: int = 1, workers: int = 2,
                        duration_s: float | None = None, nominal: bool = False,
-                       progress: bool = False, log_path: str | None = None) -> list[RunFigures]:
+                       progress: bool = False, log_path: str | None = None,
+                       first: int = 0) -> list[RunFigures]:
     """Every (controller, scenario, variant) of the campaign; `nominal` runs the documented
     plant alone (variant -1) instead of the samples. `log_path` gets one JSON line per run
-    as it completes (`--summarise FILE` reads it back)."""
-    indices = [-1] if nominal else list(range(samples))
+    as it completes (`--summarise FILE` reads it back); `first` skips the variants before it
+    (to resume a campaign that was cut short)."""
+    indices = [-1] if nominal else list(range(first, samples))
     # variant-major: a campaign cut short still covers every (controller, scenario) pair
     jobs = [(c, s, i) for i in indices for c in controllers for s in scenarios]
     init = (config_path, cand, tuple(scenarios), max(samples, 1), seed, duration_s)
@@ -326,14 +328,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="CTL.KEY=VALUE")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--nominal", action="store_true", help="the documented plant only")
+    ap.add_argument("--first", type=int, default=0, help="resume from this variant index")
     ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
     ap.add_argument("--json-out", default=None, metavar="FILE", help="also write the JSON to FILE")
     ap.add_argument("--log", default=None, metavar="FILE", help="append one JSON line per run")
     ap.add_argument("--summarise", default=None, metavar="FILE",
                     help="summarise the runs of a --log FILE instead of running")
     args = ap.parse_args(argv)
-    if args.samples < 1 or args.workers < 1:
-        print("tuning_robust: --samples and --workers must be >= 1", file=sys.stderr)
+    if args.samples < 1 or args.workers < 1 or not 0 <= args.first < args.samples:
+        print("tuning_robust: --samples and --workers must be >= 1, --first in 0..samples-1",
+              file=sys.stderr)
         return 2
     controllers = args.controller or ["pid", "smc-sob", "smc-sdob"]
     scenarios = args.scenario or ["step", "tracking"]
@@ -343,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         runs = evaluate_candidate(args.config, cand, controllers, scenarios, args.samples,
                                   args.seed, args.workers, args.duration_s, args.nominal,
-                                  progress=True, log_path=args.log)
+                                  progress=True, log_path=args.log, first=args.first)
     summary = summarise(runs)
     obj = objective(runs)
     doc = {"samples": args.samples, "seed": args.seed, "candidate": {"gains": cand.gains,
