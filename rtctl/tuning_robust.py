@@ -34,6 +34,9 @@ observer's x1^ ran away (observers.py explains why). A fixed L = 5e5 m/s^3 (mu3 
 input-gain error at full current) failed none but cost the nominal steady state (S/D-Ob 0.008
 instead of 0.0001 mm); scheduling L on the current (`--set smc-sdob.observer.input_gain_error=R`)
 keeps both: R = 0.25 runs away at flow x1.4, 0.45 (the set's |k_u error|) fails none.
+The paper's PID ki = 0.5 touched the soft stroke zone on 3 of 41 tracking rigs; ki = 0.3
+on none. Verified on 200 samples (seed 1, full scenarios): no failure of smc-sob / smc-sdob
+on step, step-raw, tracking, disturbance-step, nor of the PID on tracking and step-raw.
 """
 
 from __future__ import annotations
