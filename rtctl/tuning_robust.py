@@ -143,6 +143,8 @@ def run_figures(config: Any, scenario: Any, controller: str, variant_index: int,
     finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(u)) and np.all(np.isfinite(xt)))
     if run.result.fault is not None:
         cause = f"fault: {run.result.fault}"
+    elif run.runaway is not None:   # the supervision handed over to the fallback: a failure here
+        cause = f"runaway: {run.runaway['cause']}"
     elif not finite:
         cause = "non-finite"
     elif (np.min(xt) < safety.soft_stroke_min_m or np.max(xt) > safety.soft_stroke_max_m):

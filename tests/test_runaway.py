@@ -44,9 +44,14 @@ def config_data(**sections) -> dict:
 
 
 def wrong_model(factor: float = 2.0) -> dict:
-    """The shipped config with the controllers' valve flow gain `factor` x the plant's."""
+    """The shipped config with the controllers' valve flow gain `factor` x the plant's, and the
+    SMC observers without their input-gain schedule (`observer.input_gain_error: 0`): the
+    shipped schedule rides out a flow-gain error of 0.5-6 x, so without removing it a 2 x
+    model error does not run away and there is nothing to supervise."""
     data = config_data()
     data["model"] = {"rated_flow_l_min": factor * data["plant"]["rated_flow_l_min"]}
+    for name in ("smc-sob", "smc-sdob"):
+        data["controllers"][name]["observer"]["input_gain_error"] = 0.0
     return data
 
 
