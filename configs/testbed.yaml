@@ -10,7 +10,7 @@ limits:
   current_limit_ma: 20.0             # command clamp = valve rating
   safe_current_ma: 0.0               # valve current on stop/fault: spool centred, piston holds
 
-# The simulated plant: the truth the HIL simulator integrates (MODEL.md section 1).
+# The simulated plant: the truth the HIL simulator integrates (docs/model.md section 1).
 plant:
   piston_area_m2: 7.07e-4            # Table 1 ("pressure area of the piston"; 30 mm bore)
   rated_flow_l_min: 6.70             # Table 1 (printed m^3/min, impossible for this valve)
@@ -99,7 +99,7 @@ model: {}
 controllers:
   pid:
     # Paper gains, applied to normalised signals: error as a fraction of full
-    # stroke, output as a fraction of rated current (MODEL.md 3.1), but for ki, lowered over
+    # stroke, output as a fraction of rated current (docs/model.md 3.1), but for ki, lowered over
     # the uncertainty set (python -m rtctl.tuning_robust). The command subtracts the model's
     # valve_null_bias_ma (so do the SMCs).
     kp: 2.0                          # paper; checked over the set
@@ -123,7 +123,7 @@ controllers:
       input_gain_error: 0.45         # rho, tuned over the uncertainty set: L grows by rho k_u |u| / 1.1 (observers.py); flow x0.6-1.4 times sqrt(supply x0.9-1.05) gives |k_u,true/k_u - 1| <= 0.43; rho = 0.25 runs away on step-raw at flow x1.4, 0.8 holds but chatters more; unscheduled, L = 1e5 ran away at flow x0.8 and x1.2
       gain_hold_ms: 100.0            # tuned over the set's flow-gain corners: the peak current decays over 0.1 s (the spool-lag and DOB residuals outlive a drop of the current); 20 ms also holds there
       substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
-      model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (MODEL.md 2 leaves it out): without it smc-sob fails at L = 3e4
+      model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (docs/model.md 2 leaves it out): without it smc-sob fails at L = 3e4
   smc-sdob:
     # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.tuning` on the
     # documented plant, the observer's schedule over the uncertainty set by rtctl.tuning_robust).

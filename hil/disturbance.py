@@ -7,7 +7,7 @@ matrix and a Gaussian increment whose covariance keeps the stationary
 covariance exact at any sample period. It starts from a stationary draw, so the
 RMS holds from t = 0. Second order (not first) because the filter state then
 carries a finite derivative y', which the true lumped disturbance d(t) of
-MODEL.md section 2 needs (it contains F_d').
+docs/model.md section 2 needs (it contains F_d').
 """
 
 from __future__ import annotations

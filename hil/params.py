@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True, slots=True)
 class HydraulicParams:
-    """Servo valve + symmetric cylinder + nozzle (MODEL.md section 1)."""
+    """Servo valve + symmetric cylinder + nozzle (docs/model.md section 1)."""
 
     piston_area_m2: float          # Ap
     discharge_coeff: float         # Cd

@@ -1,10 +1,10 @@
-"""Servo valve + symmetric cylinder + nozzle with hard end stops (MODEL.md section 1).
+"""Servo valve + symmetric cylinder + nozzle with hard end stops (docs/model.md section 1).
 
 States: spool position xv (m), load pressure P_L (Pa), piston position x (m),
 velocity v (m/s). Inputs, held over each step (zero-order hold): valve current
 i (A) and disturbance force F_d (N, > 0 opposes positive travel).
 
-Integration (MODEL.md section 4): the spool lag is linear with a constant input
+Integration (docs/model.md section 4): the spool lag is linear with a constant input
 over the step, so it is advanced by its exact solution; P_L, x and v are
 advanced by fixed RK4 sub-steps, sized from the fastest eigenvalue of the
 hydraulic-mechanical part (omega_h ~ 2.8e3 rad/s for the test bed). The loop is
@@ -218,7 +218,7 @@ class Plant:
         i = i if i < i_max else i_max
         if i < -i_max:
             i = -i_max
-        xt = self._kv * i    # spool target; the lag tau_v is MODEL.md's, the paper omits it
+        xt = self._kv * i    # spool target; the lag tau_v is docs/model.md's, the paper omits it
         ps = self._ps
         cq = self._cq
         cpap = self._cpap

@@ -1,13 +1,13 @@
-"""Nonlinear disturbance observer (Chen et al. 2000; paper Eq. 31; MODEL.md 3.4).
+"""Nonlinear disturbance observer (Chen et al. 2000; paper Eq. 31; docs/model.md 3.4).
 
-For a channel  q' = -f + k_u u + d  (d enters with +, MODEL.md 2):
+For a channel  q' = -f + k_u u + d  (d enters with +, docs/model.md 2):
 
     d^   = psi + kd * q^
     psi' = -kd * psi - kd * (kd * q^ - f + k_u u)
 
 so that, with q^ = q, d^' = kd (d - d^): first-order tracking of d with bandwidth kd.
 The SMC S/D-Ob applies it to the third observer-canonical state (q = xi3, f = a1 y),
-where the stiff a2, a3 terms have moved onto the measured y (MODEL.md 4).
+where the stiff a2, a3 terms have moved onto the measured y (docs/model.md 4).
 """
 
 from __future__ import annotations

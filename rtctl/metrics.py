@@ -1,4 +1,4 @@
-"""Performance metrics of a run (MODEL.md section 5): the one place they are defined.
+"""Performance metrics of a run (docs/model.md section 5): the one place they are defined.
 
 Inputs are numpy arrays in SI (s, m, A). Threshold crossing times are
 interpolated linearly between samples. `report` converts to engineering units

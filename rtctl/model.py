@@ -1,4 +1,4 @@
-"""Control-oriented third-order model (MODEL.md section 2, corrected coefficients).
+"""Control-oriented third-order model (docs/model.md section 2, corrected coefficients).
 
     x3' = -(a1 x1 + a2 x2 + a3 x3) + k_u u + d,   x1 = x, x2 = x', x3 = x''
 
@@ -35,12 +35,12 @@ class ThirdOrderModel:
         return self.k_u / self.a2
 
     def to_canonical(self, x1: float, x2: float, x3: float) -> tuple[float, float, float]:
-        """Observer-canonical coordinates (MODEL.md 4): xi2 = x2 + a3 x1, xi3 = x3 + a3 x2 + a2 x1."""
+        """Observer-canonical coordinates (docs/model.md 4): xi2 = x2 + a3 x1, xi3 = x3 + a3 x2 + a2 x1."""
         return x1, x2 + self.a3 * x1, x3 + self.a3 * x2 + self.a2 * x1
 
 
 def third_order_model(p: HydraulicParams, load_pressure_pa: float = 0.0) -> ThirdOrderModel:
-    """a1..a3 and k_u of MODEL.md section 2.
+    """a1..a3 and k_u of docs/model.md section 2.
 
     `k_u` is evaluated at the load pressure given (default P_L = 0, the nominal
     choice: P_L is not measured) for a spool moving in the positive direction.
@@ -59,6 +59,6 @@ def third_order_model(p: HydraulicParams, load_pressure_pa: float = 0.0) -> Thir
 
 
 def disturbance_m_s3(p: HydraulicParams, force_n: float, force_rate_n_s: float) -> float:
-    """d(t) of MODEL.md 2 for a load force F_d (> 0 opposes positive travel): enters x3' with +."""
+    """d(t) of docs/model.md 2 for a load force F_d (> 0 opposes positive travel): enters x3' with +."""
     c = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
     return -(c * p.leakage_m5_per_n_s * force_n + force_rate_n_s) / p.mass_kg

@@ -1,6 +1,6 @@
-"""Third-order sliding-mode state observer (paper Eq. 17-19, MODEL.md 3.3 and 4).
+"""Third-order sliding-mode state observer (paper Eq. 17-19, docs/model.md 3.3 and 4).
 
-The observer runs in observer-canonical coordinates (MODEL.md 4)
+The observer runs in observer-canonical coordinates (docs/model.md 4)
 
     xi1 = x1,  xi2 = x2 + a3 x1,  xi3 = x3 + a3 x2 + a2 x1
     xi1' = xi2 - a3 y + z1,  xi2' = xi3 - a2 y + z2,  xi3' = -a1 y + k_u u + d^ + z3
@@ -153,7 +153,7 @@ def check_gains(g: ObserverGains) -> tuple[str, ...]:
 
     paper variant: Eq. 22 (a super-twisting condition; for the third-order chain it is the
     paper's heuristic, not a proof). levant variant: L = mu3 / 1.1 must bound C_h and mu1, mu2
-    must be at least Levant's k_i L^(i/3) (a sufficient set, MODEL.md 4).
+    must be at least Levant's k_i L^(i/3) (a sufficient set, docs/model.md 4).
     """
     out: list[str] = []
     c_h = g.disturbance_bound_m_s3
@@ -186,7 +186,7 @@ def warn_gains(g: ObserverGains, who: str = "observer") -> tuple[str, ...]:
 class SlidingModeObserver:
     """The state observer, optionally coupled with a Chen DOB on the xi3 channel.
 
-    With a DOB, d^ enters the observer model (MODEL.md 4, first option): the sign term then
+    With a DOB, d^ enters the observer model (docs/model.md 4, first option): the sign term then
     estimates only the residual d - d^, and d^ integrates kd * z3.
     Estimates after `step`: x1, x2, x3 (m, m/s, m/s^2), d_hat (m/s^3), and xi1..xi3.
     """
@@ -210,7 +210,7 @@ class SlidingModeObserver:
         self.dob = dob
         if gains.model_valve_lag and not valve_lag_s > 0.0:
             raise ValueError("model_valve_lag needs the nominal spool time constant > 0")
-        # The third-order model omits the spool lag (MODEL.md 2); with model_valve_lag the
+        # The third-order model omits the spool lag (docs/model.md 2); with model_valve_lag the
         # observer feeds its model the nominal spool response instead of the raw current.
         self.tau_v = valve_lag_s if gains.model_valve_lag else 0.0
         self.reset(0.0)

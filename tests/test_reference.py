@@ -130,7 +130,7 @@ def test_prefilter_skip_ahead_and_rewind():
 
 def test_prefilter_omega_for_speed():
     w = prefilter_omega_for_speed(0.0375, 0.158)
-    assert w == pytest.approx(18.8, abs=0.05)        # MODEL.md section 4
+    assert w == pytest.approx(18.8, abs=0.05)        # docs/model.md section 4
     ref = PrefilterStep.for_peak_speed(0.0, 0.0375, 0.0, 0.158, 1e-3)
     assert ref.peak_speed_m_s == pytest.approx(0.158)
     rows = _run(ref, 1e-3 * np.arange(0, 1000))

@@ -104,7 +104,7 @@ def _stepped(switching, beta=3000.0):
 
 
 def _rest(ctl, ref):
-    """k_u u minus the reaching term: x3d' + c2 e3 + c1 e2 + f(x^) - d^ (MODEL.md 3.2), plus the
+    """k_u u minus the reaching term: x3d' + c2 e3 + c1 e2 + f(x^) - d^ (docs/model.md 3.2), plus the
     start-up offset."""
     s, x1, x2, x3, d_hat, _, u_off = ctl.terms()
     m = ctl.model

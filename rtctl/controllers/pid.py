@@ -1,4 +1,4 @@
-"""PID baseline (MODEL.md 3.1) on normalised signals, so the paper's gains apply as printed.
+"""PID baseline (docs/model.md 3.1) on normalised signals, so the paper's gains apply as printed.
 
 Error and measurement are fractions of full stroke, the output a fraction of
 rated current: with P = 2, I = 0.5 /s, D = 0.1 s a full-stroke error asks for

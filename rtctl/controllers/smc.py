@@ -1,6 +1,6 @@
 """SMC with state observer (smc-sob) and with state + disturbance observers (smc-sdob).
 
-MODEL.md 3.2, on the estimated states (k_u at the nominal P_L = 0; under load the flow-gain
+docs/model.md 3.2, on the estimated states (k_u at the nominal P_L = 0; under load the flow-gain
 error is part of what the DOB, or for smc-sob the robust term, absorbs):
 
     e_i = x_id - x_i^,   s = e3 + c2 e2 + c1 e1
@@ -167,7 +167,7 @@ class SmcSOb(Controller):
             reach = c3 * (s - hb * sw) / (1.0 + h * c3) + beta * sw
         self.s = s
         self.u_sw = beta * sw * self.inv_ku
-        # The paper's Eq. 14/27 add +d^; with d entering x3' with + (MODEL.md 2) it is subtracted.
+        # The paper's Eq. 14/27 add +d^; with d entering x3' with + (docs/model.md 2) it is subtracted.
         return (reach + ref.j_m_s3 + c2 * e3 + c1 * e2 + f - o.d_hat) * self.inv_ku
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
