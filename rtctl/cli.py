@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from rtctl import __version__
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
-COMMANDS: tuple[str, ...] = ("hil", "compare", "run", "ctl", "check_config")
+COMMANDS: tuple[str, ...] = ("hil", "compare", "robustness", "run", "ctl", "check_config")
 
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_LINK, EXIT_FAULT = 0, 1, 2, 3, 4
 

@@ -10,6 +10,8 @@ if TYPE_CHECKING:
     from rtctl.session import HilRun
 
 LABELS = {"pid": "PID", "smc-sob": "SMC S-Ob", "smc-sdob": "SMC S/D-Ob"}
+# One fixed colour per controller in every figure of a campaign.
+COLORS = {"pid": "tab:blue", "smc-sob": "tab:orange", "smc-sdob": "tab:green"}
 
 
 def plot_runs(runs: Sequence["HilRun"], path: str | Path, title: str | None = None) -> None:

@@ -1,0 +1,164 @@
+"""`rtctl robustness`: every controller on Latin-hypercube samples of the uncertainty set."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, format_value, load, positive_float
+from rtctl.controllers import CONTROLLER_NAMES
+
+MAX_SAMPLES = 1_000_000
+
+
+def _samples(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 1 <= n <= MAX_SAMPLES:
+        raise argparse.ArgumentTypeError(f"must be 1..{MAX_SAMPLES}, got {n}")
+    return n
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 1 <= n <= 1024:
+        raise argparse.ArgumentTypeError(f"must be 1..1024, got {n}")
+    return n
+
+
+def _seed(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robustness", help="run the controllers on samples of the uncertainty set "
+                       "(locally or on a Dask cluster)")
+    p.add_argument("--controller", action="append", choices=CONTROLLER_NAMES,
+                   help="controller (repeatable; default: all three)")
+    p.add_argument("--scenario", action="append",
+                   help="scenario name in configs/scenarios/ or a YAML path (repeatable; default: step)")
+    p.add_argument("--samples", type=_samples, default=200, help="Latin-hypercube samples (default: 200)")
+    p.add_argument("--seed", type=_seed, default=1, help="sampling seed (default: 1)")
+    p.add_argument("--workers", type=_workers, help="local worker processes (default: the CPUs available)")
+    add_config_arg(p)
+    add_rate_arg(p)
+    p.add_argument("--duration", type=positive_float, help="seconds per run (default: the scenario's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", metavar="DIR", help="write report.md, campaign.json, samples.csv and figures")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on this Dask distributed scheduler "
+                   "(e.g. tcp://host:8786) instead of local processes")
+    p.add_argument("--dask-timeout", type=positive_float, default=5.0, metavar="S",
+                   help="seconds to wait for the scheduler (default: 5)")
+    p.add_argument("--variant", metavar="K", help="rerun sample K (0..samples-1 of this --samples and "
+                   "--seed) alone, or 'nominal', and print its factors and every run's summary")
+    p.add_argument("--write-variant", nargs=2, metavar=("K", "FILE"),
+                   help="write sample K as a config FILE for `rtctl hil --config` (and its scenarios)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from rtctl.cli import EXIT_LINK, error
+    from rtctl.robustness import CampaignError, ProgressBar, default_workers, run_campaign
+    from rtctl.robustness_report import aggregate, text_table, write_report
+    from rtctl.scenario import load_scenario
+    from rtctl.schema import ConfigError
+
+    if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
+        raise ConfigError("--variant and --write-variant: give one of them")
+    if args.dask and (args.variant is not None or args.write_variant):
+        raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
+    config = load(args)
+    if not config.uncertainty.ranges:
+        raise ConfigError(f"{config.source}: uncertainty: the config has no uncertainty set")
+    controllers = list(dict.fromkeys(args.controller or CONTROLLER_NAMES))
+    for name in controllers:
+        if name not in config.controllers:
+            raise ConfigError(f"{config.source}: controllers: no section for {name!r}")
+    scenarios = [load_scenario(s, config.plant.stroke_m) for s in dict.fromkeys(args.scenario or ["step"])]
+    if args.variant is not None:
+        return _one_variant(args, config, scenarios, controllers)
+    if args.write_variant:
+        return _write_variant(args, config, scenarios)
+    if args.dask:
+        from rtctl.robustness import _import_distributed
+        try:
+            _import_distributed()
+        except CampaignError as exc:
+            error(str(exc))
+            return EXIT_LINK
+    workers = args.workers or default_workers()
+    total = len(scenarios) * len(controllers) * (args.samples + 1)
+    progress = None if args.no_progress else ProgressBar(total)
+    try:
+        campaign = run_campaign(config, scenarios, controllers, args.samples, args.seed, workers=workers,
+                                dask_address=args.dask, dask_timeout_s=args.dask_timeout,
+                                rate_hz=args.rate_hz, duration_s=args.duration, progress=progress)
+    except CampaignError as exc:
+        error(str(exc))
+        return EXIT_LINK
+    agg = aggregate(campaign)
+    if args.json:
+        print(dump_json(agg))
+    else:
+        where = f"Dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
+        print(f"{args.samples} samples of the uncertainty set of {config.source} (seed {args.seed}), "
+              f"{agg['rate_hz']:g} Hz, {where}: {campaign.wall_s:.1f} s")
+        print(text_table(agg))
+    if args.out:
+        command = "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+            if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
+        paths = write_report(campaign, agg, args.out, command)
+        print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
+    return 0
+
+
+def _one_variant(args, config, scenarios, controllers) -> int:
+    from rtctl.robustness import make_tasks, run_task, select_variant
+
+    variant = select_variant(config, scenarios[0], args.variant, args.samples, args.seed)
+    runs = []
+    for sc in scenarios:
+        v = select_variant(config, sc, args.variant, args.samples, args.seed)
+        for task in make_tasks(config, sc, controllers, [v], rate_hz=args.rate_hz, duration_s=args.duration):
+            runs.append(run_task(task))
+    out = {"sample": "nominal" if variant.index < 0 else variant.index, "samples": args.samples,
+           "seed": args.seed, "values": dict(variant.values), "factors": dict(variant.factors), "runs": runs}
+    if args.json:
+        print(dump_json(out))
+        return 0
+    print(f"sample {out['sample']} of {args.samples} (seed {args.seed}) of {config.source}")
+    for name, value in variant.values.items():
+        fac = variant.factors.get(name)
+        print(f"  {name:24s} {value:.6g}" + (f"  (x{fac:.4g})" if fac is not None else ""))
+    for r in runs:
+        print(f"{r['controller']} on {r['scenario']}:")
+        for key, value in r.items():
+            if key not in ("controller", "scenario", "variant"):
+                print(f"  {key:24s} {format_value(value)}")
+    return 0
+
+
+def _write_variant(args, config, scenarios) -> int:
+    from rtctl.robustness import select_variant, write_variant
+
+    spec, path = args.write_variant
+    variant = select_variant(config, scenarios[0], spec, args.samples, args.seed)
+    written = write_variant(config, scenarios, variant, path)
+    scen = [str(p) for p in written[1:]] or [sc.source for sc in scenarios]
+    print(f"wrote {', '.join(str(p) for p in written)}")
+    for s in scen:
+        print(f"  rtctl hil --config {shlex.quote(str(written[0]))} --scenario {shlex.quote(s)} --controller NAME")
+    return 0
