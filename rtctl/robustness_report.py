@@ -66,9 +66,10 @@ PERCENTILES = (50, 95)
 
 
 def percentile(values: Sequence[float], q: float) -> float:
-    """The q-th percentile as a sample value (numpy's "higher"): q % of the samples do not
-    exceed it. A missing value (the metric undefined, e.g. the step never reached) is +inf."""
-    return float(np.percentile(np.asarray(values, dtype=float), q, method="higher"))
+    """The q-th percentile as a sample value (numpy's "inverted_cdf"): the smallest value that
+    at least q % of the samples do not exceed. A missing value (the metric undefined, e.g. the
+    step never reached) is +inf."""
+    return float(np.percentile(np.asarray(values, dtype=float), q, method="inverted_cdf"))
 
 
 def _value(summary: dict[str, Any], key: str) -> float:
