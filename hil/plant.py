@@ -244,34 +244,38 @@ class Plant:
                     stop = 0
             if stop == 0:
                 a = ps - P if xa >= 0.0 else ps + P
-                k1p = (cq * xa * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v - cpctl * P
+                k1p = (cq * xa * sqrt(a) if a > 0.0 else 0.0) - cpap * v - cpctl * P
                 k1v = apm * P - bm * v - km * x - fm
                 if friction:
-                    k1v -= (fc_m + dfs_m / (1.0 + v * v * inv_vst2)) * v / sqrt(v * v + vs2)
+                    vv = v * v
+                    k1v -= (fc_m + dfs_m / (1.0 + vv * inv_vst2)) * v / sqrt(vv + vs2)
                 P2 = P + h2 * k1p
                 x2 = x + h2 * v
                 v2 = v + h2 * k1v
                 a = ps - P2 if xm >= 0.0 else ps + P2
-                k2p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v2 - cpctl * P2
+                k2p = (cq * xm * sqrt(a) if a > 0.0 else 0.0) - cpap * v2 - cpctl * P2
                 k2v = apm * P2 - bm * v2 - km * x2 - fm
                 if friction:
-                    k2v -= (fc_m + dfs_m / (1.0 + v2 * v2 * inv_vst2)) * v2 / sqrt(v2 * v2 + vs2)
+                    vv = v2 * v2
+                    k2v -= (fc_m + dfs_m / (1.0 + vv * inv_vst2)) * v2 / sqrt(vv + vs2)
                 P3 = P + h2 * k2p
                 x3 = x + h2 * v2
                 v3 = v + h2 * k2v
                 a = ps - P3 if xm >= 0.0 else ps + P3
-                k3p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v3 - cpctl * P3
+                k3p = (cq * xm * sqrt(a) if a > 0.0 else 0.0) - cpap * v3 - cpctl * P3
                 k3v = apm * P3 - bm * v3 - km * x3 - fm
                 if friction:
-                    k3v -= (fc_m + dfs_m / (1.0 + v3 * v3 * inv_vst2)) * v3 / sqrt(v3 * v3 + vs2)
+                    vv = v3 * v3
+                    k3v -= (fc_m + dfs_m / (1.0 + vv * inv_vst2)) * v3 / sqrt(vv + vs2)
                 P4 = P + h * k3p
                 x4 = x + h * v3
                 v4 = v + h * k3v
                 a = ps - P4 if xe >= 0.0 else ps + P4
-                k4p = (cq * xe * math.sqrt(a) if a > 0.0 else 0.0) - cpap * v4 - cpctl * P4
+                k4p = (cq * xe * sqrt(a) if a > 0.0 else 0.0) - cpap * v4 - cpctl * P4
                 k4v = apm * P4 - bm * v4 - km * x4 - fm
                 if friction:
-                    k4v -= (fc_m + dfs_m / (1.0 + v4 * v4 * inv_vst2)) * v4 / sqrt(v4 * v4 + vs2)
+                    vv = v4 * v4
+                    k4v -= (fc_m + dfs_m / (1.0 + vv * inv_vst2)) * v4 / sqrt(vv + vs2)
                 P += h6 * (k1p + 2.0 * (k2p + k3p) + k4p)
                 x += h6 * (v + 2.0 * (v2 + v3) + v4)
                 v += h6 * (k1v + 2.0 * (k2v + k3v) + k4v)
@@ -289,16 +293,16 @@ class Plant:
             else:
                 # Piston held (v = 0): only the chamber pressures evolve.
                 a = ps - P if xa >= 0.0 else ps + P
-                k1p = (cq * xa * math.sqrt(a) if a > 0.0 else 0.0) - cpctl * P
+                k1p = (cq * xa * sqrt(a) if a > 0.0 else 0.0) - cpctl * P
                 P2 = P + h2 * k1p
                 a = ps - P2 if xm >= 0.0 else ps + P2
-                k2p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpctl * P2
+                k2p = (cq * xm * sqrt(a) if a > 0.0 else 0.0) - cpctl * P2
                 P3 = P + h2 * k2p
                 a = ps - P3 if xm >= 0.0 else ps + P3
-                k3p = (cq * xm * math.sqrt(a) if a > 0.0 else 0.0) - cpctl * P3
+                k3p = (cq * xm * sqrt(a) if a > 0.0 else 0.0) - cpctl * P3
                 P4 = P + h * k3p
                 a = ps - P4 if xe >= 0.0 else ps + P4
-                k4p = (cq * xe * math.sqrt(a) if a > 0.0 else 0.0) - cpctl * P4
+                k4p = (cq * xe * sqrt(a) if a > 0.0 else 0.0) - cpctl * P4
                 P += h6 * (k1p + 2.0 * (k2p + k3p) + k4p)
             # |P_L| <= Ps: with P1 + P2 = Ps (symmetric critically-centred valve),
             # P_L beyond +-Ps means a chamber below zero absolute pressure; the

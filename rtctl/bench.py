@@ -20,6 +20,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "transport": ("rtctl.drivers.bench_transport", "bench_transports"),
     "codecs": ("rtctl.drivers.bench_codecs", "bench_codecs"),
     "latency": ("rtctl.bench_latency", "bench_latency"),
+    "robustness": ("rtctl.bench_robustness", "bench_robustness"),
 }
 
 
