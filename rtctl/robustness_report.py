@@ -353,3 +353,46 @@ def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command:
     write_samples_csv(c, out / "samples.csv")
     (out / "report.md").write_text(markdown_report(c, agg, figures, command), encoding="utf-8")
     return [out / "report.md", out / "campaign.json", out / "samples.csv", *figures]
+
+
+# The README's over-the-set results: (scenario, metric) rows, in order.
+HEADLINE: tuple[tuple[str, str], ...] = (
+    ("step", "final_rms_error_mm"), ("step", "steady_state_error_mm"), ("step", "max_abs_error_mm"),
+    ("step-raw", "final_rms_error_mm"), ("step-raw", "steady_state_error_mm"), ("step-raw", "rise_time_s"),
+    ("tracking", "max_abs_error_mm"), ("disturbance-step", "iae_mm_s"),
+)
+
+
+def headline_table(agg: dict[str, Any]) -> str:
+    """Markdown rows of HEADLINE for each controller: nominal, p50, p95, worst, the samples
+    with a runaway / soft-limit contact, and the paper's test-bed figure (its step was unshaped)."""
+    from rtctl.paper import paper_value
+
+    res = agg["resolution_mm"]
+    n = agg["samples"]
+    by = {(e["scenario"], e["controller"]): e for e in agg["results"]}
+    lines = [f"| experiment | metric | controller | nominal | p50 | p95 | worst | runaways / soft-limit "
+             f"contacts (of {n}) | paper |", "|---|---|---|---|---|---|---|---|---|"]
+    metric = {m.key: m for m in METRICS}
+    for scen, key in HEADLINE:
+        for name in agg["controllers"]:
+            e = by.get((scen, name))
+            if e is None:
+                continue
+            m = metric[key]
+            s = e["metrics"].get(key)
+            cells = ["n/a"] * 4 if s is None else [fmt(s["nominal"], m.length, res), fmt(s["p50"], m.length, res),
+                                                   fmt(s["p95"], m.length, res), fmt(s["max"], m.length, res)]
+            events = " / ".join(_count_cell(e[c]) for c in ("runaways", "soft_limit_contacts"))
+            paper = paper_value("step" if scen == "step-raw" else scen, key, name)
+            lines.append(f"| {scen} | {m.label} | {LABELS.get(name, name)} | " + " | ".join(cells)
+                         + f" | {events} | {'-' if paper is None else f'{paper:g}'} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":   # python -m rtctl.robustness_report CAMPAIGN.json: the README rows
+    import json
+    import sys
+
+    with open(sys.argv[1], encoding="utf-8") as f:
+        print(headline_table(json.load(f)))

@@ -211,3 +211,20 @@ def test_config_without_an_uncertainty_set_is_refused(tmp_path):
     cfg.write_text(yaml.safe_dump(data))
     p = run_cli("robustness", "--config", str(cfg), "--samples", "2")
     assert p.returncode == 2 and "uncertainty" in p.stderr, p.stderr
+
+
+def test_headline_table_for_the_readme(serial):
+    import copy
+
+    from rtctl.robustness_report import headline_table
+
+    agg = copy.deepcopy(aggregate(serial))
+    for e in agg["results"]:
+        e["scenario"] = "step"          # the small campaign's step stands in for the shipped one
+    rows = headline_table(agg).splitlines()
+    pid = [r for r in rows if "| step | max error (mm) | PID |" in r]
+    assert len(pid) == 1
+    want = fmt(aggregate(serial)["results"][0]["metrics"]["max_abs_error_mm"]["p95"], True, 0.01)
+    assert f"| {want} |" in pid[0]
+    # the steady-state error has the paper's figure beside it
+    assert any("| steady-state error (mm) | PID |" in r and r.endswith("| 1.28 |") for r in rows)

@@ -70,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.cli import EXIT_LINK, error
+    from rtctl.cli import EXIT_CONFIG, EXIT_LINK, error
     from rtctl.robustness import CampaignError, ProgressBar, default_workers, run_campaign
     from rtctl.robustness_report import aggregate, text_table, write_report
     from rtctl.scenario import load_scenario
@@ -80,6 +80,11 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("--variant and --write-variant: give one of them")
     if args.dask and (args.variant is not None or args.write_variant):
         raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
+    try:
+        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
+    except ImportError:
+        error("rtctl robustness needs scipy: pip install 'rtctl[robustness]'")
+        return EXIT_CONFIG
     config = load(args)
     if not config.uncertainty.ranges:
         raise ConfigError(f"{config.source}: uncertainty: the config has no uncertainty set")
@@ -96,9 +101,9 @@ def main(args: argparse.Namespace) -> int:
         from rtctl.robustness import _import_distributed
         try:
             _import_distributed()
-        except CampaignError as exc:
+        except CampaignError as exc:   # an installation the option cannot use: a usage error
             error(str(exc))
-            return EXIT_LINK
+            return EXIT_CONFIG
     workers = args.workers or default_workers()
     total = len(scenarios) * len(controllers) * (args.samples + 1)
     progress = None if args.no_progress else ProgressBar(total)
