@@ -62,6 +62,9 @@ COUNTS: tuple[Count, ...] = (
 )
 # The worst sample: a runaway or a fault first, then the largest of this key.
 WORST_BY = "max_abs_error_mm"
+# The metrics drawn against each parameter (those a scenario has): accuracy, limit cycles, effort.
+SCATTER = ("max_abs_error_mm", "steady_state_error_mm", "final_rms_error_mm", "iae_mm_s",
+           "current_limit_fraction")
 PERCENTILES = (50, 95)
 
 
@@ -194,13 +197,12 @@ def markdown_table(agg: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _factor_names(c: Campaign, scenario: str) -> list[str]:
-    names: list[str] = []
-    for v in c.variants[scenario]:
-        for k in v.factors:
-            if k not in names:
-                names.append(k)
-    return names
+def _axis(c: Campaign, scenario: str, pname: str) -> tuple[str, Callable[[Any], float]]:
+    """A parameter's axis: its factor on the nominal value, or its value where the nominal is 0
+    (null bias, noise, delay: a factor is undefined)."""
+    if all(pname in v.factors for v in c.variants[scenario]):
+        return f"{pname} (x nominal)", lambda v: v.factors[pname]
+    return pname, lambda v: v.values.get(pname, math.nan)
 
 
 def write_samples_csv(c: Campaign, path: Path) -> None:
@@ -267,19 +269,20 @@ def write_figures(c: Campaign, agg: dict[str, Any], out: Path) -> list[Path]:
         plt.close(fig)
         paths.append(p)
 
-        params = _factor_names(c, sc.name)
+        params = list(c.config.uncertainty.names)
         variants = {v.index: v for v in c.variants[sc.name]}
-        for m in ms:
+        for m in (m for m in ms if m.key in SCATTER):
             ncol = 4
             nrow = max(1, math.ceil(len(params) / ncol))
             fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
             for ax, pname in zip(axes.flat, params):
+                xlabel, xof = _axis(c, sc.name, pname)
                 for name in c.controllers:
                     runs = c.runs[(sc.name, name)]
-                    x = [variants[r["variant"]].factors.get(pname, math.nan) for r in runs]
+                    x = [xof(variants[r["variant"]]) for r in runs]
                     y = [_value(r, m.key) for r in runs]
                     ax.scatter(x, y, s=6, alpha=0.6, color=COLORS.get(name), label=LABELS.get(name, name))
-                ax.set_xlabel(f"{pname} (x nominal)" if _is_factor(c, pname) else pname, fontsize=8)
+                ax.set_xlabel(xlabel, fontsize=8)
                 ax.tick_params(labelsize=7)
                 _log_if_wide(ax, m, c, sc.name, axis="y")
                 if m.length:
@@ -295,10 +298,6 @@ def write_figures(c: Campaign, agg: dict[str, Any], out: Path) -> list[Path]:
             plt.close(fig)
             paths.append(p)
     return paths
-
-
-def _is_factor(c: Campaign, pname: str) -> bool:
-    return any(r.name == pname and r.kind == "factor" for r in c.config.uncertainty.ranges)
 
 
 def _log_if_wide(ax, m: Metric, c: Campaign, scenario: str, axis: str = "x") -> None:

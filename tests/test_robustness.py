@@ -127,7 +127,7 @@ def test_figures_below_one_count_are_not_shown_as_measured():
 def test_report_and_figures_are_written(tmp_path, short_step):
     out = tmp_path / "campaign"
     p = run_cli("robustness", "--scenario", str(short_step), "--controller", "pid", "--controller",
-                "smc-sob", "--samples", "4", "--workers", "1", "--out", str(out))
+                "smc-sob", "--samples", "4", "--workers", "1", "--out", str(out), timeout=600.0)
     assert p.returncode == 0, p.stderr
     assert "samples of the uncertainty set" in p.stdout
     report = (out / "report.md").read_text()

@@ -78,6 +78,8 @@ def main(args: argparse.Namespace) -> int:
 
     if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
         raise ConfigError("--variant and --write-variant: give one of them")
+    if args.dask and args.workers:
+        raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
     if args.dask and (args.variant is not None or args.write_variant):
         raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
     try:
