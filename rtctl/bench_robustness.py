@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import statistics
+import sys
 import time
 from typing import Any
 
@@ -21,6 +22,11 @@ from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
 
 TARGET_WALL_S = 60.0   # the issue's target on 2 cores
+
+
+def _note(text: str) -> None:
+    """A figure as soon as it is measured (the section takes minutes)."""
+    print(f"   {text}", file=sys.stderr, flush=True)
 
 
 def _cpu_per_run(config: Config, scenario, repeats: int) -> dict[str, float]:
@@ -46,13 +52,16 @@ def bench_robustness(samples: int = 200, seed: int = 1, repeats: int = 1,
     runs = samples * len(CONTROLLER_NAMES) + len(CONTROLLER_NAMES)   # + the nominal runs
     parallel, serial = [], []
     results = []
+    _note(f"CPU per run: {cpu}")
     for _ in range(repeats):
         c = run_campaign(config, [sc], CONTROLLER_NAMES, samples, seed, workers=cores)
         parallel.append(c.wall_s)
         results.append(c.runs)
+        _note(f"{runs} runs on {cores} worker(s): {c.wall_s:.1f} s (load {os.getloadavg()[0]:.1f})")
         c = run_campaign(config, [sc], CONTROLLER_NAMES, samples, seed, workers=1)
         serial.append(c.wall_s)
         results.append(c.runs)
+        _note(f"{runs} runs serially: {c.wall_s:.1f} s (load {os.getloadavg()[0]:.1f})")
     wall = statistics.median(parallel)
     base = statistics.median(serial)
     return {
