@@ -187,17 +187,28 @@ def test_bad_arguments_give_one_line_and_exit_2(args, needle):
     assert p.stdout == ""
 
 
-def test_unreachable_scheduler_gives_one_line_exit_3_quickly():
+def test_unreachable_scheduler_gives_one_line_exit_3():
     pytest.importorskip("distributed")
-    start = time.perf_counter()
     # port 9 (discard) on loopback: nothing listens, the connection is refused
     p = run_cli("robustness", "--samples", "2", "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "2")
-    elapsed = time.perf_counter() - start
     assert p.returncode == 3, (p.returncode, p.stderr)
     lines = [x for x in p.stderr.splitlines() if x.strip() and not x.startswith("runs ")]
     assert len(lines) == 1 and "Dask scheduler" in lines[0], p.stderr
-    # the connect timeout (2 s) plus interpreter start-up and imports, not the 30 s default
-    assert elapsed < 25.0
+
+
+def test_unreachable_scheduler_fails_after_the_connect_timeout():
+    """The wait is the given connect timeout (1 s), not distributed's 30 s default: the bound
+    of 10 s leaves room for a loaded machine and is still 3x below the default."""
+    pytest.importorskip("distributed")
+    from rtctl.robustness import CampaignError, run_tasks
+
+    cfg = shipped_config()
+    sc = load_scenario("step")
+    tasks = make_tasks(cfg, sc, ["pid"], [select_variant(cfg, sc, "nominal", 1, 0)])
+    start = time.perf_counter()
+    with pytest.raises(CampaignError, match="cannot reach the Dask scheduler"):
+        run_tasks(tasks, dask_address="tcp://127.0.0.1:9", dask_timeout_s=1.0)
+    assert time.perf_counter() - start < 10.0
 
 
 def test_config_without_an_uncertainty_set_is_refused(tmp_path):
