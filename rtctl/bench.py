@@ -21,6 +21,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "codecs": ("rtctl.drivers.bench_codecs", "bench_codecs"),
     "latency": ("rtctl.bench_latency", "bench_latency"),
     "identify": ("rtctl.bench_identify", "bench_identify"),
+    "robustness": ("rtctl.bench_robustness", "bench_robustness"),
 }
 
 
