@@ -85,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
     except ImportError:
-        error("rtctl robustness needs scipy: pip install 'rtctl[robustness]'")
+        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
         return EXIT_CONFIG
     config = load(args)
     if not config.uncertainty.ranges:
