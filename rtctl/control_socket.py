@@ -94,6 +94,18 @@ def reply_to(line: bytes, handler: Handler) -> dict[str, Any]:
     return {"ok": True, **reply} if "ok" not in reply else reply
 
 
+def socket_is_live(path: str) -> bool:
+    """Whether a process accepts connections on the Unix socket at `path`."""
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(path)
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return True
+
+
 def bind_unix(path: str) -> socket.socket:
     """A listening socket at `path`, mode 0600; a stale socket file is replaced, a live one is an error."""
     if len(os.fsencode(path)) > _MAX_PATH_BYTES:
@@ -110,15 +122,10 @@ def bind_unix(path: str) -> socket.socket:
         if mode is not None:
             if not stat.S_ISSOCK(mode):
                 raise ControlSocketError(f"control socket path exists and is not a socket: {path}")
-            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                probe.connect(path)
-            except OSError:
+            if not socket_is_live(path):
                 os.unlink(path)  # stale: nobody listens
             else:
                 raise ControlSocketError(f"another rtctl is listening on {path}")
-            finally:
-                probe.close()
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
         old = os.umask(0o177)
         try:

@@ -39,7 +39,7 @@ from rtctl.hil.params import DisturbanceParams
 from rtctl import rt_os
 from rtctl.clock import MonotonicClock
 from rtctl.config import MM, Config
-from rtctl.control_socket import ControlServer, ControlSocketError, RequestError
+from rtctl.control_socket import ControlServer, ControlSocketError, RequestError, socket_is_live
 from rtctl.controllers import CONTROLLER_NAMES, make_controller, term_names_of
 from rtctl.controllers.base import Controller
 from rtctl.logfile import check_output_path, expand_time, log_metadata
@@ -216,6 +216,9 @@ class Daemon:
         self.gate = SlackGate(self.loop)
         start_s = time.time()
         log_path = options.log_path or self.telemetry_cfg.log_path
+        if options.serve and socket_is_live(self.socket_path):
+            # another instance holds the socket: refused before any output is looked at
+            raise ConfigError(f"another rtctl is listening on {self.socket_path}")
         if log_path is not None:
             log_path = expand_time(log_path, start_s)   # e.g. run-%Y%m%dT%H%M%SZ.csv: one file per start
             check_output_path(log_path, "log", overwrite=options.overwrite)  # before anything runs

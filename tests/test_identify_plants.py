@@ -83,8 +83,9 @@ def test_sdob_with_the_identified_model(rows):
         if not _meets(with_mode):
             unexplained.append((v.index, "not the hydraulic mode", r["identified"], with_mode, best))
     assert not unexplained, unexplained
-    # the identification is what makes the difference: the nominal model misses the targets
-    # where the identified one meets them, and never the other way round
-    gained = sum(1 for _, r in rows if _meets(r["identified"]) and not _meets(r["nominal"]))
+    # The identified model never loses a target the nominal one meets. (Since the observer's
+    # input-gain schedule, S/D-Ob meets the targets on these plants with the shipped nominal
+    # model as well: the identification is no longer what makes the difference there, and
+    # this test does not pretend it is.)
     lost = sum(1 for _, r in rows if _meets(r["nominal"]) and not _meets(r["identified"]))
-    assert gained >= len(rows) // 3 and lost == 0, [(v.index, r["nominal"], r["identified"]) for v, r in rows]
+    assert lost == 0, [(v.index, r["nominal"], r["identified"]) for v, r in rows]

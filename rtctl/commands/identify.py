@@ -7,7 +7,12 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="fit the valve and cylinder model to a logged run (grey box)")
+    p = sub.add_parser("identify", help="fit the valve and cylinder model to a logged run (grey box)",
+                       description="Fit the valve flow gain, null bias, spool time constant, delay, "
+                                   "leakage, spring and seal friction of the simulated plant's model to "
+                                   "a logged run (scenario identify), driven by the logged current; "
+                                   "report each with its standard error, the fit on a validation log, "
+                                   "and write a config overlay whose model: the next run's controllers use.")
     p.add_argument("log", metavar="LOG.csv", help="per-cycle log of rtctl hil --log or rtctl run --log")
     p.add_argument("--validate", metavar="LOG2.csv", help="a second log to report the fit %% on")
     p.add_argument("--config", help="the config the run used (default: configs/testbed.yaml); its model "

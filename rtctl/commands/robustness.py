@@ -44,7 +44,13 @@ def _seed(text: str) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("robustness", help="run the controllers on samples of the uncertainty set "
-                       "(locally or on a Dask cluster)")
+                       "(locally or on a Dask cluster)",
+                       description="Draw rigs from the config's uncertainty: set (a seeded Latin "
+                                   "hypercube), run each controller and scenario on every rig with the "
+                                   "controllers' model left at the documented plant, and report per "
+                                   "controller the runaways, soft-limit contacts, faults and the "
+                                   "p50/p95/worst of each metric beside the nominal figure. --variant "
+                                   "reruns one rig; --dask runs the same campaign on a Dask cluster.")
     p.add_argument("--controller", action="append", choices=CONTROLLER_NAMES,
                    help="controller (repeatable; default: all three)")
     p.add_argument("--scenario", action="append",
