@@ -105,3 +105,22 @@ def write_recorder_csv(path, columns, rows) -> None:
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(csv_header(columns) + "\n")
         write_csv_rows(f, rows, csv_scales(columns))
+
+
+def wait_daemon_running(sock, proc, timeout_s: float = 20.0, why=lambda: "the daemon exited") -> dict:
+    """Poll `status` on `sock` until the daemon `proc` reports running; its status then."""
+    import time
+
+    from rtctl.control_socket import ControlSocketError, request
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, why()
+        try:
+            st = request(str(sock), {"cmd": "status"}, timeout_s=2.0)
+            if st.get("state") == "running":
+                return st
+        except ControlSocketError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError("the daemon did not come up")

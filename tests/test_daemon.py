@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, run_cli, shipped_config
-from rtctl.control_socket import ControlSocketError, request
+from conftest import CONFIGS, ROOT, run_cli, shipped_config, wait_daemon_running
+from rtctl.control_socket import request
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.schema import load_yaml
 from rtctl.supervisor import ARMED, RUNNING, STOPPING
@@ -71,17 +71,7 @@ def ctl(sock: Path, *args: str) -> dict:
 
 
 def wait_up(sock: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> dict:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        assert proc.poll() is None, "the daemon exited"
-        try:
-            st = request(str(sock), {"cmd": "status"}, timeout_s=2.0)
-            if st.get("state") == "running":
-                return st
-        except ControlSocketError:
-            pass
-        time.sleep(0.05)
-    raise AssertionError("the daemon did not come up")
+    return wait_daemon_running(sock, proc, timeout_s)
 
 
 @pytest.fixture(scope="module")

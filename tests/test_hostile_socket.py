@@ -33,7 +33,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, ROOT, hostile, run_cli
+from conftest import CONFIGS, ROOT, hostile, run_cli, wait_daemon_running
 from rtctl.control_socket import ControlSocketError, request
 from rtctl.schema import load_yaml
 
@@ -94,17 +94,7 @@ class Daemon:
                 pass
 
     def wait_up(self, timeout_s: float = 30.0) -> dict:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            assert self.proc.poll() is None, self.err.read_text()
-            try:
-                st = request(str(self.sock), {"cmd": "status"}, timeout_s=2.0)
-                if st.get("state") == "running":
-                    return st
-            except ControlSocketError:
-                pass
-            time.sleep(0.05)
-        raise AssertionError("the daemon did not come up")
+        return wait_daemon_running(self.sock, self.proc, timeout_s, why=self.err.read_text)
 
     def status(self) -> dict:
         return request(str(self.sock), {"cmd": "status"}, timeout_s=REPLY_TIMEOUT_S)

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, run_cli, shipped_config
+from conftest import CONFIGS, ROOT, run_cli, shipped_config, wait_daemon_running
 from rtctl import safety as S
 from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
@@ -317,19 +317,7 @@ def test_nominal_runs_never_trip(controller, noise_mm):
 # --- through the daemon (`rtctl run`, loopback driver, real time) --------------------------------
 
 def _wait_running(sock: Path, proc: subprocess.Popen) -> dict:
-    from rtctl.control_socket import ControlSocketError, request
-
-    end = time.monotonic() + 20.0
-    while time.monotonic() < end:
-        assert proc.poll() is None, "the daemon exited"
-        try:
-            st = request(str(sock), {"cmd": "status"}, timeout_s=2.0)
-            if st.get("state") == "running":
-                return st
-        except ControlSocketError:
-            pass
-        time.sleep(0.05)
-    raise AssertionError("the daemon did not come up")
+    return wait_daemon_running(sock, proc)
 
 
 @pytest.mark.parametrize("controller", SMCS)
