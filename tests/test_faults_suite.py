@@ -411,8 +411,11 @@ def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
     since_cmd = float(trip["t_mono"]) - float(trip["last_cmd_mono"])
     j = loop.jitter_s
     # the DSP's watchdog trips on its own clock: no earlier than its time, late by its tick
-    # (a period) and by what the DSP's own jitter (the longest wait for a sample) explains
-    assert WATCHDOG_S <= since_cmd <= WATCHDOG_S + 0.03 + loop.max_gap_s and float(trip["current_a"]) == SAFE_A
+    # (a period) and by what the DSP's own jitter (the longest wait for a sample) explains;
+    # both times are logged to the microsecond, so their difference is known to 1 us
+    log_res_s = 1e-6
+    assert WATCHDOG_S - log_res_s <= since_cmd <= WATCHDOG_S + 0.03 + loop.max_gap_s
+    assert float(trip["current_a"]) == SAFE_A
     if key == "link":
         assert "Errno 5" in sup.fault and t_detect - t_inject <= 3 * SP + j
     else:
