@@ -268,9 +268,10 @@ def test_sigkill_of_the_controller_puts_the_dsp_in_its_safe_state():
         assert float(trip["current_a"]) == 0.0 and int(trip["faults"]) & FAULT_WATCHDOG
         t_trip = float(trip["t_mono"])
         # The trip follows the last command by the watchdog time plus one DSP period, and
-        # so the kill by no more than that (slack: a loaded 2-core machine).
+        # so the kill by no more than that (slack: a loaded 2-core machine). Both times are
+        # logged to the microsecond, so the difference is known to 1 us.
         since_cmd = t_trip - float(trip["last_cmd_mono"])
-        assert WATCHDOG_S <= since_cmd <= WATCHDOG_S + 0.05
+        assert WATCHDOG_S - 1e-6 <= since_cmd <= WATCHDOG_S + 0.05
         assert t_trip - t_kill <= WATCHDOG_S + 0.1
 
         # A new controller that only sends enable=1 does not re-energise the valve ...
