@@ -13,7 +13,7 @@ from typing import Any
 
 from rtctl.drivers import can_codec, protocol
 from rtctl.drivers.base import DriverInitError, DriverIOError, ProtocolError
-from rtctl.drivers.protocol import ProtocolDriver, _is_num, _option
+from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
 
 # Upper bound of frames taken per read(), so a flooded bus cannot stall the cycle.
 MAX_DRAIN = 1024

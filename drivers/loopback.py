@@ -27,7 +27,7 @@ from rtctl.drivers.base import (FAULT_END_STOP, FAULT_WATCHDOG, Driver, DriverIO
 from rtctl.hil.disturbance import Disturbance
 from rtctl.hil.dsp import DspSettings
 from rtctl.hil.encoder import Encoder
-from rtctl.hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
 from rtctl.hil.plant import Plant
 
 IDLE, ENABLED, SAFE_FAULT = protocol.STATE_IDLE, protocol.STATE_ENABLED, protocol.STATE_SAFE_FAULT

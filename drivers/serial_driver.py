@@ -12,7 +12,7 @@ import os
 
 from rtctl.drivers import serial_codec
 from rtctl.drivers.base import DriverInitError, DriverIOError, DriverStatus
-from rtctl.drivers.protocol import ProtocolDriver, _is_num, _option
+from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
 
 
 class SerialDriver(ProtocolDriver):

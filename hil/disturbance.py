@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import random
 
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 
 _ZETA = 1.0 / math.sqrt(2.0)
 

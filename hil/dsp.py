@@ -39,7 +39,7 @@ from rtctl.drivers.faults import (CORRUPT as F_CORRUPT, DSP_STALL as F_DSP_STALL
                             FaultSchedule, FaultSpec, parse_fault)
 from rtctl.hil.disturbance import Disturbance
 from rtctl.hil.encoder import Encoder
-from rtctl.hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
 from rtctl.hil.plant import Plant
 
 FW_VERSION = (0, 1, 0)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import random
 
-from rtctl.hil.params import EncoderParams
+from rtctl.params import EncoderParams
 
 
 class Encoder:

@@ -15,20 +15,7 @@ from __future__ import annotations
 
 import math
 
-from rtctl.hil.params import HydraulicParams
-
-# RK4 sub-step as a fraction of 1/|lambda_max|: |lambda| h = 0.3 keeps RK4's
-# amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.
-_SUBSTEP_FRACTION = 0.3
-# The friction's slope at v = 0 is a real, decaying eigenvalue: |lambda| h <= 1 keeps RK4
-# (stable to 2.78 on the negative real axis) accurate there without shrinking the
-# sub-step for the default friction.
-_FRICTION_SUBSTEP_FRACTION = 1.0
-# A parameter set that needs more RK4 sub-steps than this per control period is refused:
-# the test bed needs 12 at 1 kHz; at ~4 us per sub-step (CPython) 1000 bounds a simulated
-# second at 1 kHz to ~4 s of CPU.
-MAX_SUBSTEPS_PER_PERIOD = 1000
-
+from rtctl.params import HydraulicParams, check_substeps
 
 class Plant:
     """Electro-hydraulic servo simulator.
@@ -43,24 +30,10 @@ class Plant:
                  substep_s: float | None = None, period_s: float | None = None) -> None:
         """`period_s`: the step the plant will be advanced by; ValueError when that needs more
         than MAX_SUBSTEPS_PER_PERIOD sub-steps."""
-        for name in ("piston_area_m2", "discharge_coeff", "area_gradient_m",
-                     "spool_gain_m_per_a", "supply_pressure_pa", "density_kg_m3",
-                     "total_volume_m3", "mass_kg", "bulk_modulus_pa",
-                     "rated_current_a", "stroke_m"):
-            if not getattr(params, name) > 0.0:
-                raise ValueError(f"HydraulicParams.{name} must be > 0")
-        for name in ("leakage_m5_per_n_s", "damping_n_s_per_m", "spring_n_per_m",
-                     "spool_time_constant_s", "coulomb_friction_n", "static_friction_n"):
-            if getattr(params, name) < 0.0:
-                raise ValueError(f"HydraulicParams.{name} must be >= 0")
-        for name in ("stribeck_velocity_m_s", "friction_smoothing_m_s"):
-            if not getattr(params, name) > 0.0:
-                raise ValueError(f"HydraulicParams.{name} must be > 0")
-        if params.static_friction_n < params.coulomb_friction_n:
-            raise ValueError("HydraulicParams.static_friction_n must be >= coulomb_friction_n")
+        params.check()
         self._p = params
         p = params
-        cp = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
+        cp = p.capacitance_gain_pa_per_m3
         self._ps = p.supply_pressure_pa
         self._i_max = p.rated_current_a
         self._kv = p.spool_gain_m_per_a
@@ -85,17 +58,13 @@ class Plant:
         self._dfs_m = (p.static_friction_n - p.coulomb_friction_n) / p.mass_kg
         self._inv_vst2 = 1.0 / p.stribeck_velocity_m_s ** 2
         self._vs2 = p.friction_smoothing_m_s ** 2
+        if period_s is not None:
+            check_substeps(p, period_s)
         if substep_s is None:
-            substep_s = _SUBSTEP_FRACTION / self._lambda_max()
-            if self._friction_rate() > 0.0:
-                substep_s = min(substep_s, _FRICTION_SUBSTEP_FRACTION / self._friction_rate())
+            substep_s = p.rk4_substep_s()
         if not substep_s > 0.0:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
-        if period_s is not None and self.substeps(period_s) > MAX_SUBSTEPS_PER_PERIOD:
-            raise ValueError(f"needs {self.substeps(period_s):.3g} RK4 sub-steps per {period_s * 1e3:g} ms "
-                             f"period (at most {MAX_SUBSTEPS_PER_PERIOD}): its fastest mode is "
-                             f"{self._lambda_max():.3g} rad/s; check bulk_modulus_pa, total_volume_m3, mass_kg")
         self._dt = -1.0
         self._n = 0
         self._h = 0.0
@@ -103,24 +72,6 @@ class Plant:
         self._e_full = 0.0
         self.reset(x0_m)
 
-    def _lambda_max(self) -> float:
-        """Upper bound (rad/s) on the eigenvalue moduli of the (P_L, x, v) part.
-
-        Sum of the hydraulic frequency, the mechanical rates and the valve's
-        flow-pressure damping at rated opening and P_L = 0 (Kc = Q_rated / 2 Ps).
-        The spool lag is solved exactly and does not limit the sub-step.
-        """
-        p = self._p
-        kc = p.rated_flow_m3_s / (2.0 * p.supply_pressure_pa)
-        cp = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
-        return (p.hydraulic_natural_freq_rad_s + self._bm + math.sqrt(self._km)
-                + cp * (p.leakage_m5_per_n_s + kc))
-
-    def _friction_rate(self) -> float:
-        """Largest rate (1/s) of the velocity's own decay: (b + dF_friction/dv at v = 0) / m."""
-        p = self._p
-        slope = p.static_friction_n / p.friction_smoothing_m_s
-        return (p.damping_n_s_per_m + slope) / p.mass_kg
     def substeps(self, dt_s: float) -> float:
         """RK4 sub-steps a step of `dt_s` takes (a float: may be astronomically large)."""
         return max(1.0, math.ceil(dt_s / self._h_max - 1e-9))
@@ -334,7 +285,3 @@ class Plant:
         self._stop = stop
         self.end_stop_hits += hits
 
-
-def check_substeps(params: HydraulicParams, period_s: float) -> None:
-    """ValueError (one line) unless the plant can be stepped by `period_s` within the sub-step bound."""
-    Plant(params, period_s=period_s)

@@ -14,8 +14,7 @@ from types import MappingProxyType
 from typing import Any
 
 from rtctl.drivers.protocol import COMMAND
-from rtctl.hil.params import EncoderParams, HydraulicParams
-from rtctl.hil.plant import check_substeps
+from rtctl.params import EncoderParams, HydraulicParams, check_substeps
 from rtctl.schema import ConfigError, Reader, load_yaml
 from rtctl.uncertainty import UncertaintySet, parse_uncertainty
 from rtctl.units import BAR, L_MIN, MA, MM, MS
@@ -67,7 +66,7 @@ class Config:
 # piston, 1-1000 bar, mineral oil to water-glycol, a gram to ten tonnes moving): they catch
 # a mistyped exponent, not an unusual design ("gt": 0 first, so a sign error reads as one).
 # How stiff the whole set is, is checked against the loop period by the plant's sub-step
-# bound (rtctl.hil.plant.check_substeps).
+# bound (rtctl.params.check_substeps).
 _HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
     "piston_area_m2": (1.0, {"gt": 0.0, "ge": 1e-6, "le": 0.1}),
     "rated_flow_l_min": (L_MIN, {"gt": 0.0, "ge": 1e-3, "le": 1e4}),

@@ -35,7 +35,7 @@ from typing import Any
 
 from rtctl.drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
 from rtctl.hil.disturbance import Disturbance
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 from rtctl import rt_os
 from rtctl.clock import MonotonicClock
 from rtctl.config import MM, Config

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 
 __all__ = ["ThirdOrderModel", "third_order_model", "disturbance_m_s3"]
 
@@ -45,7 +45,7 @@ def third_order_model(p: HydraulicParams, load_pressure_pa: float = 0.0) -> Thir
     `k_u` is evaluated at the load pressure given (default P_L = 0, the nominal
     choice: P_L is not measured) for a spool moving in the positive direction.
     """
-    c = 4.0 * p.bulk_modulus_pa / p.total_volume_m3           # 4 beta_e / Vt, Pa/m^3
+    c = p.capacitance_gain_pa_per_m3           # 4 beta_e / Vt, Pa/m^3
     m = p.mass_kg
     ctl = p.leakage_m5_per_n_s
     a1 = c * ctl * p.spring_n_per_m / m                       # the paper drops k here
@@ -60,5 +60,5 @@ def third_order_model(p: HydraulicParams, load_pressure_pa: float = 0.0) -> Thir
 
 def disturbance_m_s3(p: HydraulicParams, force_n: float, force_rate_n_s: float) -> float:
     """d(t) of docs/model.md 2 for a load force F_d (> 0 opposes positive travel): enters x3' with +."""
-    c = 4.0 * p.bulk_modulus_pa / p.total_volume_m3
+    c = p.capacitance_gain_pa_per_m3
     return -(c * p.leakage_m5_per_n_s * force_n + force_rate_n_s) / p.mass_kg

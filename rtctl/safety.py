@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 
 from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.config import MA, MM, MS, Config, LimitsConfig
 from rtctl.schema import Reader
 

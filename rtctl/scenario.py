@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 from rtctl import reference as refgen
 from rtctl.config import MM, configs_dir, shipped
 from rtctl.schema import ConfigError, Reader, load_yaml

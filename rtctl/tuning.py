@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from rtctl.drivers.loopback import LoopbackDriver
-from rtctl.hil.params import EncoderParams, HydraulicParams
+from rtctl.params import EncoderParams, HydraulicParams
 from rtctl.clock import SimClock
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller

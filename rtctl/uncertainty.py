@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from rtctl.hil.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
 from rtctl.schema import Reader
 from rtctl.units import BAR, L_MIN, MA, MM, MS
 

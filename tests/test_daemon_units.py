@@ -12,7 +12,7 @@ import pytest
 
 from conftest import CONFIGS, shipped_config
 from rtctl import rt_os
-from rtctl.bench_latency import parse_cyclictest
+from benchmarks.latency import parse_cyclictest
 from rtctl.config import parse_config
 from rtctl.daemon import Daemon, RunOptions, loop_healthy, parse_daemon_section
 from rtctl.schema import ConfigError, load_yaml

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rtctl.hil.disturbance import Disturbance
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 
 DT = 1e-3
 

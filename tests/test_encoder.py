@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rtctl.hil.encoder import Encoder
-from rtctl.hil.params import EncoderParams
+from rtctl.params import EncoderParams
 
 RES = 1e-5   # 0.01 mm, configs/testbed.yaml
 

@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 from conftest import ROOT
-from rtctl.drivers import bench_codecs, protocol, serial_codec
+from benchmarks import codecs as bench_codecs
+from rtctl.drivers import protocol, serial_codec
 
 N = 4000
 
@@ -65,7 +66,7 @@ def test_unexpected_exceptions_are_counted(monkeypatch):
 
 
 def test_command_line_prints_json_and_exits_0():
-    proc = subprocess.run([sys.executable, "-m", "rtctl.drivers.bench_codecs", "--frames", "300"],
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.codecs", "--frames", "300"],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)

@@ -6,7 +6,7 @@ The regression tests reproduce issue 11's rows 1 (a scenario that is a device), 
 11 (bad `driver:` options). The fuzz tests walk every plant, limit, loop, encoder and
 scenario key with extreme values: each case must either be a ConfigError of one line naming
 that key, or a HIL run of the accepted values that finishes (its sub-step count bounded by
-rtctl.hil.plant.MAX_SUBSTEPS_PER_PERIOD, so its wall time is bounded too).
+rtctl.params.MAX_SUBSTEPS_PER_PERIOD, so its wall time is bounded too).
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tm
 
 
 def test_plant_refuses_more_substeps_than_its_bound(testbed_config):
-    from rtctl.hil.plant import MAX_SUBSTEPS_PER_PERIOD
+    from rtctl.params import MAX_SUBSTEPS_PER_PERIOD
 
     p = testbed_config.plant
     Plant(p, period_s=1e-3)  # the test bed: ~13 sub-steps per ms

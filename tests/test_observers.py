@@ -10,7 +10,7 @@ import pytest
 
 from rtctl.hil.disturbance import Disturbance
 from rtctl.hil.encoder import Encoder
-from rtctl.hil.params import DisturbanceParams, EncoderParams
+from rtctl.params import DisturbanceParams, EncoderParams
 from rtctl.hil.plant import Plant
 from rtctl.model import third_order_model
 from rtctl.observers import (LEVANT_COEFFS, ObserverGains, SlidingModeObserver, check_gains,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import simple_pid
 
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.controllers.pid import PID, PIDGains, parse_pid_gains
 from rtctl.schema import ConfigError, Reader
 from rtctl.reference import RefSample

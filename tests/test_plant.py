@@ -8,7 +8,7 @@ import math
 import pytest
 
 from conftest import shipped_config
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.hil.plant import Plant
 
 DT = 1e-3

@@ -252,7 +252,7 @@ def test_every_switching_term_is_stable_and_sat_chatters_least(config):
 
 
 def test_bench_reports_every_controller(config):
-    from rtctl.bench_controllers import bench_controllers
+    from benchmarks.controllers import bench_controllers
 
     out = bench_controllers(repeats=300, config_path=CONFIG_PATH)
     for key in ("pid", "smc_sob", "smc_sdob", "simple_pid"):

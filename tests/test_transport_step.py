@@ -22,7 +22,7 @@ from conftest import CONFIGS
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.drivers.registry import make_driver
 from rtctl.hil import dsp as vdsp
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 from rtctl import metrics
 from rtctl.clock import MonotonicClock, SimClock
 from rtctl.config import load_config

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
 from rtctl.schema import Reader

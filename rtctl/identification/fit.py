@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.identification.log import IdentLog
 from rtctl.identification.simulate import simulate_segments
 from rtctl.units import L_MIN, MA, MS
@@ -137,8 +137,7 @@ def fit_substeps(p: HydraulicParams, period_s: float) -> int:
     """RK4 sub-steps per period for the fit: |lambda| h <= 2.5 on the fastest rate (the friction's
     slope at rest or the hydraulic mode; RK4 is stable to 2.78), at least FIT_SUBSTEPS_MIN.
     The fit takes the largest over the candidates it evaluates together."""
-    friction_rate = (p.damping_n_s_per_m + p.static_friction_n / p.friction_smoothing_m_s) / p.mass_kg
-    rate = max(friction_rate, p.hydraulic_natural_freq_rad_s)
+    rate = max(p.friction_rate_1_s, p.hydraulic_natural_freq_rad_s)
     return max(FIT_SUBSTEPS_MIN, math.ceil(period_s * rate / 2.5))
 
 

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from rtctl.hil.params import HydraulicParams
+from rtctl.params import HydraulicParams
 from rtctl.hil.plant import Plant
 
 
@@ -68,7 +68,7 @@ def simulate_segments(candidates: Sequence[HydraulicParams], u_a: np.ndarray, st
         xv_all[m] = xv[idx].T
         xt_all[m] = xt[idx].T
     col = lambda f: _expand([f(p) for p in candidates], S)  # noqa: E731 - per-candidate constants
-    cp = col(lambda p: 4.0 * p.bulk_modulus_pa / p.total_volume_m3)
+    cp = col(lambda p: p.capacitance_gain_pa_per_m3)
     kq = col(lambda p: p.discharge_coeff * p.area_gradient_m / math.sqrt(p.density_kg_m3))
     ps = col(lambda p: p.supply_pressure_pa)
     ap = col(lambda p: p.piston_area_m2)

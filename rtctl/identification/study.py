@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rtctl.config import Config, default_config_path, load_config
-from rtctl.hil.params import DisturbanceParams
+from rtctl.params import DisturbanceParams
 from rtctl.identification.fit import FitResult, held_spread, identify
 from rtctl.identification.log import IdentLog
 from rtctl.scenario import load_scenario

@@ -1,6 +1,6 @@
 """Random and corrupted frames through each codec: no wrong frame accepted, no stray exception.
 
-    python -m rtctl.drivers.bench_codecs [--frames N] [--seed S]
+    python -m benchmarks.codecs [--frames N] [--seed S]
 
 Serial (COBS + CRC-16): valid frames of random messages and field values, the same
 frames damaged the ways a noisy UART damages them (1-3 flipped bits, a burst of up to
@@ -346,7 +346,7 @@ def bench_codecs(n: int = 10**6, seed: int = 1) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.bench_codecs", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.codecs", description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10**6, help="frames per codec (default 10^6)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)

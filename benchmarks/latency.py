@@ -1,6 +1,6 @@
 """Wake-up latency of the daemon's loop beside cyclictest, same period and priority.
 
-    python -m rtctl.bench_latency [--seconds 60] [--priority 80] [--cpu N] [--rounds 6] [--json]
+    python -m benchmarks.latency [--seconds 60] [--priority 80] [--cpu N] [--rounds 6] [--json]
 
 Runs the full daemon (loopback driver, PID, telemetry ring and writer, no control
 socket) and `cyclictest` (Debian: rt-tests) with the same period, SCHED_FIFO priority,
@@ -231,7 +231,7 @@ def report(res: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rtctl.bench_latency", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.latency", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="of each (default 60)")
     p.add_argument("--rounds", type=int, default=6, help="alternating rounds the time is split into")
     p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority for both (0: none)")

@@ -4,7 +4,7 @@ cores beside the same samples run serially in one process.
 Also the CPU time of one run per controller (median over repeats), from which the wall
 time on k idle cores would be runs x CPU per run / k, and the machine's load average
 during the measurement (other processes on the cores lengthen the wall times alike).
-Run: python -m rtctl.bench_robustness
+Run: python -m benchmarks.robustness
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`scripts/bench`: every performance figure of the project, measured in one run.
 
 Each section reports medians over repeats and ratios against a baseline measured in the
-same run. Usage: python -m rtctl.bench [SECTION ...] [--json FILE]; sections: see SECTIONS.
+same run. Usage: python -m benchmarks [SECTION ...] [--json FILE]; sections: see SECTIONS.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from typing import Any
 
 # section -> (module, function); each function returns a JSON-able dict.
 SECTIONS: dict[str, tuple[str, str]] = {
-    "hil": ("rtctl.bench_hil", "bench_hil"),
-    "controllers": ("rtctl.bench_controllers", "bench_controllers"),
-    "transport": ("rtctl.drivers.bench_transport", "bench_transports"),
-    "codecs": ("rtctl.drivers.bench_codecs", "bench_codecs"),
-    "latency": ("rtctl.bench_latency", "bench_latency"),
-    "identify": ("rtctl.bench_identify", "bench_identify"),
-    "robustness": ("rtctl.bench_robustness", "bench_robustness"),
+    "hil": ("benchmarks.hil", "bench_hil"),
+    "controllers": ("benchmarks.controllers", "bench_controllers"),
+    "transport": ("benchmarks.transport", "bench_transports"),
+    "codecs": ("benchmarks.codecs", "bench_codecs"),
+    "latency": ("benchmarks.latency", "bench_latency"),
+    "identify": ("benchmarks.identify", "bench_identify"),
+    "robustness": ("benchmarks.robustness", "bench_robustness"),
 }
 
 

@@ -2,7 +2,7 @@
 
 The baseline in the same run is the plant alone stepped at the loop period, so the
 ratio says what the loop, the controller and the logging cost on top of the physics.
-Run: python -m rtctl.bench_hil
+Run: python -m benchmarks.hil
 """
 
 from __future__ import annotations

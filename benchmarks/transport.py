@@ -1,6 +1,6 @@
 """Command-to-feedback round trip over each transport, beside the raw transport round trip.
 
-    python -m rtctl.drivers.bench_transport [--samples N]
+    python -m benchmarks.transport [--samples N]
 
 Protocol round trip: `write()` of command seq s until the `read()` that returns the
 first FEEDBACK echoing s (the virtual DSP sends feedback every 1 ms, so about half
@@ -201,7 +201,7 @@ def bench_transports(samples: int = 500, seed: int = 1) -> dict[str, dict[str, d
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.bench_transport", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.transport", description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=500)
     args = ap.parse_args(argv)
     res = bench_transports(args.samples)

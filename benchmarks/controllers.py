@@ -2,7 +2,7 @@
 runaway supervision's per-cycle check (`RunawayMonitor.check` with the controller's innovation)
 beside it.
 
-    python -m rtctl.bench_controllers [--repeats N] [--config PATH]
+    python -m benchmarks.controllers [--repeats N] [--config PATH]
 
 Every controller sees the same pre-computed cycle inputs (a tracking reference and a
 quantised position a few counts off it), so only `update()` itself is timed.
@@ -96,7 +96,7 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.bench_controllers",
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.controllers",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20000)
     ap.add_argument("--config", default=None)

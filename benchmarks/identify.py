@@ -4,7 +4,7 @@ The log is the `identify` scenario under PID on the documented plant (24 s at 1 
 baselines, measured in the same run: the plant alone (`Plant.step`) driven by the logged
 current over the whole log, and one evaluation of the fit's vectorised model (every segment,
 the point and its finite-difference neighbours at once). Target: a fit under 30 s.
-Run: python -m rtctl.bench_identify
+Run: python -m benchmarks.identify
 """
 
 from __future__ import annotations
