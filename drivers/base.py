@@ -22,13 +22,6 @@ class ProtocolError(DriverError):
     """A frame could not be decoded (bad CRC, bad length, unknown id)."""
 
 
-# Fault bits reported by the device (the DSP, or the loopback plant) in Feedback.device_faults.
-FAULT_WATCHDOG = 1 << 0      # no valid command within the device's watchdog time
-FAULT_END_STOP = 1 << 1      # piston at a mechanical end stop
-FAULT_SENSOR = 1 << 2        # encoder fault reported by the device
-FAULT_OVERCURRENT = 1 << 3   # commanded current above the valve rating
-
-
 @dataclass(slots=True)
 class Feedback:
     """Newest encoder feedback; mutated in place by the driver each cycle."""

@@ -11,6 +11,7 @@ first sample). A fault is active on the cycles whose start lies in
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -191,3 +192,14 @@ class FaultSchedule:
             if e.bit == bit and e.start_cycle <= self.cycle < e.end_cycle:
                 return e.spec.duration_s
         return 0.0
+
+
+def flip_bits(data: bytes | bytearray, rng: random.Random, n_bits: int | None = None) -> bytes:
+    """`data` with 1-3 of its first `n_bits` bits (default: all) flipped: what line noise does
+    to a frame (a CRC-16 detects every such error in a frame of the protocol's size)."""
+    spoilt = bytearray(data)
+    n = 8 * len(spoilt) if n_bits is None else n_bits
+    for _ in range(rng.randint(1, 3)):
+        i = rng.randrange(n)
+        spoilt[i >> 3] ^= 1 << (i & 7)
+    return bytes(spoilt)

@@ -4,13 +4,19 @@ Each `write()` holds the current over one loop period and integrates the plant a
 it; the next `read()` returns the encoder sample taken at the end of that period. A run
 is therefore deterministic and as fast as the host computes it.
 
-The device end behaves like the virtual DSP (`rtctl.hil.dsp`): a command with enable = 0 puts
-the valve at the safe current; while enabled, no command for `watchdog_s` puts it there
-too and latches FAULT_WATCHDOG until a command with enable = 0. Faults scheduled with
-`faults=` (rtctl.drivers.faults) are injected at whole device cycles: cycle c is the period
-that starts with sample c, so a fault at cycle c spoils the sample the host reads in
-its cycle c (or the command it writes then). A cycle without an active fault allocates
-nothing; corrupted frames are really encoded, damaged and decoded (serial codec).
+The device end is the virtual DSP's device core (rtctl.hil.device: state machine,
+watchdog, current clamp, feedback frame, device-side faults), run on the clock
+cycle x period. Faults scheduled with `faults=` (rtctl.drivers.faults) are injected at
+whole device cycles: cycle c is the period that starts with sample c, so a fault at
+cycle c spoils the sample the host reads in its cycle c (or the command it writes then).
+The link faults are this driver's own: a frame lost on the link (rx-drop, link-loss,
+corrupt) is not counted by the host, so the feedback's sequence number counts the
+frames that arrived. A cycle without an active fault allocates nothing; corrupted
+frames are really encoded, damaged and decoded (serial codec).
+
+The host's view of an invalid reading (nan) is a NaN position without FAULT_SENSOR: the
+device core reports the bit, as the virtual DSP does on the wire, but here the host sees
+the reading itself (its non-finite check, not the device-fault check, trips).
 """
 
 from __future__ import annotations
@@ -22,21 +28,19 @@ from collections.abc import Callable, Sequence
 
 from rtctl.drivers import faults as F
 from rtctl.drivers import protocol, serial_codec
-from rtctl.drivers.base import (FAULT_END_STOP, FAULT_WATCHDOG, Driver, DriverIOError, DriverStatus,
-                          Feedback, ProtocolError)
-from rtctl.hil.disturbance import Disturbance
-from rtctl.hil.dsp import DspSettings
+from rtctl.drivers.base import Driver, DriverIOError, DriverStatus, Feedback, ProtocolError
+from rtctl.drivers.protocol import FAULT_SENSOR
+from rtctl.hil.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME, DeviceCore
+from rtctl.hil.disturbance import DelayedDisturbance, Disturbance
 from rtctl.hil.encoder import Encoder
-from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
 from rtctl.hil.plant import Plant
+from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
 
 IDLE, ENABLED, SAFE_FAULT = protocol.STATE_IDLE, protocol.STATE_ENABLED, protocol.STATE_SAFE_FAULT
-_NO_FEEDBACK = F.LINK_LOSS | F.RX_DROP | F.DSP_STALL
-_NO_COMMAND = F.TX_DROP | F.DSP_STALL
-_FB = protocol.FEEDBACK
-_FB_POS, _FB_SEQ, _FB_ECHO, _FB_FAULTS, _FB_TIME = (
-    _FB.field(n) for n in ("position", "seq", "cmd_seq", "faults", "time"))
-_CMD_EN, _CMD_CUR = protocol.COMMAND.field("enable"), protocol.COMMAND.field("current")
+_LINK_DROPS_FEEDBACK = F.LINK_LOSS | F.RX_DROP
+_COMMAND = protocol.COMMAND
+_CMD_SEQ, _CMD_EN, _CMD_CUR = (_COMMAND.field(n) for n in ("seq", "enable", "current"))
+_FB_POS = protocol.FEEDBACK.field("position")
 EIO_MESSAGE = "loopback: [Errno 5] Input/output error (link lost)"
 
 
@@ -48,25 +52,23 @@ class LoopbackDriver(Driver):
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,
                  faults: Sequence[F.FaultSpec] = (), safe_current_a: float = 0.0,
-                 watchdog_s: float = DspSettings().watchdog_s,
+                 watchdog_s: float = DEFAULT_WATCHDOG_S,
                  stall: Callable[[float], None] = time.sleep, seed: int = 0) -> None:
-        if not watchdog_s > 0.0:
-            raise ValueError("watchdog_s must be > 0")
+        self.device = DeviceCore(plant, encoder, safe_current_a=safe_current_a, watchdog_s=watchdog_s)
         self.params = plant
         self.period_s = period_s
         self.x0_m = x0_m
         self.plant = Plant(plant, x0_m, period_s=period_s)
         self.encoder = Encoder(encoder)
-        self.disturbance = Disturbance(disturbance or DisturbanceParams(), period_s)
+        self.disturbance: Disturbance | DelayedDisturbance = Disturbance(
+            disturbance or DisturbanceParams(), period_s)
         self.feedback = Feedback()
         self.schedule = F.FaultSchedule(faults, period_s)
-        self.safe_current_a = safe_current_a
-        self.watchdog_s = watchdog_s
         self.stall = stall              # consumes host time for an injected overrun
         self.seed = seed
         self._status = DriverStatus(name=self.name)
         self._res = encoder.resolution_m
-        self._cmd_buf = bytearray(protocol.COMMAND.length)
+        self._cmd_buf = bytearray(_COMMAND.length)
         self._t_s = 0.0
         self._seq = 0
         self._force_n = 0.0
@@ -75,17 +77,10 @@ class LoopbackDriver(Driver):
         self._reset_device()
 
     def _reset_device(self) -> None:
-        self.device_state = IDLE
-        self.latched = 0
-        self.applied_a = self.safe_current_a
-        self.watchdog_trips = 0
-        self.device_rx_errors = 0
+        self.device.reset()
         self.safe_cycle = -1            # first cycle, once a fault was injected, with the valve safe
-        self._since_cmd = 0
         self._mask = 0
         self._rx_cycle = 0
-        self._frozen_counts = 0
-        self._jump_counts = 0
         self._stall_s = 0.0
         self._cmd_seq = 0
         self._rng = random.Random(self.seed)
@@ -108,72 +103,84 @@ class LoopbackDriver(Driver):
         """Device cycles (loop periods) since open()."""
         return self._seq
 
+    # The device's state, as tests and the session read it.
+    @property
+    def device_state(self) -> int:
+        return self.device.state
+
+    @property
+    def applied_a(self) -> float:
+        return self.device.current_a
+
+    @property
+    def watchdog_trips(self) -> int:
+        return self.device.watchdog_trips
+
+    @property
+    def device_rx_errors(self) -> int:
+        return self.device.rx_errors
+
+    @property
+    def watchdog_s(self) -> float:
+        return self.device.watchdog_s
+
+    def start_disturbance(self, params: DisturbanceParams, t0_s: float) -> None:
+        """From device time t0_s on, the water-flow force of `params` (zero before)."""
+        self.disturbance = DelayedDisturbance(Disturbance(params, self.period_s), t0_s)
+
     # -- device side -------------------------------------------------------------------
     def _sample(self) -> None:
         """The encoder sample at the end of the period, as it reaches the host."""
-        fb = self.feedback
         cycle = self._seq
+        device = self.device
         mask = self.schedule.step(cycle) if self.schedule.events else 0
         self._mask = mask
         x = self.plant.x_m
         self._x_sampled_m = x
         counts = self.encoder.sample_counts(x)
-        if mask:
+        device.set_end_stop(self.plant.at_end_stop)
+        if mask or device.injected or device.stalled:
+            device.inject(mask)
+            device.stalled = bool(mask & F.DSP_STALL)
             if self.schedule.rising & F.OVERRUN:
                 self._stall_s = self.schedule.duration_s(F.OVERRUN)
-            if mask & F.STALE and fb.seq >= 0 and not mask & _NO_FEEDBACK:
-                # The previous frame again: same data, same sequence number, just arrived.
-                fb.fresh = True
-                fb.age_s = 0.0
-                self._rx_cycle = cycle
-                self._status.frames_rx += 1
+            if mask & _LINK_DROPS_FEEDBACK:
+                self._nothing_arrived(cycle)
                 return
-            got = None if mask & _NO_FEEDBACK else self._faulty_counts(mask, counts)
-            if got is None:         # nothing arrived this period
-                fb.fresh = False
-                fb.age_s = (cycle - self._rx_cycle) * self.period_s
-                return
-            counts = got
-        else:
+        frame = device.feedback(counts, self._t_s)
+        if frame == NO_FRAME:
+            self._nothing_arrived(cycle)
+            return
+        fb = self.feedback
+        if frame == NEW_FRAME:
+            counts = device.frame_counts
+            if mask & F.CORRUPT:
+                got = self._corrupt_feedback()
+                if got is None:
+                    self._nothing_arrived(cycle)
+                    return
+                counts = got
             fb.seq += 1
-        fb.position_m = math.nan if mask & F.NAN else counts * self._res
-        fb.device_time_s = self._t_s
+            fb.position_m = counts * self._res if device.frame_valid else math.nan
+            fb.device_time_s = self._t_s
+            fb.device_faults = device.frame_faults & ~FAULT_SENSOR   # see the module's docstring
+        elif fb.seq < 0:                # stale before any frame arrived: nothing to repeat
+            self._nothing_arrived(cycle)
+            return
+        # (a repeated frame: the previous one again, same data and sequence number, just arrived)
         fb.age_s = 0.0
-        fb.device_faults = (FAULT_END_STOP if self.plant.at_end_stop else 0) | self.latched
         fb.fresh = True
         self._rx_cycle = cycle
         self._status.frames_rx += 1
 
-    def _faulty_counts(self, mask: int, counts: int) -> int | None:
-        """Freeze, jump and corruption of a sample that is sent; None when the host gets nothing.
-
-        Advances the feedback sequence number for a frame that arrives.
-        """
+    def _nothing_arrived(self, cycle: int) -> None:
         fb = self.feedback
-        rising = self.schedule.rising
-        if rising & F.FREEZE:
-            y = fb.position_m
-            self._frozen_counts = round(y / self._res) if math.isfinite(y) else counts
-        if mask & F.FREEZE:
-            counts = self._frozen_counts
-        if rising & F.JUMP:         # towards mid-stroke, so the reading stays inside the stroke
-            n = round(F.JUMP_M / self._res)
-            self._jump_counts = -n if self._x_sampled_m > 0.5 * self.params.stroke_m else n
-        if mask & F.JUMP:
-            counts += self._jump_counts
-        if mask & F.CORRUPT:
-            return self._corrupt_feedback(counts)
-        fb.seq += 1
-        return counts
+        fb.fresh = False
+        fb.age_s = (cycle - self._rx_cycle) * self.period_s
 
     def _corrupt(self, wire: bytes) -> bytes:
-        """1-3 flipped bits: what line noise does to a frame (CRC-16 detects every such error)."""
-        b = bytearray(wire)
-        n_bits = 8 * (len(b) - 1)   # the delimiter is spared: the receiver still sees one frame
-        for _ in range(self._rng.randint(1, 3)):
-            i = self._rng.randrange(n_bits)
-            b[i >> 3] ^= 1 << (i & 7)
-        return bytes(b)
+        """1-3 flipped bits; the delimiter is spared, so the receiver still sees one frame."""
+        return F.flip_bits(wire, self._rng, 8 * (len(wire) - 1))
 
     def _decode(self, wire: bytes) -> tuple[int, bytes] | None:
         """Receiver end: the last valid frame of a corrupted wire chunk, or None."""
@@ -189,67 +196,34 @@ class LoopbackDriver(Driver):
                 self._status.decode_errors += 1
         return good
 
-    def _corrupt_feedback(self, counts: int) -> int | None:
-        """Send the sample as a serial FEEDBACK frame with bit errors; the count the host decodes."""
-        fb = self.feedback
-        seq_raw = (fb.seq + 1) & _FB_SEQ.mask
-        t_raw = int(self._t_s / _FB_TIME.scale) & _FB_TIME.mask
-        w = ((counts & _FB_POS.mask) << _FB_POS.start | seq_raw << _FB_SEQ.start
-             | (self._cmd_seq & _FB_ECHO.mask) << _FB_ECHO.start
-             | (self.latched & _FB_FAULTS.mask) << _FB_FAULTS.start | t_raw << _FB_TIME.start)
-        got = self._decode(self._corrupt(serial_codec.frame(protocol.CMD_FEEDBACK,
-                                                            w.to_bytes(_FB.length, "little"))))
+    def _corrupt_feedback(self) -> int | None:
+        """The device's frame sent as a serial FEEDBACK frame with bit errors; the count the
+        host decodes, None when the frame is lost (a CRC-16 catches every 1-3 bit error)."""
+        word = self.device.feedback_word().to_bytes(protocol.FEEDBACK.length, "little")
+        got = self._decode(self._corrupt(serial_codec.frame(protocol.CMD_FEEDBACK, word)))
         if got is None or got[0] != protocol.CMD_FEEDBACK:
             return None
-        # An undetected error (impossible with 1-3 bit flips) is handled as a real host would.
-        rw = int.from_bytes(got[1], "little")
-        d = (_FB_SEQ.raw(rw) - (fb.seq & _FB_SEQ.mask)) & _FB_SEQ.mask
-        if d == 0:
-            return None             # a duplicate, dropped as ProtocolDriver does
-        fb.seq += d
-        return _FB_POS.raw(rw)
+        return _FB_POS.raw(int.from_bytes(got[1], "little"))
 
-    def _command(self, current_a: float, enable: bool) -> None:
-        """A command reaches the device: the DSP's state machine."""
-        state = self.device_state
-        if state == SAFE_FAULT:
-            if not enable:
-                self.latched = 0
-                state = IDLE
-        elif state == IDLE:
-            if enable:
-                state = ENABLED
-        elif not enable:
-            state = IDLE
-        self.device_state = state
-        self.applied_a = current_a if state == ENABLED else self.safe_current_a
-        self._since_cmd = 0
-
-    def _corrupt_command(self, current_a: float, enable: bool) -> None:
-        self._cmd_seq = (self._cmd_seq + 1) & 0xFF
-        protocol.pack_command(self._cmd_buf, 0, self._cmd_seq, enable, current_a)
+    def _corrupt_command(self, seq: int, enable: bool, current_a: float) -> None:
+        protocol.pack_command(self._cmd_buf, 0, seq, enable, current_a)
         got = self._decode(self._corrupt(serial_codec.frame(protocol.CMD_COMMAND, self._cmd_buf)))
         if got is None or got[0] != protocol.CMD_COMMAND:
-            self.device_rx_errors += 1
+            self.device.rx_error()
             return
         w = int.from_bytes(got[1], "little")
-        self._command(_CMD_CUR.value(w), _CMD_EN.raw(w) == 1)
+        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self._seq * self.period_s)
 
     def _advance(self) -> None:
         """One period of the world: device watchdog, plant step, new sample."""
-        if self.device_state == ENABLED and not self._mask & F.DSP_STALL \
-                and self._since_cmd * self.period_s > self.watchdog_s + 1e-12:
-            self.device_state = SAFE_FAULT
-            self.latched |= FAULT_WATCHDOG
-            self.applied_a = self.safe_current_a
-            self.watchdog_trips += 1
-        if self.safe_cycle < 0 and self.device_state != ENABLED and self.schedule.onset >= 0:
+        device = self.device
+        device.check_watchdog(self._seq * self.period_s)
+        if self.safe_cycle < 0 and device.state != ENABLED and self.schedule.onset >= 0:
             self.safe_cycle = self._seq
         self._truth = (self._x_sampled_m, self._force_n)
-        self.plant.step(self.applied_a, self._force_n, self.period_s)
+        self.plant.step(device.current_a, self._force_n, self.period_s)
         self._t_s += self.period_s
         self._seq += 1
-        self._since_cmd += 1
         self._force_n = self.disturbance.force_n(self._t_s)
         self._sample()
 
@@ -268,6 +242,11 @@ class LoopbackDriver(Driver):
         return self.feedback
 
     def write(self, current_a: float, enable: bool) -> None:
+        self.send_command((self._cmd_seq + 1) & _CMD_SEQ.mask, enable, current_a)
+
+    def send_command(self, seq: int, enable: bool, current_a: float) -> None:
+        """A COMMAND with sequence number `seq` (write() numbers them one up each), then one
+        period of the world."""
         if not self._status.open:
             raise DriverIOError("loopback: write on a closed driver")
         mask = self._mask
@@ -277,12 +256,12 @@ class LoopbackDriver(Driver):
             raise DriverIOError(EIO_MESSAGE)
         if not math.isfinite(current_a):
             raise DriverIOError(f"loopback: non-finite current command {current_a}")
-        if not mask & _NO_COMMAND:
+        self._cmd_seq = seq
+        if not mask & F.TX_DROP:
             if mask & F.CORRUPT:
-                self._corrupt_command(current_a, enable)
+                self._corrupt_command(seq, enable, current_a)
             else:
-                self._cmd_seq = (self._cmd_seq + 1) & 0xFF
-                self._command(current_a, enable)
+                self.device.command(seq, enable, current_a, self._seq * self.period_s)
         self._status.frames_tx += 1
         self._advance()
 
@@ -296,9 +275,9 @@ class LoopbackDriver(Driver):
 
     def status(self) -> DriverStatus:
         ex = self._status.extra
-        ex["device_state"] = float(self.device_state)
-        ex["device_watchdog_trips"] = float(self.watchdog_trips)
-        ex["device_rx_errors"] = float(self.device_rx_errors)
+        ex["device_state"] = float(self.device.state)
+        ex["device_watchdog_trips"] = float(self.device.watchdog_trips)
+        ex["device_rx_errors"] = float(self.device.rx_errors)
         ex["faults_active"] = float(self._mask)
         return self._status
 

@@ -18,6 +18,7 @@ import math
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 from rtctl.drivers.base import ProtocolError
 
@@ -44,6 +45,22 @@ STATE_IDLE = 0          # valve at the safe current, waiting for enable
 STATE_ENABLED = 1       # valve follows COMMAND.current
 STATE_SAFE_FAULT = 2    # watchdog tripped: valve at the safe current until an enable edge
 STATE_NAMES = {STATE_IDLE: "IDLE", STATE_ENABLED: "ENABLED", STATE_SAFE_FAULT: "SAFE_FAULT"}
+
+# Device fault bits: FEEDBACK.faults and HEARTBEAT.faults on the wire, Feedback.device_faults
+# on the host (the virtual DSP and the loopback driver report the same).
+FAULT_WATCHDOG = 1 << 0      # no valid new command within the device's watchdog time (latched)
+FAULT_END_STOP = 1 << 1      # piston at a mechanical end stop
+FAULT_SENSOR = 1 << 2        # encoder fault reported by the device
+FAULT_OVERCURRENT = 1 << 3   # commanded current above the valve rating (clamped to it)
+# Their one spelling: the config's safety.device_fault_bits, fault causes, the daemon's status.
+DEVICE_FAULT_BITS: Mapping[str, int] = MappingProxyType({
+    "watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
+    "overcurrent": FAULT_OVERCURRENT})
+
+
+def device_fault_names(bits: int) -> list[str]:
+    """The names of the device fault bits set in `bits`, in bit order."""
+    return [name for name, bit in DEVICE_FAULT_BITS.items() if bits & bit]
 
 # PARAM_READ / PARAM_VALUE parameter ids (value always in SI units, float32).
 PARAM_ENCODER_RESOLUTION_M = 1

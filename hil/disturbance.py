@@ -119,3 +119,18 @@ class Disturbance:
     @property
     def dt_s(self) -> float:
         return self._dt
+
+
+class DelayedDisturbance:
+    """A disturbance on its own time base, zero before `t0_s` (device time): a scenario's
+    force switched on when its reference starts."""
+
+    def __init__(self, inner: Disturbance, t0_s: float) -> None:
+        self.inner = inner
+        self.t0_s = t0_s
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def force_n(self, t_s: float) -> float:
+        return self.inner.force_n(t_s - self.t0_s) if t_s >= self.t0_s else 0.0

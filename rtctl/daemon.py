@@ -33,8 +33,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from rtctl.drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
-from rtctl.hil.disturbance import Disturbance
+from rtctl.drivers.base import Driver
+from rtctl.drivers.protocol import device_fault_names
 from rtctl.params import DisturbanceParams
 from rtctl import rt_os
 from rtctl.clock import MonotonicClock
@@ -57,8 +57,6 @@ log = logging.getLogger("rtctl.daemon")
 DEFAULT_SOCKET_PATH = "/run/rtctl/rtctl.sock"
 COMMANDS = ("status", "switch", "reference", "stop", "reset")
 START_CYCLES = 20   # the control socket is served from this cycle on
-_DEVICE_FAULTS = ((FAULT_WATCHDOG, "device_watchdog"), (FAULT_END_STOP, "end_stop"),
-                  (FAULT_SENSOR, "sensor"), (FAULT_OVERCURRENT, "overcurrent"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,20 +140,6 @@ def loop_healthy(d_cycles: int, d_overruns: int, max_miss_fraction: float) -> bo
     if d_cycles <= 0:
         return False
     return d_overruns <= max_miss_fraction * (d_cycles + d_overruns)
-
-
-class _ShiftedDisturbance:
-    """A scenario's disturbance on its own time base, zero before `t0_s` (device time)."""
-
-    def __init__(self, inner: Disturbance, t0_s: float) -> None:
-        self.inner = inner
-        self.t0_s = t0_s
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def force_n(self, t_s: float) -> float:
-        return self.inner.force_n(t_s - self.t0_s) if t_s >= self.t0_s else 0.0
 
 
 class Daemon:
@@ -349,13 +333,13 @@ class Daemon:
             start = RefSample()
             then.sample(0.0, start)
             program = ReferenceProgram(start.x_m, speed, then, label=f"scenario {scenario.name}")
-            if hasattr(self.driver, "disturbance"):
-                dist = Disturbance(scenario.disturbance, self.period_s)
+            if hasattr(self.driver, "start_disturbance"):
+                dist = scenario.disturbance
 
-                def on_commit(t_s: float, loop: Any, dist: Disturbance = dist) -> None:
+                def on_commit(t_s: float, loop: Any, dist: DisturbanceParams = dist) -> None:
                     # Runs in the loop at commit: the force starts with the scenario's reference.
                     device_t = loop.driver.feedback.device_time_s
-                    loop.driver.disturbance = _ShiftedDisturbance(dist, device_t + program.move_s)
+                    loop.driver.start_disturbance(dist, device_t + program.move_s)
         r = self.supervisor.request_reference(program, on_commit)
         self._wait(r, "reference")
         return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
@@ -389,7 +373,7 @@ class Daemon:
             "reference": getattr(loop.reference, "label", type(loop.reference).__name__),
             "fault": sup.fault,
             "faults": [{"t_s": t, "cycle": c, "cause": cause} for t, c, cause in list(sup.faults)],
-            "device_faults": [name for bit, name in _DEVICE_FAULTS if bits & bit],
+            "device_faults": device_fault_names(bits),
             "switches": sup.switches,
             "fallbacks": sup.fallbacks,
             "fallback": _fallback_status(sup.fallback_info),

@@ -17,7 +17,8 @@ import math
 import time
 from dataclasses import dataclass
 
-from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from rtctl.drivers.base import Feedback
+from rtctl.drivers.protocol import DEVICE_FAULT_BITS as DEVICE_BITS, FAULT_END_STOP
 from rtctl.params import HydraulicParams
 from rtctl.config import MA, MM, MS, Config, LimitsConfig
 from rtctl.schema import Reader
@@ -56,9 +57,6 @@ CAUSES: tuple[str, ...] = (
     "controller returned a non-finite current",
     "stopped",
 )
-
-DEVICE_BITS = {"watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
-               "overcurrent": FAULT_OVERCURRENT}
 
 
 @dataclass(frozen=True, slots=True)

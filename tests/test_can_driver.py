@@ -10,7 +10,8 @@ import can
 import pytest
 
 from rtctl.drivers import can_codec, protocol
-from rtctl.drivers.base import FAULT_WATCHDOG, DriverInitError
+from rtctl.drivers.base import DriverInitError
+from rtctl.drivers.protocol import FAULT_WATCHDOG
 from rtctl.drivers.can_driver import CanDriver
 from rtctl.drivers.registry import make_driver
 from rtctl.hil import dsp as vdsp

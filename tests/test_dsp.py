@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from rtctl.drivers import protocol, serial_codec
-from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
-from rtctl.hil.dsp import DspCore, DspSettings
+from rtctl.drivers.protocol import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
+from rtctl.hil.dsp_runner import DspCore, DspSettings
 
 ROOT = Path(__file__).resolve().parent.parent
 WATCHDOG_S = 0.1
@@ -209,9 +209,9 @@ def test_version_and_param_read_back(core, testbed_config):
 
 def test_late_wake_up_integrates_the_missed_periods(core):
     core.tick(100.0)
-    k = core._k
+    steps = core.plant_steps
     core.tick(100.0 + 0.0105)                # woke up 10 periods late
-    assert core._k - k == 10 and core.overruns == 1
+    assert core.plant_steps - steps == 10 and core.overruns == 1
 
 
 def test_feedback_time_is_the_plant_time_of_the_sample(core):

@@ -13,7 +13,7 @@ import re
 import tty
 
 from rtctl.drivers import slcan_device
-from rtctl.hil.dsp import _FdPort
+from rtctl.hil.dsp_ports import FdPort as _FdPort
 
 FRAME = re.compile(rb"t[0-9A-F]{3}([0-8])([0-9A-F]*)")
 

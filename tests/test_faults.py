@@ -8,7 +8,8 @@ import pytest
 
 from conftest import shipped_config
 from rtctl.drivers import faults as F
-from rtctl.drivers.base import FAULT_WATCHDOG, DriverIOError
+from rtctl.drivers.base import DriverIOError
+from rtctl.drivers.protocol import FAULT_WATCHDOG
 from rtctl.drivers.loopback import ENABLED, IDLE, SAFE_FAULT, LoopbackDriver
 
 DT = 1e-3

@@ -8,7 +8,8 @@ import math
 import pytest
 
 from conftest import CONFIGS, shipped_config
-from rtctl.drivers.base import FAULT_END_STOP, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from rtctl.drivers.base import Feedback
+from rtctl.drivers.protocol import FAULT_END_STOP, FAULT_SENSOR, FAULT_WATCHDOG
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl import safety as S
 from rtctl.config import parse_config
