@@ -1,0 +1,307 @@
+"""The one device core (rtctl.hil.device): its rules on a fake clock, and the same fault
+script through the loopback driver (lockstep) and the virtual DSP process (a pty, wall clock)."""
+
+from __future__ import annotations
+
+import os
+import queue
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+import pytest
+
+from conftest import ROOT, shipped_config
+from rtctl.drivers import faults as F
+from rtctl.drivers import protocol, serial_codec
+from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
+                                    STATE_ENABLED, STATE_IDLE, STATE_NAMES, STATE_SAFE_FAULT)
+from rtctl.hil.device import INVALID_COUNTS, NEW_FRAME, NO_FRAME, REPEATED_FRAME, DeviceCore
+from test_dsp import DspProcess, parse
+
+CFG = shipped_config()
+RATED_A = CFG.plant.rated_current_a
+RES_M = CFG.encoder.resolution_m
+T = 1e-3
+
+
+def core(watchdog_s: float = 0.1) -> tuple[DeviceCore, list[tuple[str, str]]]:
+    seen: list[tuple[str, str]] = []
+    c = DeviceCore(CFG.plant, CFG.encoder, safe_current_a=0.0, watchdog_s=watchdog_s,
+                   on_state=lambda state, reason, t: seen.append((STATE_NAMES[state], reason)))
+    return c, seen
+
+
+# --- the core on a fake clock ----------------------------------------------------------------
+
+def test_state_machine_and_the_latch():
+    c, seen = core()
+    c.command(1, True, 0.004, 0.0)
+    assert c.state == STATE_ENABLED and c.current_a == 0.004
+    c.command(2, False, 0.004, T)
+    assert c.state == STATE_IDLE and c.current_a == 0.0
+    c.command(3, True, 0.004, 2 * T)
+    assert not c.check_watchdog(2 * T + 0.1)                     # exactly the watchdog time: not yet
+    assert c.check_watchdog(2 * T + 0.1 + T) and c.state == STATE_SAFE_FAULT
+    assert c.faults == FAULT_WATCHDOG and c.current_a == 0.0 and c.watchdog_trips == 1
+    c.command(4, True, 0.004, 0.2)                               # enable = 1 does not leave it
+    assert c.state == STATE_SAFE_FAULT and c.current_a == 0.0
+    c.command(5, False, 0.0, 0.2)
+    assert c.state == STATE_IDLE and c.faults == 0
+    assert seen == [("ENABLED", "enable"), ("IDLE", "disable"), ("ENABLED", "enable"),
+                    ("SAFE_FAULT", "watchdog"), ("IDLE", "fault_cleared_by_enable=0")]
+
+
+def test_the_watchdog_on_a_counted_clock_is_free_of_binary_noise():
+    # n T - m T is not (n - m) T in binary: 0.5 - 0.4 = 0.09999999999999998
+    c, _ = core()
+    for m in range(0, 3000, 7):
+        c.reset()
+        c.command(1, True, 0.001, m * T)
+        assert not c.check_watchdog((m + 100) * T) and c.check_watchdog((m + 101) * T), m
+
+
+def test_a_repeated_sequence_number_does_not_feed_the_watchdog():
+    c, _ = core()
+    c.command(7, True, 0.001, 0.0)
+    for k in range(1, 150):
+        c.command(7, True, 0.001, k * T)
+        if c.check_watchdog(k * T):
+            break
+    assert k == 101 and c.repeats == 101 and c.state == STATE_SAFE_FAULT
+
+
+def test_over_range_current_is_clamped_and_flagged_until_an_in_range_one():
+    c, _ = core()
+    c.command(1, True, -3 * RATED_A, 0.0)
+    assert c.current_a == -RATED_A and c.faults == FAULT_OVERCURRENT
+    c.command(2, True, RATED_A, T)                                # the rating itself is in range
+    assert c.current_a == RATED_A and c.faults == 0
+    c.command(3, False, 5 * RATED_A, 2 * T)                       # not enabled: safe, no fault
+    assert c.current_a == 0.0 and c.faults == 0
+
+
+def test_stale_freeze_jump_and_nan_frames():
+    c, _ = core()
+    c.set_end_stop(False)
+    assert c.feedback(3000, 0.0) == NEW_FRAME and (c.frame_counts, c.frame_seq) == (3000, 0)
+    c.inject(F.STALE)
+    assert c.feedback(3010, T) == REPEATED_FRAME and (c.frame_counts, c.frame_seq) == (3000, 0)
+    c.inject(F.FREEZE)
+    assert c.feedback(3020, 2 * T) == NEW_FRAME and (c.frame_counts, c.frame_seq) == (3000, 1)
+    assert c.feedback(3030, 3 * T) == NEW_FRAME and c.frame_counts == 3000       # the last reading sent
+    c.inject(F.JUMP)
+    jump = round(F.JUMP_M / RES_M)
+    assert c.feedback(3040, 4 * T) == NEW_FRAME and c.frame_counts == 3040 + jump   # below mid-stroke: up
+    c.inject(0)
+    c.inject(F.JUMP)
+    assert c.feedback(6000, 5 * T) == NEW_FRAME and c.frame_counts == 6000 - jump   # above: down
+    c.inject(F.NAN)
+    assert c.feedback(3050, 6 * T) == NEW_FRAME
+    assert not c.frame_valid and c.frame_counts == INVALID_COUNTS and c.frame_faults & FAULT_SENSOR
+    c.inject(F.FREEZE)                                            # after an invalid reading: this one
+    assert c.feedback(3060, 7 * T) == NEW_FRAME and c.frame_counts == 3060 and c.frame_valid
+    word = protocol.FEEDBACK.decode(c.feedback_word().to_bytes(8, "little"))
+    assert (word["position"], word["seq"], word["time"]) == (3060, 6, pytest.approx(0.007))
+
+
+def test_a_stalled_device_obeys_nothing_trips_nothing_and_sends_nothing():
+    c, _ = core()
+    c.command(1, True, 0.002, 0.0)
+    c.stalled = True
+    c.command(2, False, 0.0, T)
+    assert c.state == STATE_ENABLED and c.current_a == 0.002
+    assert not c.check_watchdog(1.0) and c.feedback(3000, 1.0) == NO_FRAME
+    c.stalled = False
+    c.command(3, False, 0.0, 1.0)
+    assert c.state == STATE_IDLE and c.watchdog_trips == 0
+
+
+def test_heartbeat_word():
+    c, _ = core()
+    c.command(1, True, 0.001, 0.0)
+    c.check_watchdog(1.0)
+    c.rx_ok, c.rx_errors = 5, 2
+    c.set_end_stop(True)
+    hb = protocol.HEARTBEAT.decode(c.heartbeat_word().to_bytes(8, "little"))
+    assert hb == {"state": STATE_SAFE_FAULT, "faults": FAULT_WATCHDOG | FAULT_END_STOP, "rx_ok": 5,
+                  "rx_errors": 2, "watchdog_trips": 1}
+
+
+def test_the_loopback_has_the_devices_rules():
+    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.03)
+    d.open()
+    d.write(2 * RATED_A, True)
+    assert d.applied_a == RATED_A and d.read().device_faults == FAULT_OVERCURRENT
+    for _ in range(150):
+        d.send_command(9, True, 0.001)                            # the same frame over and over
+    assert d.device_state == STATE_SAFE_FAULT and d.read().device_faults & FAULT_WATCHDOG
+
+
+def test_a_serial_or_can_run_imports_nothing_of_the_simulator():
+    code = ("import sys, rtctl.daemon, rtctl.drivers.registry as r; r.driver_class('serial'); "
+            "r.driver_class('can'); print(sorted(m for m in sys.modules if m.startswith('rtctl.hil')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+# --- one fault script, two devices ------------------------------------------------------------
+
+WATCHDOG_S = 0.2
+SETTLE_S = 0.05        # fault bits are judged after this much of a phase: frames in flight
+NAN = "nan@0.1:0.08"   # from the first enable: inside the first phase
+
+
+@dataclass(frozen=True)
+class Phase:
+    duration_s: float
+    enable: bool | None        # None: the host is silent
+    current_a: float = 0.0
+    repeat: bool = False       # the same sequence number as the command before
+
+
+SCRIPT = (
+    Phase(0.30, True, 0.001),                    # enable; an invalid reading injected
+    Phase(0.10, True, -2.5 * RATED_A),           # over the rating
+    Phase(0.15, True, 0.002),
+    Phase(0.50, True, 0.001, repeat=True),       # repeated frames: the watchdog trips
+    Phase(0.15, True, 0.001),                    # enable = 1 does not leave SAFE_FAULT
+    Phase(0.15, False),                          # enable = 0 does, and clears the latch
+    Phase(0.15, True, 0.001),
+    Phase(0.50, None),                           # silence past the watchdog
+    Phase(0.15, False),
+    Phase(0.10, True, 0.001),
+    Phase(0.10, False),
+)
+EXPECTED_STATES = [("ENABLED", "enable"), ("SAFE_FAULT", "watchdog"), ("IDLE", "fault_cleared_by_enable=0"),
+                   ("ENABLED", "enable"), ("SAFE_FAULT", "watchdog"), ("IDLE", "fault_cleared_by_enable=0"),
+                   ("ENABLED", "enable"), ("IDLE", "disable")]
+BITS = FAULT_WATCHDOG | FAULT_OVERCURRENT | FAULT_SENSOR
+EXPECTED_BITS = [FAULT_SENSOR, FAULT_OVERCURRENT, 0, FAULT_WATCHDOG, FAULT_WATCHDOG, 0, 0, FAULT_WATCHDOG,
+                 0, 0, 0]
+
+
+def commands(phase: Phase, seq: int) -> int:
+    return seq if phase.repeat else (seq + 1) & 0xFF
+
+
+def run_loopback() -> tuple[list[tuple[str, str]], list[int]]:
+    """The script in lockstep: one command (or none) per period."""
+    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.0375, faults=F.parse_faults([NAN]),
+                       safe_current_a=0.0, watchdog_s=WATCHDOG_S)
+    seen: list[tuple[str, str]] = []
+    d.device.on_state = lambda state, reason, t: seen.append((STATE_NAMES[state], reason))
+    d.open()
+    seq, bits = 0, []
+    for phase in SCRIPT:
+        union = 0
+        for cycle in range(round(phase.duration_s / T)):
+            if phase.enable is None:
+                d.coast(T)
+            else:
+                seq = commands(phase, seq)
+                d.send_command(seq, phase.enable, phase.current_a)
+            if cycle * T >= SETTLE_S:
+                union |= d.device.frame_faults
+        bits.append(union & BITS)
+    return seen, bits
+
+
+class Pty:
+    """The host's end of the virtual DSP's pty: raw frames out, FEEDBACK faults in."""
+
+    def __init__(self, path: str) -> None:
+        self.fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        self.frames: list[tuple[float, int]] = []   # (time of arrival, faults)
+        self.decoder = serial_codec.FrameDecoder(self._frame)
+        self.buf = bytearray(protocol.COMMAND.length)
+        os.write(self.fd, b"\x00")                 # a delimiter: the DSP's decoder syncs on it
+
+    def _frame(self, cmd_id: int, payload: bytes) -> None:
+        if cmd_id == protocol.CMD_FEEDBACK:
+            self.frames.append((time.monotonic(), protocol.FEEDBACK.field("faults").raw(
+                int.from_bytes(payload, "little"))))
+
+    def send(self, seq: int, enable: bool, current_a: float) -> None:
+        protocol.pack_command(self.buf, 0, seq, enable, current_a)
+        os.write(self.fd, serial_codec.frame(protocol.CMD_COMMAND, self.buf))
+
+    def drain(self) -> None:
+        while True:
+            try:
+                data = os.read(self.fd, 4096)
+            except BlockingIOError:
+                return
+            if not data:
+                return
+            self.decoder.feed(data)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+def run_dsp(dsp: DspProcess) -> tuple[list[tuple[str, str]], list[int], float]:
+    """The script on the wall clock, a command about every millisecond; also the longest gap
+    between two commands (the host's own jitter)."""
+    pty = Pty(dsp.port)
+    seq, bounds, gap = 0, [], 0.0
+    try:
+        for phase in SCRIPT:
+            start = time.monotonic()
+            last = start
+            while (now := time.monotonic()) < start + phase.duration_s:
+                if phase.enable is not None:
+                    seq = commands(phase, seq)
+                    pty.send(seq, phase.enable, phase.current_a)
+                    gap = max(gap, now - last)
+                    last = now
+                pty.drain()
+                time.sleep(T)
+            bounds.append((start, start + phase.duration_s))
+        time.sleep(0.05)
+        pty.drain()
+    finally:
+        pty.close()
+    bits = [_union(pty.frames, a + SETTLE_S, b) & BITS for a, b in bounds]
+    return _states(dsp), bits, gap
+
+
+def _union(frames: list[tuple[float, int]], t_from: float, t_to: float) -> int:
+    out = 0
+    for t, faults in frames:
+        if t_from <= t < t_to:
+            out |= faults
+    return out
+
+
+def _states(dsp: DspProcess) -> list[tuple[str, str]]:
+    dsp.stop()
+    seen = []
+    while True:
+        try:
+            ev = parse(dsp.lines.get(timeout=1.0))
+        except queue.Empty:
+            return seen
+        if ev.get("event") == "state":
+            seen.append((ev["state"], ev["reason"]))
+
+
+def test_one_fault_script_gives_the_same_device_states_on_both_devices():
+    """Enable edges, an over-range current, repeated frames and silence past the watchdog, and
+    an injected invalid reading: the same transitions, and the same fault bits per phase.
+    On the wall clock the phases' bounds are the design's (the watchdog time, frames in flight
+    for SETTLE_S); a host whose commands came further apart than a watchdog time between two
+    keep-alive commands cannot tell the device's behaviour from its own, and is skipped."""
+    lockstep_states, lockstep_bits = run_loopback()
+    assert lockstep_states == EXPECTED_STATES
+    assert lockstep_bits == EXPECTED_BITS
+    with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", "37.5", "--watchdog-ms",
+                    str(WATCHDOG_S * 1e3), "--inject", NAN) as dsp:
+        wall_states, wall_bits, gap = run_dsp(dsp)
+    if gap >= WATCHDOG_S - SETTLE_S:
+        pytest.skip(f"the host sent no command for {gap * 1e3:.0f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms)")
+    assert wall_states == lockstep_states
+    assert wall_bits == lockstep_bits
