@@ -69,7 +69,6 @@ class LoopbackDriver(Driver):
         self._status = DriverStatus(name=self.name)
         self._res = encoder.resolution_m
         self._cmd_buf = bytearray(_COMMAND.length)
-        self._t_s = 0.0
         self._seq = 0
         self._force_n = 0.0
         self._x_sampled_m = x0_m
@@ -91,7 +90,6 @@ class LoopbackDriver(Driver):
         self.disturbance.reset()
         self.schedule.reset()
         self._reset_device()
-        self._t_s = 0.0
         self._seq = 0
         self.feedback.seq = -1
         self._force_n = self.disturbance.force_n(0.0)
@@ -102,6 +100,11 @@ class LoopbackDriver(Driver):
     def cycle(self) -> int:
         """Device cycles (loop periods) since open()."""
         return self._seq
+
+    @property
+    def time_s(self) -> float:
+        """The device's clock: cycle x period (the time of the newest sample)."""
+        return self._seq * self.period_s
 
     # The device's state, as tests and the session read it.
     @property
@@ -147,7 +150,7 @@ class LoopbackDriver(Driver):
             if mask & _LINK_DROPS_FEEDBACK:
                 self._nothing_arrived(cycle)
                 return
-        frame = device.feedback(counts, self._t_s)
+        frame = device.feedback(counts, cycle * self.period_s)
         if frame == NO_FRAME:
             self._nothing_arrived(cycle)
             return
@@ -162,7 +165,7 @@ class LoopbackDriver(Driver):
                 counts = got
             fb.seq += 1
             fb.position_m = counts * self._res if device.frame_valid else math.nan
-            fb.device_time_s = self._t_s
+            fb.device_time_s = device.frame_time_s
             fb.device_faults = device.frame_faults & ~FAULT_SENSOR   # see the module's docstring
         elif fb.seq < 0:                # stale before any frame arrived: nothing to repeat
             self._nothing_arrived(cycle)
@@ -212,19 +215,18 @@ class LoopbackDriver(Driver):
             self.device.rx_error()
             return
         w = int.from_bytes(got[1], "little")
-        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self._seq * self.period_s)
+        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self.time_s)
 
     def _advance(self) -> None:
         """One period of the world: device watchdog, plant step, new sample."""
         device = self.device
-        device.check_watchdog(self._seq * self.period_s)
+        device.check_watchdog(self.time_s)
         if self.safe_cycle < 0 and device.state != ENABLED and self.schedule.onset >= 0:
             self.safe_cycle = self._seq
         self._truth = (self._x_sampled_m, self._force_n)
         self.plant.step(device.current_a, self._force_n, self.period_s)
-        self._t_s += self.period_s
         self._seq += 1
-        self._force_n = self.disturbance.force_n(self._t_s)
+        self._force_n = self.disturbance.force_n(self.time_s)
         self._sample()
 
     # -- host side ---------------------------------------------------------------------
@@ -261,7 +263,7 @@ class LoopbackDriver(Driver):
             if mask & F.CORRUPT:
                 self._corrupt_command(seq, enable, current_a)
             else:
-                self.device.command(seq, enable, current_a, self._seq * self.period_s)
+                self.device.command(seq, enable, current_a, self.time_s)
         self._status.frames_tx += 1
         self._advance()
 
