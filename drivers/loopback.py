@@ -41,6 +41,7 @@ _LINK_DROPS_FEEDBACK = F.LINK_LOSS | F.RX_DROP
 _COMMAND = protocol.COMMAND
 _CMD_SEQ, _CMD_EN, _CMD_CUR = (_COMMAND.field(n) for n in ("seq", "enable", "current"))
 _FB_POS = protocol.FEEDBACK.field("position")
+_SEQ_MASK = _CMD_SEQ.mask
 EIO_MESSAGE = "loopback: [Errno 5] Input/output error (link lost)"
 
 
@@ -220,13 +221,13 @@ class LoopbackDriver(Driver):
     def _advance(self) -> None:
         """One period of the world: device watchdog, plant step, new sample."""
         device = self.device
-        device.check_watchdog(self.time_s)
+        device.check_watchdog(self._seq * self.period_s)
         if self.safe_cycle < 0 and device.state != ENABLED and self.schedule.onset >= 0:
             self.safe_cycle = self._seq
         self._truth = (self._x_sampled_m, self._force_n)
         self.plant.step(device.current_a, self._force_n, self.period_s)
         self._seq += 1
-        self._force_n = self.disturbance.force_n(self.time_s)
+        self._force_n = self.disturbance.force_n(self._seq * self.period_s)
         self._sample()
 
     # -- host side ---------------------------------------------------------------------
@@ -243,12 +244,13 @@ class LoopbackDriver(Driver):
                 self._advance()
         return self.feedback
 
-    def write(self, current_a: float, enable: bool) -> None:
-        self.send_command((self._cmd_seq + 1) & _CMD_SEQ.mask, enable, current_a)
-
     def send_command(self, seq: int, enable: bool, current_a: float) -> None:
-        """A COMMAND with sequence number `seq` (write() numbers them one up each), then one
-        period of the world."""
+        """write() with the COMMAND's sequence number `seq` (write() numbers them one up each)."""
+        self._cmd_seq = (seq - 1) & _SEQ_MASK
+        self.write(current_a, enable)
+
+    def write(self, current_a: float, enable: bool) -> None:
+        """The command reaches the device (unless a link fault loses it), then one period of the world."""
         if not self._status.open:
             raise DriverIOError("loopback: write on a closed driver")
         mask = self._mask
@@ -258,12 +260,12 @@ class LoopbackDriver(Driver):
             raise DriverIOError(EIO_MESSAGE)
         if not math.isfinite(current_a):
             raise DriverIOError(f"loopback: non-finite current command {current_a}")
-        self._cmd_seq = seq
+        seq = self._cmd_seq = (self._cmd_seq + 1) & _SEQ_MASK
         if not mask & F.TX_DROP:
             if mask & F.CORRUPT:
                 self._corrupt_command(seq, enable, current_a)
             else:
-                self.device.command(seq, enable, current_a, self.time_s)
+                self.device.command(seq, enable, current_a, self._seq * self.period_s)
         self._status.frames_tx += 1
         self._advance()
 

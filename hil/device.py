@@ -106,31 +106,32 @@ class DeviceCore:
         """A valid COMMAND (sequence number, enable, current) arrives at time now_s."""
         if self.stalled:
             return
-        if seq == self._last_seq:
-            self.repeats += 1           # a repeated frame is not a sign of a live host
-        else:
+        if seq != self._last_seq:
+            self._last_seq = seq
             self.last_cmd_s = now_s
-        self._last_seq = seq
+        else:
+            self.repeats += 1           # a repeated frame is not a sign of a live host
         self.cmd_seq = seq
         old = self.state
-        new = old
-        if old == STATE_SAFE_FAULT:
+        if old == STATE_ENABLED:
+            new = STATE_ENABLED if enable else STATE_IDLE
+        elif old == STATE_IDLE:
+            new = STATE_ENABLED if enable else STATE_IDLE
+        else:                           # SAFE_FAULT: only enable = 0 leaves it, and clears the latch
+            new = STATE_SAFE_FAULT if enable else STATE_IDLE
             if not enable:
                 self.latched = 0
-                new = STATE_IDLE
-        elif old == STATE_IDLE:
-            if enable:
-                new = STATE_ENABLED
-        elif not enable:
-            new = STATE_IDLE
-        self.live_faults &= ~FAULT_OVERCURRENT
         if new == STATE_ENABLED:
             rated = self.rated_current_a
-            if current_a > rated or current_a < -rated:
+            if -rated <= current_a <= rated:
+                if self.live_faults & FAULT_OVERCURRENT:
+                    self.live_faults &= ~FAULT_OVERCURRENT
+            else:
                 self.live_faults |= FAULT_OVERCURRENT
                 current_a = math.copysign(rated, current_a)
             self.current_a = current_a
         else:
+            self.live_faults &= ~FAULT_OVERCURRENT
             self.current_a = self.safe_current_a
         if new != old:
             self.state = new
