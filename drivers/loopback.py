@@ -102,11 +102,6 @@ class LoopbackDriver(Driver):
         """Device cycles (loop periods) since open()."""
         return self._seq
 
-    @property
-    def time_s(self) -> float:
-        """The device's clock: cycle x period (the time of the newest sample)."""
-        return self._seq * self.period_s
-
     # The device's state, as tests and the session read it.
     @property
     def device_state(self) -> int:
@@ -216,7 +211,7 @@ class LoopbackDriver(Driver):
             self.device.rx_error()
             return
         w = int.from_bytes(got[1], "little")
-        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self.time_s)
+        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self._seq * self.period_s)
 
     def _advance(self) -> None:
         """One period of the world: device watchdog, plant step, new sample."""
