@@ -3,6 +3,7 @@ script through the loopback driver (lockstep) and the virtual DSP process (a pty
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import subprocess
@@ -151,8 +152,10 @@ def test_a_serial_or_can_run_imports_nothing_of_the_simulator():
 # --- one fault script, two devices ------------------------------------------------------------
 
 WATCHDOG_S = 0.2
-SETTLE_S = 0.05        # fault bits are judged after this much of a phase: frames in flight
-NAN = "nan@0.1:0.08"   # from the first enable: inside the first phase
+SETTLE_S = 0.05        # a phase is judged after this much of it: frames in flight
+# From the first enable (both devices time their faults from it): each well inside a phase.
+INJECT = ("nan@0.1:0.08", "stale@0.48:0.02", "freeze@0.53:0.05")
+STILL_S = 0.03         # a valid reading this long unchanged: the encoder stuck (or the piston at rest)
 
 
 @dataclass(frozen=True)
@@ -166,38 +169,63 @@ class Phase:
 SCRIPT = (
     Phase(0.30, True, 0.001),                    # enable; an invalid reading injected
     Phase(0.10, True, -2.5 * RATED_A),           # over the rating
-    Phase(0.15, True, 0.002),
-    Phase(0.50, True, 0.001, repeat=True),       # repeated frames: the watchdog trips
+    Phase(0.25, True, 0.002),                    # moving: stale frames, then a frozen reading
+    Phase(0.50, True, 0.001, repeat=True),       # repeated commands: the watchdog trips
     Phase(0.15, True, 0.001),                    # enable = 1 does not leave SAFE_FAULT
     Phase(0.15, False),                          # enable = 0 does, and clears the latch
     Phase(0.15, True, 0.001),
     Phase(0.50, None),                           # silence past the watchdog
     Phase(0.15, False),
-    Phase(0.10, True, 0.001),
-    Phase(0.10, False),
+    Phase(0.15, True, 0.001),
+    Phase(0.20, False),
 )
 EXPECTED_STATES = [("ENABLED", "enable"), ("SAFE_FAULT", "watchdog"), ("IDLE", "fault_cleared_by_enable=0"),
                    ("ENABLED", "enable"), ("SAFE_FAULT", "watchdog"), ("IDLE", "fault_cleared_by_enable=0"),
                    ("ENABLED", "enable"), ("IDLE", "disable")]
 BITS = FAULT_WATCHDOG | FAULT_OVERCURRENT | FAULT_SENSOR
-EXPECTED_BITS = [FAULT_SENSOR, FAULT_OVERCURRENT, 0, FAULT_WATCHDOG, FAULT_WATCHDOG, 0, 0, FAULT_WATCHDOG,
-                 0, 0, 0]
+# Per phase: (fault bits seen, a frame repeated, a reading held for STILL_S); while moving the
+# reading changes every millisecond or two, at rest (safe current) it stands still.
+EXPECTED_FRAMES = [(FAULT_SENSOR, False, False), (FAULT_OVERCURRENT, False, False), (0, True, True),
+                   (FAULT_WATCHDOG, False, True), (FAULT_WATCHDOG, False, True), (0, False, True),
+                   (0, False, False), (FAULT_WATCHDOG, False, True), (0, False, True), (0, False, False),
+                   (0, False, True)]
+
+Frame = tuple[float, int, int, int]   # (time, seq, reading in counts, fault bits)
+
+
+def judge(frames: list[Frame]) -> tuple[int, bool, bool]:
+    """A phase's frames: the fault bits seen, whether a frame came twice, whether a valid
+    reading stood still for STILL_S."""
+    bits, repeated, longest = 0, False, 0.0
+    last: Frame | None = None
+    since = math.nan
+    for frame in frames:
+        t, seq, counts, faults = frame
+        bits |= faults
+        if last is not None and seq == last[1]:
+            repeated = True
+            continue
+        if last is None or counts != last[2] or faults & FAULT_SENSOR:
+            since = t
+        longest = max(longest, t - since)
+        last = frame
+    return bits & BITS, repeated, longest >= STILL_S
 
 
 def commands(phase: Phase, seq: int) -> int:
     return seq if phase.repeat else (seq + 1) & 0xFF
 
 
-def run_loopback() -> tuple[list[tuple[str, str]], list[int]]:
+def run_loopback() -> tuple[list[tuple[str, str]], list[tuple[int, bool, bool]]]:
     """The script in lockstep: one command (or none) per period."""
-    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.0375, faults=F.parse_faults([NAN]),
+    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.0375, faults=F.parse_faults(INJECT),
                        safe_current_a=0.0, watchdog_s=WATCHDOG_S)
     seen: list[tuple[str, str]] = []
     d.device.on_state = lambda state, reason, t: seen.append((STATE_NAMES[state], reason))
     d.open()
-    seq, bits = 0, []
+    seq, judged = 0, []
     for phase in SCRIPT:
-        union = 0
+        frames = []
         for cycle in range(round(phase.duration_s / T)):
             if phase.enable is None:
                 d.coast(T)
@@ -205,25 +233,27 @@ def run_loopback() -> tuple[list[tuple[str, str]], list[int]]:
                 seq = commands(phase, seq)
                 d.send_command(seq, phase.enable, phase.current_a)
             if cycle * T >= SETTLE_S:
-                union |= d.device.frame_faults
-        bits.append(union & BITS)
-    return seen, bits
+                dev = d.device
+                frames.append((dev.frame_time_s, dev.frame_seq, dev.frame_counts, dev.frame_faults))
+        judged.append(judge(frames))
+    return seen, judged
 
 
 class Pty:
-    """The host's end of the virtual DSP's pty: raw frames out, FEEDBACK faults in."""
+    """The host's end of the virtual DSP's pty: raw frames out, FEEDBACK frames in."""
 
     def __init__(self, path: str) -> None:
         self.fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        self.frames: list[tuple[float, int]] = []   # (time of arrival, faults)
+        self.frames: list[Frame] = []               # at the time of arrival
         self.decoder = serial_codec.FrameDecoder(self._frame)
         self.buf = bytearray(protocol.COMMAND.length)
         os.write(self.fd, b"\x00")                 # a delimiter: the DSP's decoder syncs on it
 
     def _frame(self, cmd_id: int, payload: bytes) -> None:
         if cmd_id == protocol.CMD_FEEDBACK:
-            self.frames.append((time.monotonic(), protocol.FEEDBACK.field("faults").raw(
-                int.from_bytes(payload, "little"))))
+            w = int.from_bytes(payload, "little")
+            seq, counts, faults = (protocol.FEEDBACK.field(name).raw(w) for name in ("seq", "position", "faults"))
+            self.frames.append((time.monotonic(), seq, counts, faults))
 
     def send(self, seq: int, enable: bool, current_a: float) -> None:
         protocol.pack_command(self.buf, 0, seq, enable, current_a)
@@ -243,38 +273,32 @@ class Pty:
         os.close(self.fd)
 
 
-def run_dsp(dsp: DspProcess) -> tuple[list[tuple[str, str]], list[int], float]:
+def run_dsp(dsp: DspProcess) -> tuple[list[tuple[str, str]], list[tuple[int, bool, bool]], float]:
     """The script on the wall clock, a command about every millisecond; also the longest gap
-    between two commands (the host's own jitter)."""
+    between two commands the host meant to send back to back (its own jitter)."""
     pty = Pty(dsp.port)
     seq, bounds, gap = 0, [], 0.0
+    last = math.nan
     try:
         for phase in SCRIPT:
             start = time.monotonic()
-            last = start
             while (now := time.monotonic()) < start + phase.duration_s:
                 if phase.enable is not None:
                     seq = commands(phase, seq)
                     pty.send(seq, phase.enable, phase.current_a)
-                    gap = max(gap, now - last)
+                    gap = max(gap, now - last) if last == last else gap
                     last = now
+                else:
+                    last = math.nan
                 pty.drain()
                 time.sleep(T)
-            bounds.append((start, start + phase.duration_s))
+            bounds.append((start + SETTLE_S, start + phase.duration_s))
         time.sleep(0.05)
         pty.drain()
     finally:
         pty.close()
-    bits = [_union(pty.frames, a + SETTLE_S, b) & BITS for a, b in bounds]
-    return _states(dsp), bits, gap
-
-
-def _union(frames: list[tuple[float, int]], t_from: float, t_to: float) -> int:
-    out = 0
-    for t, faults in frames:
-        if t_from <= t < t_to:
-            out |= faults
-    return out
+    judged = [judge([f for f in pty.frames if a <= f[0] < b]) for a, b in bounds]
+    return _states(dsp), judged, gap
 
 
 def _states(dsp: DspProcess) -> list[tuple[str, str]]:
@@ -290,18 +314,19 @@ def _states(dsp: DspProcess) -> list[tuple[str, str]]:
 
 
 def test_one_fault_script_gives_the_same_device_states_on_both_devices():
-    """Enable edges, an over-range current, repeated frames and silence past the watchdog, and
-    an injected invalid reading: the same transitions, and the same fault bits per phase.
-    On the wall clock the phases' bounds are the design's (the watchdog time, frames in flight
-    for SETTLE_S); a host whose commands came further apart than a watchdog time between two
-    keep-alive commands cannot tell the device's behaviour from its own, and is skipped."""
-    lockstep_states, lockstep_bits = run_loopback()
+    """Enable edges, an over-range current, repeated commands and silence past the watchdog,
+    and injected invalid, stale and frozen readings: the same transitions, and per phase the
+    same fault bits and frames. On the wall clock the phases' bounds are the design's (the
+    watchdog time, frames in flight for SETTLE_S); a host whose commands came further apart
+    than that margin short of a watchdog time cannot tell the device's behaviour from its
+    own, and is skipped."""
+    lockstep_states, lockstep_frames = run_loopback()
     assert lockstep_states == EXPECTED_STATES
-    assert lockstep_bits == EXPECTED_BITS
+    assert lockstep_frames == EXPECTED_FRAMES
     with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", "37.5", "--watchdog-ms",
-                    str(WATCHDOG_S * 1e3), "--inject", NAN) as dsp:
-        wall_states, wall_bits, gap = run_dsp(dsp)
+                    str(WATCHDOG_S * 1e3), *[f"--inject={spec}" for spec in INJECT]) as dsp:
+        wall_states, wall_frames, gap = run_dsp(dsp)
     if gap >= WATCHDOG_S - SETTLE_S:
         pytest.skip(f"the host sent no command for {gap * 1e3:.0f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms)")
     assert wall_states == lockstep_states
-    assert wall_bits == lockstep_bits
+    assert wall_frames == lockstep_frames
