@@ -46,19 +46,19 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
 
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
-    from rtctl.safety import RunawayMonitor, parse_safety
+    from rtctl.safety import RunawayMonitor
 
     cfg = load_config(config_path or default_config_path())
     dt = 1.0 / cfg.loop.rate_hz
     refs, ys = _inputs(repeats, dt, cfg.encoder.resolution_m)
     times = [0] * repeats
     times_rw = [0] * repeats
-    safety = parse_safety(cfg)
+    safety = cfg.safety
     clock = time.perf_counter_ns
     out: dict[str, float] = {"repeats": float(repeats), "rate_hz": cfg.loop.rate_hz}
 
     for name in ("pid", "smc-sob", "smc-sdob"):
-        ctl = make_controller(name, cfg, dt)
+        ctl = make_controller(name, cfg.controllers, cfg.model, dt, cfg.limits.current_limit_a)
         ctl.reset(refs[0], ys[0], 0.0)
         update = ctl.update
         check = RunawayMonitor(safety, dt).check

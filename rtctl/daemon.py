@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from rtctl.drivers.base import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver)
@@ -38,7 +38,7 @@ from rtctl.hil.disturbance import Disturbance
 from rtctl.params import DisturbanceParams
 from rtctl import rt_os
 from rtctl.clock import MonotonicClock
-from rtctl.config import MM, Config
+from rtctl.config import Config, DaemonConfig, TelemetryConfig
 from rtctl.control_socket import ControlServer, ControlSocketError, RequestError, socket_is_live
 from rtctl.controllers import CONTROLLER_NAMES, make_controller, term_names_of
 from rtctl.controllers.base import Controller
@@ -47,76 +47,18 @@ from rtctl.loop import ControlLoop, SlackGate
 from rtctl.reference import RefSample
 from rtctl.safety import RunawayMonitor, SafetyMonitor
 from rtctl.scenario import load_scenario, make_reference  # imported here, not by the first request
-from rtctl.schema import ConfigError, Reader
+from rtctl.schema import ConfigError
 from rtctl.sdnotify import Notifier, status_for_event
 from rtctl.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram, Supervisor, controller_id
-from rtctl.telemetry_writer import TelemetryConfig, TelemetryRing, TelemetryWriter, parse_telemetry_section
+from rtctl.telemetry_writer import TelemetryRing, TelemetryWriter
+from rtctl.units import MM
 
 log = logging.getLogger("rtctl.daemon")
 
-DEFAULT_SOCKET_PATH = "/run/rtctl/rtctl.sock"
 COMMANDS = ("status", "switch", "reference", "stop", "reset")
 START_CYCLES = 20   # the control socket is served from this cycle on
 _DEVICE_FAULTS = ((FAULT_WATCHDOG, "device_watchdog"), (FAULT_END_STOP, "end_stop"),
                   (FAULT_SENSOR, "sensor"), (FAULT_OVERCURRENT, "overcurrent"))
-
-
-@dataclass(frozen=True, slots=True)
-class DaemonConfig:
-    """The `daemon:` section (SI)."""
-
-    socket_path: str = DEFAULT_SOCKET_PATH
-    controller: str = "pid"
-    fallback_controller: str | None = "pid"
-    loopback_initial_position_m: float | None = None   # None: mid-stroke
-    setpoint_speed_m_s: float = 0.05
-    spin_s: float = 200e-6
-    gil_switch_interval_s: float = 100e-6
-    rt: rt_os.RtSettings = field(default_factory=rt_os.RtSettings)
-    watchdog_max_miss_fraction: float = 0.1
-    request_timeout_s: float = 2.0
-    reset_healthy_s: float = 0.1
-
-
-def parse_daemon_section(config: Config) -> DaemonConfig:
-    """Validate `daemon:` of a loaded config (absent: defaults)."""
-    r = Reader(config.source, config.raw.get("daemon"), "daemon")
-    stroke = config.model.stroke_m
-    socket_path = r.string("socket_path", DEFAULT_SOCKET_PATH)
-    controller = r.string("controller", "pid", choices=CONTROLLER_NAMES)
-    fallback = r.raw("fallback_controller", "pid")
-    if fallback in (None, "none"):
-        fallback = None
-    elif fallback not in CONTROLLER_NAMES:
-        raise r.error("fallback_controller", f"must be one of {', '.join(CONTROLLER_NAMES)} or none; "
-                                             f"got {fallback!r}")
-    x0 = None
-    if r.has("loopback_initial_position_mm"):
-        x0 = r.number("loopback_initial_position_mm", ge=0.0, le=stroke / MM) * MM
-    speed = r.number("setpoint_speed_mm_s", 50.0, gt=0.0) * MM
-    spin = r.number("spin_us", 200.0, ge=0.0) * 1e-6
-    if spin >= config.loop.period_s:
-        raise r.error("spin_us", f"must be shorter than the loop period ({config.loop.period_s * 1e6:g} us)")
-    gil = r.number("gil_switch_interval_us", 100.0, ge=10.0, le=5000.0) * 1e-6
-    prio = r.integer("sched_fifo_priority", 0, ge=0, le=99)
-    cpus = r.raw("cpu_affinity", [])
-    if not isinstance(cpus, list) or any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in cpus):
-        raise r.error("cpu_affinity", f"must be a list of CPU numbers (empty: any CPU), got {cpus!r}")
-    qos = r.raw("cpu_dma_latency_us", None)
-    if qos is not None and (isinstance(qos, bool) or not isinstance(qos, int) or qos < 0):
-        raise r.error("cpu_dma_latency_us", f"must be a whole number of microseconds >= 0 or null, got {qos!r}")
-    rt = rt_os.RtSettings(sched_fifo_priority=prio, cpu_affinity=tuple(cpus),
-                          mlockall=r.boolean("mlockall", False), cpu_dma_latency_us=qos,
-                          gc_freeze=r.boolean("gc_freeze", True))
-    miss = r.number("watchdog_max_miss_fraction", 0.1, ge=0.0, le=1.0)
-    timeout = r.number("request_timeout_s", 2.0, gt=0.0, le=60.0)
-    # As long as the DSP's own watchdog window (docs/protocol.md): one clean window before re-arming.
-    healthy = r.number("reset_healthy_ms", 100.0, ge=0.0, le=60_000.0) * 1e-3
-    r.done()
-    return DaemonConfig(socket_path=socket_path, controller=controller, fallback_controller=fallback,
-                        loopback_initial_position_m=x0, setpoint_speed_m_s=speed, spin_s=spin,
-                        gil_switch_interval_s=gil, rt=rt, watchdog_max_miss_fraction=miss,
-                        request_timeout_s=timeout, reset_healthy_s=healthy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,13 +106,13 @@ class Daemon:
     def __init__(self, config: Config, options: RunOptions = RunOptions()) -> None:
         self.config = config
         self.options = options
-        cfg = parse_daemon_section(config)
+        cfg: DaemonConfig = config.daemon
         if options.rt is not None:
             cfg = replace(cfg, rt=options.rt)
         if options.spin_s is not None:
             cfg = replace(cfg, spin_s=options.spin_s)
         self.cfg = cfg
-        self.telemetry_cfg: TelemetryConfig = parse_telemetry_section(config.raw.get("telemetry"), config.source)
+        self.telemetry_cfg: TelemetryConfig = config.telemetry
         self.period_s = config.loop.period_s
         self.stroke_m = config.model.stroke_m
         self.socket_path = options.socket_path or self.cfg.socket_path
@@ -244,7 +186,8 @@ class Daemon:
     # --- construction ---------------------------------------------------------------------
 
     def make_controller(self, name: str) -> Controller:
-        return make_controller(name, self.config, self.period_s)
+        c = self.config
+        return make_controller(name, c.controllers, c.model, self.period_s, c.limits.current_limit_a)
 
     def _make_driver(self) -> Driver:
         name = self.driver_name

@@ -284,7 +284,7 @@ def write_variant(config: Config, scenarios: Sequence[Scenario], variant: Varian
     file per scenario beside it. Parameters agree with `apply_variant` to rounding."""
     import yaml
 
-    from rtctl.config import _HYDRAULIC_KEYS
+    from rtctl.config import HYDRAULIC_KEYS
     from rtctl.uncertainty import PARAMETERS, World
     from rtctl.units import L_MIN
 
@@ -297,7 +297,7 @@ def write_variant(config: Config, scenarios: Sequence[Scenario], variant: Varian
     plant = dict(nominal_plant)
     encoder = dict(data.get("encoder") or {})
     for name in variant.values:
-        if name in _HYDRAULIC_KEYS:
+        if name in HYDRAULIC_KEYS:
             plant[name] = PARAMETERS[name].get(world)
         elif name in ("noise_std_mm", "delay_samples"):
             encoder[name] = PARAMETERS[name].get(world)

@@ -18,21 +18,12 @@ from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
+from rtctl.config.daemon import RtSettings  # the `daemon:` section's OS settings
+
 log = logging.getLogger("rtctl.rt")
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"  # PM QoS: held while the file stays open
-
-
-@dataclass(frozen=True, slots=True)
-class RtSettings:
-    """What to ask of the OS; the defaults change nothing but the collector."""
-
-    sched_fifo_priority: int = 0             # 1..99; 0 leaves the scheduler alone
-    cpu_affinity: tuple[int, ...] = ()       # CPUs for the loop thread; () leaves it alone
-    mlockall: bool = False                   # lock current and future pages in RAM
-    cpu_dma_latency_us: int | None = None    # PM QoS limit on CPU wake-up (0: no deep idle states)
-    gc_freeze: bool = True                   # gc.collect(); gc.freeze(); collector off during the run
 
 
 @dataclass

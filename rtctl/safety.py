@@ -1,5 +1,5 @@
 """Safety: input checks on the feedback, runaway bounds on the controller, output limits on
-the command, and their config.
+the command (their config: the `safety:` section, rtctl/config/safety.py).
 
     driver.read() -> InputChecks.check() -> controller.update() -> RunawayMonitor.check()
       -> OutputLimits.apply() -> write
@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
-from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from rtctl.drivers.base import FAULT_END_STOP, Feedback
 from rtctl.params import HydraulicParams
-from rtctl.config import MA, MM, MS, Config, LimitsConfig
-from rtctl.schema import Reader
+from rtctl.config import DEVICE_BITS, Config, LimitsConfig, SafetyConfig
 
 # Fault codes. 0 is "no fault"; the loop and the supervisor report the others.
 OK = 0
@@ -56,79 +54,6 @@ CAUSES: tuple[str, ...] = (
     "controller returned a non-finite current",
     "stopped",
 )
-
-DEVICE_BITS = {"watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
-               "overcurrent": FAULT_OVERCURRENT}
-
-
-@dataclass(frozen=True, slots=True)
-class SafetyConfig:
-    """The `safety:` section in SI."""
-
-    current_slew_a_per_s: float
-    soft_stroke_min_m: float
-    soft_stroke_max_m: float
-    stale_periods: int
-    jump_margin: float
-    jump_extra_counts: int
-    position_margin_m: float
-    freeze_current_a: float
-    freeze_s: float
-    heartbeat_timeout_s: float
-    overrun_trip_periods: int
-    device_fault_mask: int
-    runaway_error_floor_m: float
-    runaway_error_lag_s: float
-    runaway_error_lag_factor: float
-    runaway_error_s: float
-    runaway_innovation_m: float
-    runaway_innovation_s: float
-
-
-def parse_safety(config: Config) -> SafetyConfig:
-    """Validate `config.raw["safety"]`; ConfigError with one line naming the key."""
-    r = Reader(config.source, config.raw.get("safety"), "safety")
-    if "safety" not in config.raw:
-        raise r.error(None, "missing (the limits and checks of the control loop)")
-    stroke_mm = config.model.stroke_m / MM
-    limit_ma = config.limits.current_limit_a / MA
-    slew = r.number("current_slew_ma_per_ms", gt=0.0) * MA / MS
-    lo = r.number("soft_stroke_min_mm", ge=0.0, lt=stroke_mm)
-    hi = r.number("soft_stroke_max_mm", gt=lo, le=stroke_mm)
-    stale = r.integer("stale_periods", ge=1, le=1000)
-    margin = r.number("jump_margin", ge=1.0, le=100.0)
-    extra = r.integer("jump_extra_counts", ge=0, le=1_000_000)
-    pos_margin = r.number("position_margin_mm", ge=0.0, le=stroke_mm)
-    freeze_i = r.number("freeze_current_ma", gt=0.0, le=limit_ma)
-    freeze_ms = r.number("freeze_ms", gt=0.0, le=60_000.0)
-    hb_ms = r.number("heartbeat_timeout_ms", gt=0.0, le=60_000.0)
-    overrun = r.integer("overrun_trip_periods", ge=1, le=100_000)
-    names = r.raw("device_fault_bits")
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise r.error("device_fault_bits", f"must be a list of names from {', '.join(DEVICE_BITS)}"
-                                           f", got {names!r}")
-    mask = 0
-    for n in names:
-        if n not in DEVICE_BITS:
-            raise r.error("device_fault_bits", f"unknown fault bit {n!r}; choose from "
-                                               f"{', '.join(DEVICE_BITS)}")
-        mask |= DEVICE_BITS[n]
-    floor = r.number("runaway_error_floor_mm", gt=0.0, le=stroke_mm)
-    lag_ms = r.number("runaway_error_lag_ms", ge=0.0, le=60_000.0)
-    lag_k = r.number("runaway_error_lag_factor", ge=0.0, le=100.0)
-    err_ms = r.number("runaway_error_ms", gt=0.0, le=60_000.0)
-    innov = r.number("runaway_innovation_mm", gt=0.0, le=stroke_mm)
-    innov_ms = r.number("runaway_innovation_ms", gt=0.0, le=60_000.0)
-    r.done()
-    return SafetyConfig(
-        current_slew_a_per_s=slew, soft_stroke_min_m=lo * MM, soft_stroke_max_m=hi * MM,
-        stale_periods=stale, jump_margin=margin, jump_extra_counts=extra,
-        position_margin_m=pos_margin * MM, freeze_current_a=freeze_i * MA, freeze_s=freeze_ms * MS,
-        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask,
-        runaway_error_floor_m=floor * MM, runaway_error_lag_s=lag_ms * MS,
-        runaway_error_lag_factor=lag_k, runaway_error_s=err_ms * MS,
-        runaway_innovation_m=innov * MM, runaway_innovation_s=innov_ms * MS)
-
 
 class InputChecks:
     """Plausibility of each feedback sample; `check` returns OK or the first fault code found.
@@ -436,7 +361,7 @@ class SafetyMonitor:
 
     def __init__(self, config: Config, period_s: float, driver: object | None = None,
                  cfg: SafetyConfig | None = None) -> None:
-        cfg = cfg if cfg is not None else parse_safety(config)
+        cfg = cfg if cfg is not None else config.safety
         self.cfg = cfg
         self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
                                   config.limits.safe_current_a)

@@ -14,7 +14,8 @@ from typing import Any
 
 from rtctl.params import DisturbanceParams
 from rtctl import reference as refgen
-from rtctl.config import MM, configs_dir, shipped
+from rtctl.resources import configs_dir, shipped
+from rtctl.units import MM
 from rtctl.schema import ConfigError, Reader, load_yaml
 
 # Bounds on the scenario's times, rates and forces: a run is at most an hour; nothing the

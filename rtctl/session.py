@@ -161,7 +161,7 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
         raise ConfigError(f"{config.source}: plant at {rate:g} Hz: {exc}") from None
     safety = _Tripwire(SafetyMonitor(config, period), driver)
-    ctl = make_controller(controller, config, period)
+    ctl = make_controller(controller, config.controllers, config.model, period, config.limits.current_limit_a)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
     start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
@@ -177,10 +177,9 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     # After a fault the loop runs on with the valve safe: the latch holds to the end. The
     # fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
     # daemon would do.
-    from rtctl.daemon import parse_daemon_section
-
-    fb_name = parse_daemon_section(config).fallback_controller
-    fallback = make_controller(fb_name, config, period) if fb_name is not None else None
+    fb_name = config.daemon.fallback_controller
+    fallback = (make_controller(fb_name, config.controllers, config.model, period, config.limits.current_limit_a)
+                if fb_name is not None else None)
     sup = Supervisor(stop_on_fault=False, fallback=fallback,
                      runaway=RunawayMonitor(safety.monitor.cfg, period))
     loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,

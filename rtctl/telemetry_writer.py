@@ -31,14 +31,12 @@ import threading
 import time
 from array import array
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
 
 from rtctl.reference import RefSample
 from rtctl.logfile import open_log, remove_quietly, write_header
-from rtctl.schema import Reader
 from rtctl.telemetry import BASE_COLUMNS, csv_header, csv_scales, engineering_name
 
 log = logging.getLogger("rtctl.telemetry")
@@ -48,43 +46,6 @@ DAEMON_COLUMNS: tuple[str, ...] = ("ctl_id", "state_id", "overruns", "latency_s"
 FIXED_COLUMNS: tuple[str, ...] = BASE_COLUMNS + DAEMON_COLUMNS
 N_FIXED = len(FIXED_COLUMNS)
 _CTL_ID = len(BASE_COLUMNS)  # index of ctl_id in a record
-
-PLOTJUGGLER_UDP_PORT = 9870  # PlotJuggler's UDP server default
-
-
-@dataclass(frozen=True, slots=True)
-class TelemetryConfig:
-    """The `telemetry:` section."""
-
-    log_path: str | None = None
-    ring_records: int = 16384
-    udp_enabled: bool = False
-    udp_host: str = "127.0.0.1"
-    udp_port: int = PLOTJUGGLER_UDP_PORT
-    udp_rate_hz: float = 50.0
-    rotate_mb: float = 100.0     # 0: one file (1 kHz writes ~370 MB/h)
-    keep_files: int = 20         # 0: keep every part
-
-
-def parse_telemetry_section(data: Any, source: str) -> TelemetryConfig:
-    """Validate `telemetry:` (absent: defaults)."""
-    r = Reader(source, data, "telemetry")
-    log_path = r.raw("log_path", None)
-    if log_path is not None and not isinstance(log_path, str):
-        raise r.error("log_path", f"must be a path or null, got {log_path!r}")
-    ring = r.integer("ring_records", 16384, ge=64, le=10_000_000)
-    u = r.section("udp")
-    cfg = TelemetryConfig(log_path=log_path, ring_records=ring,
-                          udp_enabled=u.boolean("enabled", False),
-                          udp_host=u.string("host", "127.0.0.1"),
-                          udp_port=u.integer("port", PLOTJUGGLER_UDP_PORT, ge=1, le=65535),
-                          udp_rate_hz=u.number("rate_hz", 50.0, gt=0.0, le=10_000.0),
-                          rotate_mb=r.number("rotate_mb", 100.0, ge=0.0, le=1e6),
-                          keep_files=r.integer("keep_files", 20, ge=0, le=1_000_000))
-    u.done()
-    r.done()
-    return cfg
-
 
 class TelemetryRing:
     """Preallocated ring of cycle records; `record` is the loop's (non-blocking) call.

@@ -120,7 +120,6 @@ def candidate_data(data: Mapping[str, Any], cand: Candidate) -> dict[str, Any]:
 def run_figures(config: Any, scenario: Any, controller: str, variant_index: int,
                 duration_s: float | None = None) -> RunFigures:
     """One HIL run of `controller` on (`config`, `scenario`) as given (a variant already applied)."""
-    from rtctl.safety import parse_safety
     from rtctl.session import run_hil
 
     with warnings.catch_warnings():
@@ -132,7 +131,7 @@ def run_figures(config: Any, scenario: Any, controller: str, variant_index: int,
     xt = rec.column("x_true_m")
     r = rec.column("x_ref_m")
     u = rec.column("u_a")
-    safety = parse_safety(config)
+    safety = config.safety
     e = r - y
     if scenario.step is not None:
         t0 = scenario.step.t_step_s
@@ -175,7 +174,7 @@ _W: dict[str, Any] = {}
 
 def _init_worker(config_path: str, cand: Candidate, scenarios: Sequence[str], samples: int,
                  seed: int, duration_s: float | None) -> None:
-    from rtctl.config import _load_with_extends, parse_config
+    from rtctl.config import load_config_data, parse_config
     from rtctl.scenario import load_scenario
     from rtctl.uncertainty import latin_hypercube
     from pathlib import Path
@@ -184,7 +183,7 @@ def _init_worker(config_path: str, cand: Candidate, scenarios: Sequence[str], sa
         os.nice(10)
     except OSError:
         pass
-    data = candidate_data(_load_with_extends(Path(config_path)), cand)
+    data = candidate_data(load_config_data(Path(config_path)), cand)
     cfg = parse_config(data, config_path)
     _W["config"] = cfg
     _W["duration"] = duration_s

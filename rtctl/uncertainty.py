@@ -1,37 +1,30 @@
-"""The uncertainty set: how far a rig may differ from the documented plant, and samples of it.
+"""Samples of the uncertainty set, and the world of one sample.
 
-A config's `uncertainty:` section names physical parameters, each with a range and a
-one-line basis:
-
-    uncertainty:
-      rated_flow_l_min: {factor: [0.6, 1.4], basis: "valve rating and supply pressure assumed"}
-      valve_null_bias_ma: {range: [-0.4, 0.4], basis: "+-2 % of rated, data-sheet limit"}
-
-`factor` multiplies the nominal value; `range` gives absolute values in the key's unit.
-`latin_hypercube` draws variants (a Latin hypercube over the ranges, seeded);
-`apply_variant` makes the simulated plant, encoder and disturbance of one variant while
-the controllers' model stays the config's nominal one: only the world changes.
+The set itself (the config's `uncertainty:` section, which parameters it may name and in
+what units) is rtctl/config/uncertainty.py. `latin_hypercube` draws variants (a Latin
+hypercube over the ranges, seeded); `apply_variant` makes the simulated plant, encoder and
+disturbance of one variant while the controllers' model stays the config's nominal one:
+only the world changes.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
+from rtctl.config.uncertainty import UNCERTAIN_PARAMETERS, UncertaintySet
 from rtctl.params import DisturbanceParams, EncoderParams, HydraulicParams
-from rtctl.schema import Reader
 from rtctl.units import BAR, L_MIN, MA, MM, MS
 
 if TYPE_CHECKING:
     from rtctl.config import Config
     from rtctl.scenario import Scenario
 
-__all__ = ["PARAMETERS", "Range", "UncertaintySet", "Variant", "parse_uncertainty",
-           "latin_hypercube", "nominal_variant", "apply_variant"]
+__all__ = ["PARAMETERS", "World", "Variant", "latin_hypercube", "nominal_variant", "apply_variant",
+           "describe"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,62 +86,31 @@ def _disturbance_put(w: World, value: float) -> World:
 
 @dataclass(frozen=True, slots=True)
 class Parameter:
-    """One uncertain quantity: its nominal value in the key's unit, and how a value is applied."""
+    """How one uncertain quantity is read from a world (its nominal value, key's unit) and put."""
 
     get: Callable[[World], float]
     put: Callable[[World, float], World]
-    kinds: tuple[str, ...] = ("factor", "range")
-    integer: bool = False
-    lower: float = 0.0          # physical lower bound of the value (absolute, key's unit)
-    upper: float = math.inf
 
 
-# Parameter names are the config keys (plant:, encoder:) they act on, in the same units.
+# Keyed and ordered as rtctl.config.uncertainty.UNCERTAIN_PARAMETERS (the names the set may
+# give): the config keys (plant:, encoder:) they act on, in the same units.
 PARAMETERS: Mapping[str, Parameter] = MappingProxyType({
-    "rated_flow_l_min": Parameter(lambda w: _flow_get(w) / L_MIN,
-                                  lambda w, v: _flow_put(w, v * L_MIN), lower=1e-9),
-    "valve_null_bias_ma": Parameter(*_plant_field("valve_null_bias_a", MA), lower=-1000.0),
-    "spool_time_constant_ms": Parameter(*_plant_field("spool_time_constant_s", MS), lower=1e-6),
-    "bulk_modulus_pa": Parameter(*_plant_field("bulk_modulus_pa", 1.0), lower=1e6),
-    "mass_kg": Parameter(*_plant_field("mass_kg", 1.0), lower=1e-3),
+    "rated_flow_l_min": Parameter(lambda w: _flow_get(w) / L_MIN, lambda w, v: _flow_put(w, v * L_MIN)),
+    "valve_null_bias_ma": Parameter(*_plant_field("valve_null_bias_a", MA)),
+    "spool_time_constant_ms": Parameter(*_plant_field("spool_time_constant_s", MS)),
+    "bulk_modulus_pa": Parameter(*_plant_field("bulk_modulus_pa", 1.0)),
+    "mass_kg": Parameter(*_plant_field("mass_kg", 1.0)),
     "damping_n_s_per_m": Parameter(*_plant_field("damping_n_s_per_m", 1.0)),
     "spring_n_per_m": Parameter(*_plant_field("spring_n_per_m", 1.0)),
     "leakage_m5_per_n_s": Parameter(*_plant_field("leakage_m5_per_n_s", 1.0)),
-    "supply_pressure_bar": Parameter(*_plant_field("supply_pressure_pa", BAR), lower=1e-3),
+    "supply_pressure_bar": Parameter(*_plant_field("supply_pressure_pa", BAR)),
     "coulomb_friction_n": Parameter(_friction_get, _friction_put),
     "noise_std_mm": Parameter(lambda w: w.encoder.noise_std_m / MM, _noise_put),
-    "delay_samples": Parameter(lambda w: float(w.encoder.delay_samples), _delay_put,
-                               kinds=("range",), integer=True, upper=1000.0),
-    "disturbance_scale": Parameter(lambda w: 1.0, _disturbance_put, kinds=("factor",)),
+    "delay_samples": Parameter(lambda w: float(w.encoder.delay_samples), _delay_put),
+    "disturbance_scale": Parameter(lambda w: 1.0, _disturbance_put),
 })
-
-
-@dataclass(frozen=True, slots=True)
-class Range:
-    """The range of one parameter: a factor on the nominal value, or absolute values."""
-
-    name: str
-    kind: str            # "factor" or "range"
-    low: float
-    high: float
-    basis: str
-
-    def value(self, nominal: float, u: float) -> float:
-        """The parameter's value (key's unit) at the fraction u in [0, 1) of the range."""
-        if PARAMETERS[self.name].integer:
-            # whole values low..high, each with the same share of [0, 1)
-            return float(min(self.high, math.floor(self.low + u * (self.high - self.low + 1.0))))
-        x = self.low + u * (self.high - self.low)
-        return x * nominal if self.kind == "factor" else x
-
-
-@dataclass(frozen=True, slots=True)
-class UncertaintySet:
-    ranges: tuple[Range, ...] = ()
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(r.name for r in self.ranges)
+if tuple(PARAMETERS) != tuple(UNCERTAIN_PARAMETERS):   # one list of names, in one order
+    raise ImportError("rtctl.uncertainty.PARAMETERS and the config's UNCERTAIN_PARAMETERS differ")
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,43 +121,6 @@ class Variant:
     index: int
     values: Mapping[str, float]
     factors: Mapping[str, float]
-
-
-def parse_uncertainty(r: Reader) -> UncertaintySet:
-    """The `uncertainty:` section (empty when absent)."""
-    ranges = []
-    for name in list(r.data):
-        if name not in PARAMETERS:
-            raise r.error(name, f"unknown parameter; choose from {', '.join(PARAMETERS)}")
-        sec = r.section(name, required=True)
-        param = PARAMETERS[name]
-        kinds = [k for k in ("factor", "range") if sec.has(k)]
-        if len(kinds) != 1 or kinds[0] not in param.kinds:
-            raise sec.error(None, f"give exactly one of {' or '.join(param.kinds)}: [low, high]")
-        kind = kinds[0]
-        low, high = _pair(sec, kind)
-        if kind == "factor" and low < 0.0:
-            raise sec.error(kind, f"factors must be >= 0, got {low:g}")
-        if kind == "range" and (low < param.lower or high > param.upper):
-            raise sec.error(kind, f"must lie within [{param.lower:g}, {param.upper:g}]")
-        if param.integer and (low != int(low) or high != int(high)):
-            raise sec.error(kind, "must be whole numbers")
-        basis = sec.string("basis")
-        if not basis.strip():
-            raise sec.error("basis", "must say in one line why the range is what it is")
-        sec.done()
-        ranges.append(Range(name, kind, low, high, basis))
-    r.done()
-    return UncertaintySet(tuple(ranges))
-
-
-def _pair(r: Reader, key: str) -> tuple[float, float]:
-    values = r.numbers(key)
-    if len(values) != 2 or not values[0] <= values[1]:
-        raise r.error(key, f"must be [low, high] with low <= high, got {values}")
-    if max(abs(values[0]), abs(values[1])) > 1e6:
-        raise r.error(key, "is not a plausible range")
-    return values[0], values[1]
 
 
 def _world(config: Config, scenario: Scenario) -> World:

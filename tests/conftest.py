@@ -124,3 +124,11 @@ def wait_daemon_running(sock, proc, timeout_s: float = 20.0, why=lambda: "the da
             pass
         time.sleep(0.05)
     raise AssertionError("the daemon did not come up")
+
+
+def build_controller(name: str, config, dt_s: float):
+    """Controller `name` as a run builds it from `config`: its gains, the nominal model, the
+    loop period `dt_s` and the current limit."""
+    from rtctl.controllers import make_controller
+
+    return make_controller(name, config.controllers, config.model, dt_s, config.limits.current_limit_a)

@@ -19,15 +19,11 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, run_cli
+from conftest import CONFIGS, build_controller, run_cli
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.config import load_config
-from rtctl.controllers import make_controller
-from rtctl.daemon import parse_daemon_section
-from rtctl.safety import parse_safety
 from rtctl.scenario import load_scenario, make_reference
 from rtctl.schema import ConfigError, load_yaml
-from rtctl.telemetry_writer import parse_telemetry_section
 
 CONFIG_FILES = ("testbed.yaml", "serial-dsp.yaml", "can-dsp.yaml")
 SCENARIO_FILES = tuple(sorted(p.name for p in (CONFIGS / "scenarios").glob("*.yaml")))
@@ -41,12 +37,9 @@ NASTY: tuple[Any, ...] = (None, True, False, 0, -1, 1, 3, 10**30, -1e-300, 1e308
 
 def load_everything(path: Path) -> None:
     """What a run reads of a config: raises ConfigError, and nothing else, for a bad one."""
-    cfg = load_config(path)
-    parse_safety(cfg)
-    parse_daemon_section(cfg)
-    parse_telemetry_section(cfg.raw.get("telemetry"), cfg.source)
+    cfg = load_config(path)   # every section (safety, daemon, telemetry too)
     for name in cfg.controllers:
-        make_controller(name, cfg, cfg.loop.period_s)
+        build_controller(name, cfg, cfg.loop.period_s)
     LoopbackDriver(cfg.plant, cfg.encoder, cfg.loop.period_s).open()
 
 

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, run_cli, shipped_config, wait_daemon_running
+from conftest import CONFIGS, ROOT, build_controller, run_cli, shipped_config, wait_daemon_running
 from rtctl.control_socket import request
-from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.schema import load_yaml
 from rtctl.supervisor import ARMED, RUNNING, STOPPING
 from rtctl.telemetry import read_csv
@@ -39,7 +39,7 @@ def buildable() -> list[str]:
     out = []
     for name in CONTROLLER_NAMES:
         try:
-            make_controller(name, shipped_config(), shipped_config().loop.period_s)
+            build_controller(name, shipped_config(), shipped_config().loop.period_s)
         except Exception:  # noqa: BLE001 - not configured yet
             continue
         out.append(name)

@@ -14,7 +14,7 @@ from conftest import CONFIGS, shipped_config
 from rtctl import rt_os
 from benchmarks.latency import parse_cyclictest
 from rtctl.config import parse_config
-from rtctl.daemon import Daemon, RunOptions, loop_healthy, parse_daemon_section
+from rtctl.daemon import Daemon, RunOptions, loop_healthy
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.sdnotify import Notifier
 
@@ -26,7 +26,7 @@ def _with_daemon(**daemon) -> object:
 
 
 def test_daemon_section_of_the_shipped_config():
-    d = parse_daemon_section(shipped_config())
+    d = shipped_config().daemon
     assert d.controller == "pid" and d.fallback_controller == "pid" and d.socket_path.endswith(".sock")
     assert 0.0 < d.spin_s < shipped_config().loop.period_s and d.rt.gc_freeze
 
@@ -42,12 +42,12 @@ def test_daemon_section_of_the_shipped_config():
 ])
 def test_daemon_section_errors_are_one_line(key, value, words):
     with pytest.raises(ConfigError) as e:
-        parse_daemon_section(_with_daemon(**{key: value}))
+        _with_daemon(**{key: value})
     assert words in str(e.value) and "\n" not in str(e.value) and str(e.value).startswith("t.yaml: ")
 
 
 def test_fallback_none_and_initial_position():
-    d = parse_daemon_section(_with_daemon(fallback_controller="none", loopback_initial_position_mm=10))
+    d = _with_daemon(fallback_controller="none", loopback_initial_position_mm=10).daemon
     assert d.fallback_controller is None and d.loopback_initial_position_m == pytest.approx(0.01)
 
 

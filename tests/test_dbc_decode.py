@@ -17,10 +17,9 @@ import can
 import numpy as np
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, build_controller
 from rtctl.clock import MonotonicClock
 from rtctl.config import load_config
-from rtctl.controllers import make_controller
 from rtctl.drivers import can_codec, protocol
 from rtctl.drivers.registry import make_driver
 from rtctl.hil import dsp as vdsp
@@ -49,7 +48,7 @@ def logged_run(tmp_path_factory):
     dsp.start()
     try:
         with make_driver("can", interface="virtual", channel=CHANNEL, node_id=node) as drv:
-            ctl = make_controller("pid", cfg, period)
+            ctl = build_controller("pid", cfg, period)
             rec = ArrayRecorder(int(DURATION_S / period) + 1, ctl.term_names)
             loop = ControlLoop(drv, ctl, MinSnapStep(0.03, 0.035, 0.1, 0.3), MonotonicClock(), period_s=period,
                                limits=cfg.limits, recorder=rec)

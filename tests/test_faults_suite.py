@@ -29,15 +29,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import CONFIGS, FAULT_TABLE, ROOT, run_cli, shipped_config
+from conftest import CONFIGS, FAULT_TABLE, ROOT, build_controller, run_cli, shipped_config
 from rtctl.drivers.faults import parse_faults
 from rtctl.drivers.serial_driver import SerialDriver
 from rtctl.clock import MonotonicClock
 from rtctl.config import load_config
-from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop
 from rtctl.reference import MinSnapStep
-from rtctl.safety import SafetyMonitor, parse_safety
+from rtctl.safety import SafetyMonitor
 from rtctl.scenario import load_scenario
 from rtctl.schema import load_yaml
 from rtctl.session import run_hil
@@ -45,7 +44,7 @@ from rtctl.supervisor import STATE_NAMES, Supervisor
 from test_dsp import DspProcess, parse
 
 CFG = shipped_config()
-SAFETY = parse_safety(CFG)
+SAFETY = CFG.safety
 PERIOD = CFG.loop.period_s
 SAFE_A = CFG.limits.safe_current_a
 WATCHDOG_S = 0.1                       # the virtual DSP's default --watchdog-ms 100
@@ -292,7 +291,7 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         mon = SafetyMonitor(cfg, SP, drv)
         sup = Supervisor(stop_on_fault=False)
         gaps = Gaps()
-        loop = ControlLoop(drv, make_controller("pid", cfg, SP), MinSnapStep(0.03, 0.05, 0.1, 0.5),
+        loop = ControlLoop(drv, build_controller("pid", cfg, SP), MinSnapStep(0.03, 0.05, 0.1, 0.5),
                            MonotonicClock(), period_s=SP, limits=cfg.limits, supervisor=sup,
                            checks=(gaps, mon), output_limits=mon.limits, timing_check=mon.timing)
         try:

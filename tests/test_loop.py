@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 
-from conftest import shipped_config
+from conftest import build_controller, shipped_config
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.clock import SimClock
-from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop
 from rtctl.reference import MinSnapStep
 from rtctl.telemetry import ArrayRecorder
@@ -36,7 +35,7 @@ def _loop(clock, controller="pid", recorder=None):
     cfg = shipped_config()
     drv = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, 0.02)
     drv.open()
-    ctl = make_controller(controller, cfg, DT)
+    ctl = build_controller(controller, cfg, DT)
     ref = MinSnapStep(0.02, 0.03, 0.05, 0.2)
     return ControlLoop(drv, ctl, ref, clock, period_s=DT, limits=cfg.limits, recorder=recorder,
                        truth=drv.truth), drv

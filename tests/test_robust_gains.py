@@ -79,7 +79,7 @@ def test_unscheduled_observer_runs_away_where_the_scheduled_one_holds(config):
     g = config.controllers["smc-sdob"]
     fixed = dataclasses.replace(g, observer=dataclasses.replace(g.observer, input_gain_error=0.0))
     cfg = dataclasses.replace(config, plant=plant,
-                              controllers={**config.controllers, "smc-sdob": fixed})
+                              controllers=dataclasses.replace(config.controllers, smc_sdob=fixed))
     sc = load_scenario("step-raw", p.stroke_m)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, run_cli, shipped_config, wait_daemon_running
+from conftest import CONFIGS, ROOT, build_controller, run_cli, shipped_config, wait_daemon_running
 from rtctl import safety as S
 from rtctl.config import parse_config
-from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
 from rtctl.schema import ConfigError, load_yaml
@@ -56,7 +56,7 @@ def wrong_model(factor: float = 2.0) -> dict:
 
 
 def monitor(**safety) -> S.RunawayMonitor:
-    return S.RunawayMonitor(S.parse_safety(parse_config(config_data(safety=safety), "t.yaml")), DT)
+    return S.RunawayMonitor(parse_config(config_data(safety=safety), "t.yaml").safety, DT)
 
 
 # --- the bounds -----------------------------------------------------------------------------
@@ -105,9 +105,9 @@ def test_innovation_bound_only_for_controllers_that_declare_one():
 
 def test_the_controllers_declare_their_innovation():
     cfg = shipped_config()
-    assert make_controller("pid", cfg, DT).innovation_m() is None
+    assert build_controller("pid", cfg, DT).innovation_m() is None
     for name in SMCS:
-        ctl = make_controller(name, cfg, DT)
+        ctl = build_controller(name, cfg, DT)
         ref = RefSample(x_m=0.03)
         ctl.reset(ref, 0.03, 0.0)
         ctl.update(ref, 0.0301, 0.0, DT)
@@ -136,7 +136,7 @@ def test_a_missing_runaway_key_is_named(tmp_path):
     data = config_data()
     del data["safety"]["runaway_innovation_mm"]
     with pytest.raises(ConfigError, match="safety.runaway_innovation_mm"):
-        S.parse_safety(parse_config(data, "bad.yaml"))
+        parse_config(data, "bad.yaml").safety
 
 
 # --- in the loop: hand-over and latch -----------------------------------------------------------
@@ -167,7 +167,7 @@ def _hil_with(monkeypatch, ctl_factory, fallback: str | None, scenario: str = "d
     cfg = parse_config(config_data(daemon={"fallback_controller": fallback or "none"}), "t.yaml")
     real = session.make_controller
     monkeypatch.setattr(session, "make_controller",
-                        lambda name, config, dt: ctl_factory() if name == "smc-sob" else real(name, config, dt))
+                        lambda name, *args: ctl_factory() if name == "smc-sob" else real(name, *args))
     return run_hil(cfg, load_scenario(scenario), "smc-sob", duration_s=1.5)
 
 
@@ -184,7 +184,7 @@ def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause(monkeypatch):
     # the valve left the runaway's current in a ramp within the slew limit, then PID held
     u = run.recorder.column("u_a")
     k = rw["cycle"]
-    slew = S.parse_safety(shipped_config()).current_slew_a_per_s * DT
+    slew = shipped_config().safety.current_slew_a_per_s * DT
     assert np.all(np.abs(np.diff(u[k - 1:k + 5])) <= slew + 1e-12)
     e = np.abs(run.recorder.column("x_ref_m") - run.recorder.column("y_meas_m"))
     assert e[-1] < 1e-3 and s["soft_limit_contacts"] == 0
@@ -224,8 +224,8 @@ def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     cfg = parse_config(config_data(), "t.yaml")
     real = session.make_controller
 
-    def build(name, config, dt):
-        return Stuck() if name == "smc-sob" else StuckPid() if name == "pid" else real(name, config, dt)
+    def build(name, *args):
+        return Stuck() if name == "smc-sob" else StuckPid() if name == "pid" else real(name, *args)
 
     monkeypatch.setattr(session, "make_controller", build)
     run = run_hil(cfg, load_scenario("disturbance-step"), "smc-sob", duration_s=1.5)
@@ -364,6 +364,6 @@ def test_wrong_model_trips_in_the_daemon_and_pid_holds(tmp_path, controller):
     assert (col["runaway_id"][:k] == 0).all() and (col["runaway_id"][k:-1] == 2).all()
     e = np.abs(col["x_ref_mm"] - col["y_meas_mm"])
     assert e[: k + 1].max() < TRIP_BEFORE_ERROR_M * 1e3
-    soft = S.parse_safety(parse_config(data, "wrong.yaml"))
+    soft = parse_config(data, "wrong.yaml").safety
     y = col["y_meas_mm"]
     assert y.min() > soft.soft_stroke_min_m * 1e3 and y.max() < soft.soft_stroke_max_m * 1e3

@@ -24,12 +24,12 @@ def cfg_with(**safety) -> dict:
 
 
 def parsed(data: dict) -> S.SafetyConfig:
-    return S.parse_safety(parse_config(data, "bad.yaml"))
+    return parse_config(data, "bad.yaml").safety
 
 
 @pytest.fixture(scope="module")
 def sc() -> S.SafetyConfig:
-    return S.parse_safety(shipped_config())
+    return shipped_config().safety
 
 
 def checks(sc: S.SafetyConfig) -> S.InputChecks:

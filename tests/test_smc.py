@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import build_controller
 from rtctl.config import load_config
-from rtctl.controllers import make_controller
 from rtctl.controllers.smc import SmcSDOb, SmcSOb, make_smc, parse_smc_config
 from rtctl.model import third_order_model
 from rtctl.reference import RefSample
@@ -203,7 +203,7 @@ def runs(config):
     for sc in ("step", "tracking"):
         scenario = load_scenario(sc, config.plant.stroke_m)
         for name in ("pid", "smc-sob", "smc-sdob"):
-            ctl = make_controller(name, config, 1.0 / rate)
+            ctl = build_controller(name, config, 1.0 / rate)
             out[name, sc] = run_case(ctl, config.plant, config.encoder, scenario, rate,
                                      config.limits.current_limit_a)
     return out

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from conftest import shipped_config
+from conftest import build_controller, shipped_config
 from rtctl.drivers.base import Driver, DriverStatus, Feedback
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.clock import SimClock
-from rtctl.controllers import CONTROLLER_NAMES, make_controller
+from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, finite_position
 from rtctl.reference import RefSample
@@ -29,7 +29,7 @@ def buildable() -> list[str]:
     out = []
     for name in CONTROLLER_NAMES:
         try:
-            make_controller(name, shipped_config(), DT)
+            build_controller(name, shipped_config(), DT)
         except Exception:  # noqa: BLE001 - not there yet
             continue
         out.append(name)
@@ -94,7 +94,7 @@ class Failing(Controller):
     term_names = ("pid_p", "pid_i", "pid_d")
 
     def __init__(self, at: int, how: str) -> None:
-        self.inner = make_controller("pid", shipped_config(), DT)
+        self.inner = build_controller("pid", shipped_config(), DT)
         self.at, self.how, self.n = at, how, 0
 
     def reset(self, ref, y_m, u_a):
@@ -117,9 +117,9 @@ def _loop(controller: Controller | None = None, *, fallback: Controller | None =
     cfg = shipped_config()
     drv = Spy()
     drv.open()
-    ctl = controller or make_controller("pid", cfg, DT)
+    ctl = controller or build_controller("pid", cfg, DT)
     sup = Supervisor(fallback=fallback, stop_on_fault=stop_on_fault)
-    terms = {controller_id(n): make_controller(n, cfg, DT).term_names for n in buildable()}
+    terms = {controller_id(n): build_controller(n, cfg, DT).term_names for n in buildable()}
     ring = TelemetryRing(20000, terms)
     hold = ReferenceProgram(target_m, 0.05)
     sup.request_reference(hold)
@@ -204,7 +204,7 @@ def test_switches_in_order_between_read_and_update_bumplessly():
     seeds = []
 
     def switch(name):
-        ctl = make_controller(name, cfg, DT)
+        ctl = build_controller(name, cfg, DT)
         reset = ctl.reset
 
         def spy_reset(ref, y_m, u_a):
@@ -231,7 +231,7 @@ def test_switches_in_order_between_read_and_update_bumplessly():
 
 @pytest.mark.parametrize("how", ["raise", "nan"])
 def test_failing_controller_is_replaced_by_the_fallback(how):
-    fallback = make_controller("pid", shipped_config(), DT)
+    fallback = build_controller("pid", shipped_config(), DT)
     loop, sup, drv, ring = _loop(Failing(100, how), fallback=fallback)
     res = loop.run(0.3)
     r = _rows(ring)
@@ -298,7 +298,7 @@ def test_output_limits_hook_shapes_the_command():
     drv = Spy()
     drv.open()
     shaper = HalfAmp()
-    loop = ControlLoop(drv, make_controller("pid", cfg, DT), ReferenceProgram(0.05, 0.05), SimClock(),
+    loop = ControlLoop(drv, build_controller("pid", cfg, DT), ReferenceProgram(0.05, 0.05), SimClock(),
                        period_s=DT, limits=cfg.limits, output_limits=shaper)
     loop.run(0.05)
     assert len(shaper.calls) == 50 and all(w == (0.5e-3, True) for w in drv.writes[:50])
@@ -316,7 +316,7 @@ def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
     drv = Spy()
     drv.open()
     sup = Supervisor(stop_on_fault=False)
-    loop = ControlLoop(drv, make_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
+    loop = ControlLoop(drv, build_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
                        period_s=DT, limits=cfg.limits, supervisor=sup, timing_check=burst)
     loop.run(0.06)
     assert set(seen) == {0} and sup.fault == "overrun burst" and sup.fault_cycle == 29

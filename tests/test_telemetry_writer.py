@@ -9,11 +9,12 @@ import socket
 import numpy as np
 import pytest
 
+from conftest import build_controller
 from rtctl.reference import RefSample
-from rtctl.schema import ConfigError
+from rtctl.config.telemetry import parse_telemetry
+from rtctl.schema import ConfigError, Reader
 from rtctl.telemetry import read_csv
-from rtctl.telemetry_writer import (FIXED_COLUMNS, TelemetryRing, TelemetryWriter,
-                                    parse_telemetry_section)
+from rtctl.telemetry_writer import FIXED_COLUMNS, TelemetryRing, TelemetryWriter
 
 TERMS = {0: ("pid_p", "pid_i", "pid_d"), 1: ("smc_s", "obs_e"), 2: ("smc_s", "dob_d_hat")}
 
@@ -121,14 +122,14 @@ def test_udp_stream_is_plotjuggler_json(tmp_path):
 
 
 def test_telemetry_section_defaults_and_one_line_errors():
-    cfg = parse_telemetry_section(None, "x.yaml")
+    cfg = parse_telemetry(Reader("x.yaml", None, "telemetry"))
     assert cfg.udp_enabled is False and cfg.udp_host == "127.0.0.1" and cfg.log_path is None
-    cfg = parse_telemetry_section({"udp": {"enabled": True, "port": 9999}, "log_path": "a.csv"}, "x.yaml")
+    cfg = parse_telemetry(Reader("x.yaml", {"udp": {"enabled": True, "port": 9999}, "log_path": "a.csv"}, "telemetry"))
     assert cfg.udp_enabled and cfg.udp_port == 9999 and cfg.log_path == "a.csv"
     for bad, key in (({"ring_records": 3}, "telemetry.ring_records"), ({"udp": {"port": 0}}, "telemetry.udp.port"),
                      ({"udp_port": 1}, "telemetry.udp_port")):
         with pytest.raises(ConfigError) as e:
-            parse_telemetry_section(bad, "x.yaml")
+            parse_telemetry(Reader("x.yaml", bad, "telemetry"))
         assert str(e.value).startswith(f"x.yaml: {key}:") and "\n" not in str(e.value)
 
 
@@ -137,7 +138,6 @@ def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     from conftest import shipped_config
     from rtctl.drivers.loopback import LoopbackDriver
     from rtctl.clock import MonotonicClock
-    from rtctl.controllers import make_controller
     from rtctl.loop import ControlLoop, SlackGate
     from rtctl.supervisor import ReferenceProgram
 
@@ -145,7 +145,7 @@ def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     dt = cfg.loop.period_s
     drv = LoopbackDriver(cfg.plant, cfg.encoder, dt, None, 0.03)
     drv.open()
-    ctl = make_controller("pid", cfg, dt)
+    ctl = build_controller("pid", cfg, dt)
     ring = TelemetryRing(300, {0: ctl.term_names})
     loop = ControlLoop(drv, ctl, ReferenceProgram(0.035, 0.05), MonotonicClock(), period_s=dt,
                        limits=cfg.limits, truth=drv.truth, sink=ring)

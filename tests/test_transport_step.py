@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import CONFIGS
+from conftest import CONFIGS, build_controller
 from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.drivers.registry import make_driver
 from rtctl.hil import dsp as vdsp
@@ -26,7 +26,6 @@ from rtctl.params import DisturbanceParams
 from rtctl import metrics
 from rtctl.clock import MonotonicClock, SimClock
 from rtctl.config import load_config
-from rtctl.controllers import make_controller
 from rtctl.loop import ControlLoop, finite_position
 from rtctl.reference import MinSnapStep
 from rtctl.telemetry import ArrayRecorder
@@ -67,7 +66,7 @@ def cfg_path(tmp_path_factory) -> Path:
 
 def _run(cfg, driver, controller: str, clock) -> dict:
     period = 1.0 / RATE_HZ
-    ctl = make_controller(controller, cfg, period)
+    ctl = build_controller(controller, cfg, period)
     rec = ArrayRecorder(int(DURATION * RATE_HZ) + 1, ctl.term_names)
     age = FeedbackAge()
     loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,

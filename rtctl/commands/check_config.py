@@ -16,11 +16,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.config import load_config
+    from rtctl.config import check_config, load_config
     from rtctl.scenario import load_scenario
 
-    config = load_config(args.file)
-    validate_sections(config)
+    config = load_config(args.file)   # every section of rtctl.config.SECTIONS
+    check_config(config)              # and what a run builds from them
     msg = (f"{args.file}: ok ({config.loop.rate_hz:g} Hz, controllers: {', '.join(config.controllers)}, "
            f"driver: {config.driver.name})")
     if args.scenario:
@@ -29,16 +29,3 @@ def main(args: argparse.Namespace) -> int:
     print(msg)
     return 0
 
-
-def validate_sections(config) -> None:
-    """The sections other modules own, and every configured controller built, as a run would."""
-    from rtctl.controllers import make_controller
-    from rtctl.daemon import parse_daemon_section
-    from rtctl.safety import parse_safety
-    from rtctl.telemetry_writer import parse_telemetry_section
-
-    parse_safety(config)
-    parse_daemon_section(config)
-    parse_telemetry_section(config.raw.get("telemetry"), config.source)
-    for name in config.controllers:
-        make_controller(name, config, config.loop.period_s)

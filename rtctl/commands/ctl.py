@@ -46,9 +46,8 @@ def socket_path(args: argparse.Namespace) -> str:
     if args.socket:
         return args.socket
     from rtctl.commands.common import load
-    from rtctl.daemon import parse_daemon_section
 
-    return parse_daemon_section(load(args)).socket_path
+    return load(args).daemon.socket_path
 
 
 def main(args: argparse.Namespace) -> int:

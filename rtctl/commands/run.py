@@ -37,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
     import sys
 
     from rtctl.commands.common import load
-    from rtctl.config import MM
+    from rtctl.units import MM
     from rtctl.daemon import RunOptions, run_daemon
 
     logging.basicConfig(stream=sys.stderr, level=logging.INFO,   # no-op when rtctl -v/-q set it

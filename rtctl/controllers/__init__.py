@@ -1,19 +1,61 @@
-"""Controller registry: config parsing and construction by name."""
+"""Controller registry: the `controllers:` section's gains and construction by name.
+
+Each controller module owns its gains type and their parser (pid.PIDGains, smc.SmcConfig);
+the config (rtctl.config) holds the parsed section, `ControllersConfig`, and nothing here
+imports the config.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Union
 
 from rtctl.controllers.base import Controller
 from rtctl.schema import ConfigError, Reader
 
 if TYPE_CHECKING:
-    from rtctl.config import Config
+    from rtctl.controllers.pid import PIDGains
+    from rtctl.controllers.smc import SmcConfig
+    from rtctl.params import HydraulicParams
 
 CONTROLLER_NAMES: tuple[str, ...] = ("pid", "smc-sob", "smc-sdob")
+_FIELDS = {"pid": "pid", "smc-sob": "smc_sob", "smc-sdob": "smc_sdob"}   # name -> attribute
+
+Gains = Union["PIDGains", "SmcConfig"]
 
 
-def parse_controller_section(name: str, r: Reader) -> Any:
+def _unknown(name: str) -> str:
+    return f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}"
+
+
+@dataclass(frozen=True, slots=True)
+class ControllersConfig(Mapping[str, Gains]):
+    """The `controllers:` section: each controller's gains, None where none are configured.
+
+    Also a read-only mapping from the configured controllers' names (CONTROLLER_NAMES order)
+    to their gains. `source` is the config file, for the error that names a missing section.
+    """
+
+    source: str = "<config>"
+    pid: PIDGains | None = None
+    smc_sob: SmcConfig | None = None
+    smc_sdob: SmcConfig | None = None
+
+    def __getitem__(self, name: str) -> Gains:
+        gains = getattr(self, _FIELDS[name]) if name in _FIELDS else None
+        if gains is None:
+            raise KeyError(name)
+        return gains
+
+    def __iter__(self) -> Iterator[str]:
+        return (n for n in CONTROLLER_NAMES if getattr(self, _FIELDS[n]) is not None)
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+
+def parse_controller_section(name: str, r: Reader) -> Gains:
     """Validate one `controllers.<name>` section into that controller's frozen gains object."""
     if name == "pid":
         from rtctl.controllers.pid import parse_pid_gains
@@ -24,19 +66,26 @@ def parse_controller_section(name: str, r: Reader) -> Any:
     raise r.error(None, f"unknown controller; choose one of {', '.join(CONTROLLER_NAMES)}")
 
 
-def make_controller(name: str, config: "Config", dt_s: float) -> Controller:
-    """Build controller `name` from its gains in `config`, designed on the nominal model."""
+def parse_controllers(r: Reader, parsed: object = None) -> ControllersConfig:
+    """The `controllers:` section: one entry per controller, each that controller's gains."""
+    gains = {_FIELDS.get(name, name): parse_controller_section(name, r.section(name)) for name in list(r.data)}
+    return ControllersConfig(source=r.file, **gains)
+
+
+def make_controller(name: str, controllers: ControllersConfig, model: HydraulicParams, dt_s: float,
+                    current_limit_a: float) -> Controller:
+    """Build controller `name` from its gains, designed on the nominal `model`, for the loop
+    period `dt_s` and the loop's current limit."""
     if name not in CONTROLLER_NAMES:
-        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
-    if name not in config.controllers:
-        raise ConfigError(f"{config.source}: controllers.{name}: missing (no gains configured)")
-    gains = config.controllers[name]
-    limit = config.limits.current_limit_a
+        raise ConfigError(_unknown(name))
+    if name not in controllers:
+        raise ConfigError(f"{controllers.source}: controllers.{name}: missing (no gains configured)")
+    gains = controllers[name]
     if name == "pid":
         from rtctl.controllers.pid import PID
-        return PID.from_gains(gains, config.model, limit)
+        return PID.from_gains(gains, model, current_limit_a)
     from rtctl.controllers.smc import make_smc
-    return make_smc(name, config.model, gains, dt_s, limit)
+    return make_smc(name, model, gains, dt_s, current_limit_a)
 
 
 def term_names_of(name: str) -> tuple[str, ...]:
@@ -46,7 +95,7 @@ def term_names_of(name: str) -> tuple[str, ...]:
         return PID.term_names
     from rtctl.controllers.smc import SmcSDOb, SmcSOb
     if name not in CONTROLLER_NAMES:
-        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
+        raise ConfigError(_unknown(name))
     return (SmcSOb if name == "smc-sob" else SmcSDOb).term_names
 
 

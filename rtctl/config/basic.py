@@ -1,0 +1,89 @@
+"""The `loop:`, `limits:`, `encoder:` and `driver:` sections."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from rtctl.config.parsed import Parsed
+from rtctl.drivers.protocol import COMMAND
+from rtctl.drivers.registry import DRIVER_NAMES, DriverOptionError, check_options
+from rtctl.params import EncoderParams
+from rtctl.schema import Reader
+from rtctl.units import MA, MM
+
+__all__ = ["LOOP_RATE_HZ_RANGE", "LoopConfig", "LimitsConfig", "DriverConfig", "parse_loop",
+           "parse_limits", "parse_encoder", "parse_driver"]
+
+# The loop rate: below 50 Hz no loop can hold a servo valve (ms spool lag); above 20 kHz no
+# host-side loop runs in Python. `rtctl hil --rate-hz` takes the same range.
+LOOP_RATE_HZ_RANGE = (50.0, 20_000.0)
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    rate_hz: float
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsConfig:
+    current_limit_a: float
+    safe_current_a: float
+
+
+@dataclass(frozen=True, slots=True)
+class DriverConfig:
+    """Which transport, and its options passed through to the driver (see docs/protocol.md)."""
+
+    name: str = "loopback"
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+
+def parse_loop(r: Reader, parsed: Parsed) -> LoopConfig:
+    lo, hi = LOOP_RATE_HZ_RANGE
+    loop = LoopConfig(rate_hz=r.number("rate_hz", ge=lo, le=hi))
+    r.done()
+    return loop
+
+
+def parse_limits(r: Reader, parsed: Parsed) -> LimitsConfig:
+    # The command can carry no more than the protocol's current field (drivers/protocol.py).
+    limit = r.number("current_limit_ma", gt=0.0, le=COMMAND.field("current").maximum / MA) * MA
+    safe = r.number("safe_current_ma", 0.0) * MA
+    if abs(safe) > limit:
+        raise r.error("safe_current_ma", f"must lie within +-current_limit_ma ({limit / MA:g})")
+    r.done()
+    return LimitsConfig(current_limit_a=limit, safe_current_a=safe)
+
+
+def parse_encoder(r: Reader, parsed: Parsed) -> EncoderParams:
+    encoder = EncoderParams(
+        resolution_m=r.number("resolution_mm", ge=1e-6, le=10.0) * MM,
+        noise_std_m=r.number("noise_std_mm", 0.0, ge=0.0, le=10.0) * MM,
+        delay_samples=r.integer("delay_samples", 0, ge=0, le=1000),
+        seed=r.integer("seed", 0, ge=0, le=2**63 - 1))
+    r.done()
+    return encoder
+
+
+def parse_driver(r: Reader, parsed: Parsed) -> DriverConfig:
+    """`type` and the backend's options, checked against what the backend declares (opens nothing)."""
+    name = r.string("type", "loopback", choices=DRIVER_NAMES)
+    options = {k: v for k, v in r.data.items() if k != "type"}
+    for k, v in options.items():
+        r.raw(k)
+        if not isinstance(v, (str, int, float, bool)) or (isinstance(v, float) and not math.isfinite(v)):
+            raise r.error(k, f"must be a string, number or boolean, got {v!r}")
+    try:
+        check_options(name, options)
+    except DriverOptionError as exc:
+        raise r.error(exc.key, str(exc)) from None
+    r.done()
+    return DriverConfig(name, MappingProxyType(options))

@@ -1,0 +1,50 @@
+"""Reading a config file: the file, on top of the file its `extends:` key names."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from rtctl.config.sections import Config, parse_config
+from rtctl.resources import resolve_config_path
+from rtctl.schema import ConfigError, load_yaml
+
+__all__ = ["load_config", "load_config_data"]
+
+
+def _merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
+    """`overlay` on top of `base`: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for key, value in overlay.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_config_data(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The file's mapping, on top of the file its `extends:` key names (relative to it)."""
+    data = dict(load_yaml(path))
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: extends: must be a file name, got {parent!r}")
+    base_path = (path.parent / parent).resolve()
+    if base_path in seen:
+        raise ConfigError(f"{path}: extends: {parent} includes itself")
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: extends: {parent}: file not found")
+    return _merge(load_config_data(base_path, (*seen, base_path)), data)
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a config file (and the file it `extends:`, if any).
+
+    `path` is a file, or the name of a shipped config (`can-dsp.yaml`, `can-dsp`) when no
+    such file exists where it points: see `rtctl.resources.resolve_config_path`.
+    """
+    p = resolve_config_path(path)
+    return parse_config(load_config_data(p, (p.resolve(),)), str(p))

@@ -1,0 +1,92 @@
+"""The `safety:` section: output limits, input checks and runaway bounds (rtctl/safety.py uses them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rtctl.config.parsed import Parsed, bounded
+from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG
+from rtctl.schema import Reader
+from rtctl.units import MA, MM, MS
+
+__all__ = ["DEVICE_BITS", "SafetyConfig", "parse_safety"]
+
+DEVICE_BITS = {"watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
+               "overcurrent": FAULT_OVERCURRENT}
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """The `safety:` section in SI."""
+
+    current_slew_a_per_s: float
+    soft_stroke_min_m: float
+    soft_stroke_max_m: float
+    stale_periods: int
+    jump_margin: float
+    jump_extra_counts: int
+    position_margin_m: float
+    freeze_current_a: float
+    freeze_s: float
+    heartbeat_timeout_s: float
+    overrun_trip_periods: int
+    device_fault_mask: int
+    runaway_error_floor_m: float
+    runaway_error_lag_s: float
+    runaway_error_lag_factor: float
+    runaway_error_s: float
+    runaway_innovation_m: float
+    runaway_innovation_s: float
+
+
+def _device_fault_mask(r: Reader) -> int:
+    names = r.raw("device_fault_bits")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise r.error("device_fault_bits", f"must be a list of names from {', '.join(DEVICE_BITS)}"
+                                           f", got {names!r}")
+    mask = 0
+    for n in names:
+        if n not in DEVICE_BITS:
+            raise r.error("device_fault_bits", f"unknown fault bit {n!r}; choose from "
+                                               f"{', '.join(DEVICE_BITS)}")
+        mask |= DEVICE_BITS[n]
+    return mask
+
+
+def parse_safety(r: Reader, parsed: Parsed) -> SafetyConfig:
+    """Positions are bounded by the model's stroke, currents by `limits.current_limit_ma`."""
+    stroke_mm = parsed["model"].stroke_m / MM
+    stroke_key = parsed.model_key("stroke_mm")
+    limit_ma = parsed["limits"].current_limit_a / MA
+
+    def position(key: str, **bounds: float) -> float:
+        return bounded(r, key, r.number(key, **bounds), stroke_key, le=stroke_mm) * MM
+
+    slew = r.number("current_slew_ma_per_ms", gt=0.0) * MA / MS
+    lo = bounded(r, "soft_stroke_min_mm", r.number("soft_stroke_min_mm", ge=0.0), stroke_key, lt=stroke_mm)
+    hi = position("soft_stroke_max_mm", gt=lo)
+    stale = r.integer("stale_periods", ge=1, le=1000)
+    margin = r.number("jump_margin", ge=1.0, le=100.0)
+    extra = r.integer("jump_extra_counts", ge=0, le=1_000_000)
+    pos_margin = position("position_margin_mm", ge=0.0)
+    freeze_i = bounded(r, "freeze_current_ma", r.number("freeze_current_ma", gt=0.0),
+                       "limits.current_limit_ma", le=limit_ma)
+    freeze_ms = r.number("freeze_ms", gt=0.0, le=60_000.0)
+    hb_ms = r.number("heartbeat_timeout_ms", gt=0.0, le=60_000.0)
+    overrun = r.integer("overrun_trip_periods", ge=1, le=100_000)
+    mask = _device_fault_mask(r)
+    floor = position("runaway_error_floor_mm", gt=0.0)
+    lag_ms = r.number("runaway_error_lag_ms", ge=0.0, le=60_000.0)
+    lag_k = r.number("runaway_error_lag_factor", ge=0.0, le=100.0)
+    err_ms = r.number("runaway_error_ms", gt=0.0, le=60_000.0)
+    innov = position("runaway_innovation_mm", gt=0.0)
+    innov_ms = r.number("runaway_innovation_ms", gt=0.0, le=60_000.0)
+    r.done()
+    return SafetyConfig(
+        current_slew_a_per_s=slew, soft_stroke_min_m=lo * MM, soft_stroke_max_m=hi,
+        stale_periods=stale, jump_margin=margin, jump_extra_counts=extra,
+        position_margin_m=pos_margin, freeze_current_a=freeze_i * MA, freeze_s=freeze_ms * MS,
+        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask,
+        runaway_error_floor_m=floor, runaway_error_lag_s=lag_ms * MS,
+        runaway_error_lag_factor=lag_k, runaway_error_s=err_ms * MS,
+        runaway_innovation_m=innov, runaway_innovation_s=innov_ms * MS)
