@@ -315,26 +315,33 @@ def write_variant(config: Config, scenarios: Sequence[Scenario], variant: Varian
               f"{' and disturbance' if 'disturbance_scale' in variant.values else ''} of that rig;\n"
               "# model: is the nominal plant the controllers were designed on.\n")
     factors = "".join(f"#   {k}: x{v:.6g}\n" for k, v in variant.factors.items())
-    written = []
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(header + "# factors:\n" + factors + yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    written.append(path)
-    if "disturbance_scale" in variant.values:
-        from rtctl.schema import load_yaml
+    if "disturbance_scale" not in variant.values:
+        return [path]
+    return [path, *_write_scaled_scenarios(scenarios, variant, path)]
 
-        scale = variant.values["disturbance_scale"]
-        for sc in scenarios:
-            raw = plain(load_yaml(sc.source))
-            dist = dict(raw.get("disturbance") or {})
-            for key in ("constant_n", "sine_amplitude_n", "turbulence_rms_n", "step_n"):
-                if key in dist:
-                    dist[key] = dist[key] * scale
-            raw["disturbance"] = dist
-            ref = raw.get("reference") or {}
-            if ref.get("type") == "csv" and not Path(ref["path"]).is_absolute():
-                ref["path"] = str((Path(sc.source).parent / ref["path"]).resolve())
-            p = path.with_name(f"{path.stem}-{sc.name}.yaml")
-            p.write_text(f"# {sc.name} with the disturbance of sample {variant.index} (x{scale:.6g})\n"
-                         + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
-            written.append(p)
+
+def _write_scaled_scenarios(scenarios: Sequence[Scenario], variant: Variant, path: Path) -> list[Path]:
+    """Each scenario beside `path` with its disturbance scaled as in `variant`."""
+    import yaml
+
+    from rtctl.schema import load_yaml
+
+    scale = variant.values["disturbance_scale"]
+    written = []
+    for sc in scenarios:
+        raw = plain(load_yaml(sc.source))
+        dist = dict(raw.get("disturbance") or {})
+        for key in ("constant_n", "sine_amplitude_n", "turbulence_rms_n", "step_n"):
+            if key in dist:
+                dist[key] = dist[key] * scale
+        raw["disturbance"] = dist
+        ref = raw.get("reference") or {}
+        if ref.get("type") == "csv" and not Path(ref["path"]).is_absolute():
+            ref["path"] = str((Path(sc.source).parent / ref["path"]).resolve())
+        p = path.with_name(f"{path.stem}-{sc.name}.yaml")
+        p.write_text(f"# {sc.name} with the disturbance of sample {variant.index} (x{scale:.6g})\n"
+                     + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+        written.append(p)
     return written
