@@ -125,8 +125,16 @@ def test_the_config_imports_nothing_above_it():
 
 
 def test_the_controllers_do_not_import_the_config():
+    """Not at run time, and not for a type either: the controllers sit below the config."""
+    import ast
+
     loaded = _modules_after("import rtctl.controllers, rtctl.controllers.pid, rtctl.controllers.smc")
     assert not {m for m in loaded if m == "rtctl.config" or m.startswith("rtctl.config.")}
+    for path in sorted((ROOT / "rtctl" / "controllers").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not [n for n in names if n == "rtctl.config" or n.startswith("rtctl.config.")], path.name
 
 
 def test_the_sampling_side_applies_every_parameter_the_set_may_name():
