@@ -316,7 +316,7 @@ def judge(loop) -> None:
     loop that keeps its rate (at most the share of missed deadlines the daemon counts as
     healthy, `daemon.watchdog_max_miss_fraction`) and a DSP that is not itself stalled past
     its own watchdog; beyond that the run cannot tell the injected fault from the host's."""
-    from rtctl.daemon import DaemonConfig
+    from rtctl.config import DaemonConfig
 
     why = (f"{loop.missed_share:.0%} of the deadlines missed, a sample waited for up to "
            f"{ms(loop.max_gap_s)}, wake-up latency up to {ms(loop.latency_max_s)}")

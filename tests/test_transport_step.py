@@ -99,7 +99,7 @@ def _same_results(rt: dict, lb: dict) -> None:
     promise holds for a loop that keeps its rate: one that missed more deadlines than the
     daemon counts as healthy (`daemon.watchdog_max_miss_fraction`, at which systemd's
     watchdog stops being fed) was starved by the host, and the run cannot judge tracking."""
-    from rtctl.daemon import DaemonConfig
+    from rtctl.config import DaemonConfig
 
     j = rt["jitter_s"]
     why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns)"
