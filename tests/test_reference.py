@@ -9,8 +9,8 @@ import pytest
 import scipy.linalg
 
 from rtctl.reference import (
-    PREFILTER_PEAK_SPEED, CsvProfile, MinSnapStep, PrefilterStep, RefSample, Reference,
-    Setpoints, Sine, _Prefilter4, min_snap_duration_s, prefilter_omega_for_speed,
+    PREFILTER_PEAK_SPEED, CsvProfile, FourthOrderPrefilter, MinSnapStep, PrefilterStep,
+    RefSample, Reference, Setpoints, Sine, min_snap_duration_s, prefilter_omega_for_speed,
 )
 
 
@@ -82,7 +82,7 @@ def test_min_snap_for_peak_speed():
 
 def test_prefilter_transition_matrix_is_exact():
     for w, h in ((18.8, 1e-3), (300.0, 1e-3), (5.0, 0.01)):
-        f = _Prefilter4(w, h)
+        f = FourthOrderPrefilter(w, h)
         a = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1],
                       [-w ** 4, -4 * w ** 3, -6 * w ** 2, -4 * w]], dtype=float)
         expected = scipy.linalg.expm(a * h)
