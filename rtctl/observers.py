@@ -191,7 +191,8 @@ class SlidingModeObserver:
     Estimates after `step`: x1, x2, x3 (m, m/s, m/s^2), d_hat (m/s^3), and xi1..xi3.
     """
 
-    __slots__ = ("a1", "a2", "a3", "k_u", "mu1", "mu2", "mu3", "substeps", "paper", "dob",
+    __slots__ = ("a1", "a2", "a3", "k_u", "mu1", "mu2", "mu3", "substeps", "square_root_injection",
+                 "dob",
                  "tau_v", "u_f", "xi1", "xi2", "xi3", "x1", "x2", "x3", "d_hat", "z3", "y_prev",
                  "lip0", "rho_ku", "hold_s", "u_peak", "lip")
 
@@ -206,7 +207,9 @@ class SlidingModeObserver:
         self.u_peak = 0.0
         self.lip = self.lip0
         self.substeps = gains.substeps
-        self.paper = gains.variant == "paper"
+        # The injection terms' powers of |e|: variant `paper` uses |e|^(1/2) in z1 and z2 (Eq. 18
+        # as printed), `levant` |e|^(2/3) and |e|^(1/3) (the homogeneous differentiator).
+        self.square_root_injection = gains.variant == "paper"
         self.dob = dob
         if gains.model_valve_lag and not valve_lag_s > 0.0:
             raise ValueError("model_valve_lag needs the nominal spool time constant > 0")
@@ -267,7 +270,7 @@ class SlidingModeObserver:
         mu1 = self.mu1
         mu2 = self.mu2
         mu3 = self.mu3
-        paper = self.paper
+        square_root_injection = self.square_root_injection
         dob = self.dob
         n = self.substeps
         h = dt_s / n
@@ -288,8 +291,8 @@ class SlidingModeObserver:
         xi2 = self.xi2
         xi3 = self.xi3
         z3 = 0.0
-        j = 0
-        while j < n:
+        substep = 0
+        while substep < n:
             e = ya - xi1
             if e > 0.0:
                 sg = 1.0
@@ -298,7 +301,7 @@ class SlidingModeObserver:
             else:
                 sg = 0.0
             ae = e * sg
-            if paper:
+            if square_root_injection:
                 r = math.sqrt(ae)
                 z1 = mu1 * r * sg
                 z2 = mu2 * r * sg
@@ -323,7 +326,7 @@ class SlidingModeObserver:
             xi2 = n2
             xi3 = n3
             ya += dy
-            j += 1
+            substep += 1
         self.xi1 = xi1
         self.xi2 = xi2
         self.xi3 = xi3

@@ -11,8 +11,9 @@ from rtctl.reference import RefSample
 class Controller(ABC):
     """Position controller: reference + measured position -> valve current (A).
 
-    The loop owns time: `update` runs once per cycle with the loop period `dt_s`
-    and never gates on its own clock.
+    The loop owns time: `update` runs once per new feedback sample with `dt_s` the device
+    time since the previous sample (more than a period after an overrun or a late frame;
+    the nominal period when that gap is implausible), and never gates on its own clock.
     """
 
     name: ClassVar[str]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any, ClassVar
 
 from rtctl.params import HydraulicParams
@@ -30,10 +31,19 @@ from rtctl.observers import ObserverGains, SlidingModeObserver, warn_gains
 from rtctl.reference import RefSample
 from rtctl.schema import Reader
 
-__all__ = ["SWITCHING", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains", "parse_smc_config",
-           "make_smc", "SMC_NAMES"]
+__all__ = ["SWITCHING", "Switching", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains",
+           "parse_smc_config", "make_smc", "SMC_NAMES"]
 
-SWITCHING = ("sign", "sat", "implicit")
+
+class Switching(StrEnum):
+    """The switching function of the reaching law (config key `switching`)."""
+
+    SIGN = "sign"            # sgn(s), the paper's
+    SAT = "sat"              # s / phi clipped to [-1, 1]: a boundary layer of width phi
+    IMPLICIT = "implicit"    # backward-Euler Sgn(s) (Acary & Brogliato 2010)
+
+
+SWITCHING = tuple(law.value for law in Switching)
 SMC_NAMES = ("smc-sob", "smc-sdob")
 
 
@@ -110,7 +120,7 @@ class SmcSOb(Controller):
         self.c3 = cfg.c3_1_s
         self.beta = cfg.beta_m_s3
         self.inv_phi = 1.0 / cfg.boundary_layer_m_s2
-        self.mode = SWITCHING.index(cfg.switching)   # 0 sign, 1 sat, 2 implicit
+        self.switching = Switching(cfg.switching)
         self.inv_ku = 1.0 / model.k_u
         # The valve's spool is centred at -bias: the law computes the current the valve must
         # see (which the observer's model takes as its input), the command is that minus the
@@ -142,15 +152,15 @@ class SmcSOb(Controller):
         m = self.model
         f = m.a1 * o.x1 + m.a2 * o.x2 + m.a3 * o.x3
         beta = self.beta
-        mode = self.mode
-        if mode == 1:
+        switching = self.switching
+        if switching is Switching.SAT:
             sw = s * self.inv_phi
             if sw > 1.0:
                 sw = 1.0
             elif sw < -1.0:
                 sw = -1.0
             reach = c3 * s + beta * sw
-        elif mode == 0:
+        elif switching is Switching.SIGN:
             sw = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
             reach = c3 * s + beta * sw
         else:
