@@ -151,6 +151,49 @@ def _serial_one(dec: serial_codec.FrameDecoder, sink: _Sink, body: bytes,
     return accepted, wrong
 
 
+def _counts() -> dict[str, int]:
+    """The tally of one kind of frame."""
+    return {"frames": 0, "accepted": 0, "accepted_wrong": 0, "valid_rejected": 0}
+
+
+def _totals(kinds: dict[str, dict[str, int]], unexpected: list[str], frames: int,
+            frames_per_s: float) -> dict[str, Any]:
+    """A codec's result: the totals over the kinds, then the kinds."""
+    return {
+        "frames": frames,
+        "accepted_wrong": sum(k["accepted_wrong"] for k in kinds.values()),
+        "valid_rejected": sum(k["valid_rejected"] for k in kinds.values()),
+        "unexpected_exceptions": len(unexpected),
+        "first_unexpected": unexpected[0] if unexpected else None,
+        "frames_per_s": frames_per_s,
+        "kinds": kinds,
+    }
+
+
+def _serial_case(rng: random.Random, i: int, n: int,
+                 models: list[str]) -> tuple[str, bytes, bool, tuple[int, bytes] | None]:
+    """Frame `i`: (kind, the bytes on the wire, whether it must be accepted, what was sent);
+    the frames after the first `n` are damaged beyond the CRC's guarantee."""
+    msg = rng.choice(protocol.MESSAGES)
+    payload = random_payload(rng, msg)
+    sent = (msg.cmd_id, payload)
+    body = serial_codec.frame(msg.cmd_id, payload)[:-1]
+    if i >= n:
+        return "scattered_3_bytes", _scatter3(rng, body), False, sent
+    r = rng.random()
+    if r < 0.2:
+        return "valid", body, True, sent
+    if r < 0.3:
+        wire = bytes(rng.randrange(256) for _ in range(rng.randint(1, 2 * serial_codec.MAX_WIRE)))
+        return "random_bytes", wire, False, None
+    if r < 0.35:
+        other = rng.choice(protocol.MESSAGES)
+        second = serial_codec.frame(other.cmd_id, random_payload(rng, other))[:-1]
+        return "delimiter_lost", body + second, False, sent
+    kind = models[i % len(models)]
+    return kind, SERIAL_DAMAGE[kind](rng, body), False, sent
+
+
 def bench_serial(n: int, seed: int = 1) -> dict[str, Any]:
     rng = random.Random(seed)
     sink = _Sink()
@@ -161,58 +204,25 @@ def bench_serial(n: int, seed: int = 1) -> dict[str, Any]:
     models = list(SERIAL_DAMAGE)
     n_beyond = max(1, n // 10)
     start = time.perf_counter()
-
-    def tally(kind: str, accepted: int, wrong: int, should_accept: bool) -> None:
-        k = kinds.setdefault(kind, {"frames": 0, "accepted": 0, "accepted_wrong": 0,
-                                    "valid_rejected": 0})
-        k["frames"] += 1
-        k["accepted"] += accepted
-        k["accepted_wrong"] += wrong
-        if should_accept and accepted != 1:
-            k["valid_rejected"] += 1
-
     for i in range(n + n_beyond):
-        msg = rng.choice(protocol.MESSAGES)
-        payload = random_payload(rng, msg)
-        sent = (msg.cmd_id, payload)
-        body = serial_codec.frame(msg.cmd_id, payload)[:-1]
-        if i >= n:
-            kind, wire, expect = "scattered_3_bytes", _scatter3(rng, body), False
-        else:
-            r = rng.random()
-            if r < 0.2:
-                kind, wire, expect = "valid", body, True
-            elif r < 0.3:
-                kind = "random_bytes"
-                wire = bytes(rng.randrange(256) for _ in range(rng.randint(1, 2 * serial_codec.MAX_WIRE)))
-                expect, sent = False, None
-            elif r < 0.35:
-                other = rng.choice(protocol.MESSAGES)
-                second = serial_codec.frame(other.cmd_id, random_payload(rng, other))[:-1]
-                kind, wire, expect = "delimiter_lost", body + second, False
-            else:
-                kind = models[i % len(models)]
-                wire = SERIAL_DAMAGE[kind](rng, body)
-                expect = False
+        kind, wire, expect, sent = _serial_case(rng, i, n, models)
         try:
             accepted, wrong = _serial_one(dec, sink, wire, sent)
         except Exception as exc:  # noqa: BLE001 - counting them is the point
             unexpected.append(f"{kind}: {type(exc).__name__}: {exc}")
             continue
-        tally(kind, accepted, wrong, expect)
+        k = kinds.setdefault(kind, _counts())
+        k["frames"] += 1
+        k["accepted"] += accepted
+        k["accepted_wrong"] += wrong
+        if expect and accepted != 1:
+            k["valid_rejected"] += 1
     elapsed = time.perf_counter() - start
     beyond = kinds.pop("scattered_3_bytes", {"frames": 0, "accepted_wrong": 0})
-    return {
-        "frames": sum(k["frames"] for k in kinds.values()),
-        "accepted_wrong": sum(k["accepted_wrong"] for k in kinds.values()),
-        "valid_rejected": sum(k["valid_rejected"] for k in kinds.values()),
-        "unexpected_exceptions": len(unexpected),
-        "first_unexpected": unexpected[0] if unexpected else None,
-        "frames_per_s": (n + n_beyond) / elapsed,
-        "kinds": kinds,
-        "beyond_crc_guarantee": {"model": "scattered_3_bytes", "frames": beyond["frames"],
-                                 "accepted_wrong": beyond["accepted_wrong"]},
-    }
+    out = _totals(kinds, unexpected, sum(k["frames"] for k in kinds.values()), (n + n_beyond) / elapsed)
+    out["beyond_crc_guarantee"] = {"model": "scattered_3_bytes", "frames": beyond["frames"],
+                                   "accepted_wrong": beyond["accepted_wrong"]}
+    return out
 
 
 # --- CAN ----------------------------------------------------------------------------------
@@ -266,6 +276,45 @@ def _same(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
 
 
+def _can_case(rng: random.Random) -> tuple[str, int, bytes, bool, bool, bool]:
+    """One frame: (kind, arbitration id, data, extended, remote, FD)."""
+    msg = rng.choice(protocol.MESSAGES)
+    node = rng.randint(0, protocol.MAX_NODE_ID)
+    arb = protocol.can_id(node, msg.cmd_id)
+    data = random_payload(rng, msg)
+    r = rng.random()
+    if r < 0.2:
+        return "valid", arb, data, False, False, False
+    if r < 0.4:
+        arb = rng.randrange(0x800)
+        return "random_frame", arb, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))), False, False, False
+    if r < 0.55:
+        data = _flip_bits(rng, data, rng.randint(1, 3)) if data else bytes((rng.randrange(1, 256),))
+        return "data_bits_flipped", arb, data, False, False, False
+    if r < 0.7:
+        length = rng.randint(0, 8)
+        while length == msg.length:
+            length = rng.randint(0, 8)
+        data = (data + bytes(rng.randrange(256) for _ in range(8)))[:length]
+        return "wrong_dlc", arb, data, False, False, False
+    if r < 0.85:
+        return "id_bits_flipped", arb ^ (1 << rng.randrange(11)), data, False, False, False
+    which = rng.randrange(3)
+    ext, rtr, fd = which == 0, which == 1, which == 2
+    if ext:
+        arb = rng.randrange(1 << 29)
+    return "not_classic", arb, data, ext, rtr, fd
+
+
+def _can_decode(arb: int, data: bytes, ext: bool, rtr: bool, fd: bool) -> dict[str, float] | None:
+    """What our codec makes of a frame: its physical values, None for a rejected one."""
+    try:
+        _, cmd_id, payload = can_codec.decode(arb, data, is_extended_id=ext, is_remote_frame=rtr, is_fd=fd)
+        return protocol.BY_ID[cmd_id].decode(payload)
+    except ProtocolError:
+        return None
+
+
 def bench_can(n: int, seed: int = 1) -> dict[str, Any]:
     rng = random.Random(seed)
     oracle = DbcOracle()
@@ -273,46 +322,11 @@ def bench_can(n: int, seed: int = 1) -> dict[str, Any]:
     unexpected: list[str] = []
     start = time.perf_counter()
     for _ in range(n):
-        msg = rng.choice(protocol.MESSAGES)
-        node = rng.randint(0, protocol.MAX_NODE_ID)
-        arb = protocol.can_id(node, msg.cmd_id)
-        data = random_payload(rng, msg)
-        ext = rtr = fd = False
-        r = rng.random()
-        if r < 0.2:
-            kind = "valid"
-        elif r < 0.4:
-            kind = "random_frame"
-            arb = rng.randrange(0x800)
-            data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
-        elif r < 0.55:
-            kind = "data_bits_flipped"
-            data = _flip_bits(rng, data, rng.randint(1, 3)) if data else bytes((rng.randrange(1, 256),))
-        elif r < 0.7:
-            kind = "wrong_dlc"
-            k = rng.randint(0, 8)
-            while k == msg.length:
-                k = rng.randint(0, 8)
-            data = (data + bytes(rng.randrange(256) for _ in range(8)))[:k]
-        elif r < 0.85:
-            kind = "id_bits_flipped"
-            arb ^= 1 << rng.randrange(11)
-        else:
-            kind = "not_classic"
-            which = rng.randrange(3)
-            ext, rtr, fd = which == 0, which == 1, which == 2
-            if ext:
-                arb = rng.randrange(1 << 29)
-        k = kinds.setdefault(kind, {"frames": 0, "accepted": 0, "accepted_wrong": 0,
-                                    "valid_rejected": 0})
+        kind, arb, data, ext, rtr, fd = _can_case(rng)
+        k = kinds.setdefault(kind, _counts())
         k["frames"] += 1
         try:
-            try:
-                _, cmd_id, payload = can_codec.decode(arb, data, is_extended_id=ext,
-                                                      is_remote_frame=rtr, is_fd=fd)
-                ours = protocol.BY_ID[cmd_id].decode(payload)
-            except ProtocolError:
-                ours = None
+            ours = _can_decode(arb, data, ext, rtr, fd)
             truth = oracle.decode(arb, data, ext, rtr, fd)
         except Exception as exc:  # noqa: BLE001
             unexpected.append(f"{kind}: {type(exc).__name__}: {exc}")
@@ -326,15 +340,7 @@ def bench_can(n: int, seed: int = 1) -> dict[str, Any]:
         if kind == "valid" and truth is None:
             k["valid_rejected"] += 1        # the generator and the DBC disagree
     elapsed = time.perf_counter() - start
-    return {
-        "frames": n,
-        "accepted_wrong": sum(k["accepted_wrong"] for k in kinds.values()),
-        "valid_rejected": sum(k["valid_rejected"] for k in kinds.values()),
-        "unexpected_exceptions": len(unexpected),
-        "first_unexpected": unexpected[0] if unexpected else None,
-        "frames_per_s": n / elapsed,
-        "kinds": kinds,
-    }
+    return _totals(kinds, unexpected, n, n / elapsed)
 
 
 def bench_codecs(n: int = 10**6, seed: int = 1) -> dict[str, Any]:

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from rtctl import __version__
+from rtctl.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
 COMMANDS: tuple[str, ...] = ("hil", "compare", "robustness", "identify", "run", "ctl", "check_config", "list",
@@ -76,8 +77,7 @@ def setup_logging(verbose: bool, quiet: bool) -> None:
 
 def error(message: str) -> None:
     """The one line a user sees for a failure."""
-    first = message.strip().splitlines()[0] if message.strip() else "unknown error"
-    print(f"rtctl: {first}", file=sys.stderr)
+    print(f"rtctl: {first_line(message, 'unknown error')}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -13,6 +13,7 @@ from rtctl.paper import PAPER_RESULTS, paper_value
 from rtctl.plotting import LABELS, plot_runs
 from rtctl.scenario import Scenario
 from rtctl.session import HilRun, run_hil
+from rtctl.text import format_figure
 
 # Rows of the comparison table, in order: the paper's metrics first (the reference's own rise
 # time beside the controllers': no controller rises faster than the reference it tracks).
@@ -46,14 +47,6 @@ def as_json(runs: dict[str, HilRun]) -> dict[str, Any]:
     return out
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def cell(summary: dict[str, Any], metric: str) -> str:
     """One table cell: a figure below one encoder count as "< 1 count", the steady-state
     error of a response that has not settled as "not settled", a runaway as its cycle
@@ -67,7 +60,7 @@ def cell(summary: dict[str, Any], metric: str) -> str:
     if (metric in COUNT_KEYS and isinstance(v, float) and res is not None and res > 0.0
             and abs(v) < res * (1.0 - 1e-6)):   # a whole count read back in mm is not below one
         return BELOW_ONE_COUNT
-    return _fmt(v)
+    return format_figure(v)
 
 
 def table(runs: dict[str, HilRun], markdown: bool = False) -> str:
@@ -83,7 +76,7 @@ def table(runs: dict[str, HilRun], markdown: bool = False) -> str:
         row = [metric]
         for name, run in runs.items():
             row.append(cell(run.summary(), metric))
-            row.append(_fmt(paper_value(scen, metric, name)))
+            row.append(format_figure(paper_value(scen, metric, name)))
         lines.append(row)
     if markdown:
         out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

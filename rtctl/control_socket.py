@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import selectors
 import socket
@@ -19,6 +18,8 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
+
+from rtctl.text import json_ready
 
 log = logging.getLogger("rtctl.control")
 
@@ -44,19 +45,8 @@ class ControlSocketError(Exception):
     """The socket could not be created or reached; the message is one line."""
 
 
-def _clean(x: Any) -> Any:
-    """JSON-able copy with non-finite floats as null."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, Mapping):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
-
-
 def encode(obj: Mapping[str, Any]) -> bytes:
-    return (json.dumps(_clean(obj), allow_nan=False, separators=(",", ":")) + "\n").encode()
+    return (json.dumps(json_ready(obj), allow_nan=False, separators=(",", ":")) + "\n").encode()
 
 
 def _parse_int(text: str) -> int:

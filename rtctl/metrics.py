@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from rtctl.units import MA, MM
+
 # A sample this close to the step time counts as "from the step on" (float noise).
 _T_EPS_S = 1e-9
 
@@ -229,26 +231,29 @@ def final_window_metrics(t_s, y_m, r_m, u_a, *, t_from_s: float, final_window_s:
     )
 
 
+_PER_MM = 1.0 / MM     # m -> mm (exactly 1000.0)
+_PER_MA = 1.0 / MA     # A -> mA
+
 # SI field name -> (report key, factor to the engineering unit).
 _REPORT_UNITS: dict[str, tuple[str, float]] = {
     "rise_time_s": ("rise_time_s", 1.0),
     "rise_time_10_90_s": ("rise_time_10_90_s", 1.0),
     "time_to_98_s": ("time_to_98_s", 1.0),
     "settling_time_s": ("settling_time_s", 1.0),
-    "overshoot_m": ("overshoot_mm", 1e3),
-    "steady_state_error_m": ("steady_state_error_mm", 1e3),
-    "max_abs_error_m": ("max_abs_error_mm", 1e3),
-    "rms_error_m": ("rms_error_mm", 1e3),
-    "iae_m_s": ("iae_mm_s", 1e3),
-    "ise_m2_s": ("ise_mm2_s", 1e6),
-    "itae_m_s2": ("itae_mm_s2", 1e3),
-    "max_current_a": ("max_current_ma", 1e3),
-    "sum_abs_du_a": ("sum_abs_du_ma", 1e3),
-    "final_rms_error_m": ("final_rms_error_mm", 1e3),
-    "final_p2p_error_m": ("final_p2p_error_mm", 1e3),
+    "overshoot_m": ("overshoot_mm", _PER_MM),
+    "steady_state_error_m": ("steady_state_error_mm", _PER_MM),
+    "max_abs_error_m": ("max_abs_error_mm", _PER_MM),
+    "rms_error_m": ("rms_error_mm", _PER_MM),
+    "iae_m_s": ("iae_mm_s", _PER_MM),
+    "ise_m2_s": ("ise_mm2_s", _PER_MM ** 2),
+    "itae_m_s2": ("itae_mm_s2", _PER_MM),
+    "max_current_a": ("max_current_ma", _PER_MA),
+    "sum_abs_du_a": ("sum_abs_du_ma", _PER_MA),
+    "final_rms_error_m": ("final_rms_error_mm", _PER_MM),
+    "final_p2p_error_m": ("final_p2p_error_mm", _PER_MM),
     "current_limit_fraction": ("current_limit_fraction", 1.0),
     "settled": ("settled", 1.0),
-    "settle_band_m": ("settle_band_mm", 1e3),
+    "settle_band_m": ("settle_band_mm", _PER_MM),
     "reference_rise_time_s": ("reference_rise_time_s", 1.0),
 }
 

@@ -37,6 +37,7 @@ from typing import Any
 from rtctl.dob import ChenDOB
 from rtctl.model import ThirdOrderModel
 from rtctl.schema import Reader
+from rtctl.units import MS
 
 __all__ = ["VARIANTS", "LEVANT_COEFFS", "ObserverGains", "SlidingModeObserver", "check_gains",
            "warn_gains", "eq22_bound"]
@@ -119,7 +120,7 @@ class ObserverGains:
             lip = r.number("lipschitz_m_s3", gt=0.0)
             bound = r.number("disturbance_bound_m_s3", lip, ge=0.0)
             rho = r.number("input_gain_error", 0.0, ge=0.0, le=10.0)
-            hold = r.number("gain_hold_ms", 100.0, gt=0.0, le=1e5) * 1e-3
+            hold = r.number("gain_hold_ms", 100.0, gt=0.0, le=1e5) * MS
             g = cls.levant(lip, substeps, bound, lag, rho, hold)
         else:
             if not all(has_mu):

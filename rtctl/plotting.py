@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rtctl.schema import ConfigError
+from rtctl.units import MA, MM
 
 if TYPE_CHECKING:
     from rtctl.config import Config
@@ -93,21 +94,9 @@ def build_figure(runs: Sequence["HilRun"], title: str | None = None, config: "Co
     d_hats = {run.controller: d for run in runs if (d := _d_hat(run)) is not None}
     n = 3 + int(show_force) + int(bool(d_hats))
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n + 0.6), sharex=True)
-    for run in runs:
-        rec = run.recorder
-        t = rec.column("t_s")
-        label = LABELS.get(run.controller, run.controller)
-        color = COLORS.get(run.controller, _OTHER)
-        axes[0].plot(t, rec.column("y_meas_m") * 1e3, color=color, lw=1.1, label=label)
-        axes[1].plot(t, (rec.column("x_ref_m") - rec.column("y_meas_m")) * 1e3, color=color, lw=1.0, label=label)
-        axes[2].plot(t, rec.column("u_a") * 1e3, color=color, lw=0.8, label=label)
+    _plot_tracking(axes[:3], runs)
     first = runs[0].recorder
     t0 = first.column("t_s")
-    axes[0].plot(t0, first.column("x_ref_m") * 1e3, label="reference", **REFERENCE_STYLE)
-    axes[1].axhline(0.0, color="black", lw=0.6, zorder=1)
-    axes[0].set_ylabel("position (mm)")
-    axes[1].set_ylabel("error x_d - y (mm)")
-    axes[2].set_ylabel("valve current (mA)")
     i = 3
     if show_force:
         ax = axes[i]
@@ -115,22 +104,7 @@ def build_figure(runs: Sequence["HilRun"], title: str | None = None, config: "Co
         ax.set_ylabel("force (N)")
         i += 1
     if d_hats:
-        ax = axes[i]
-        if config is not None and show_force:
-            from rtctl.model import disturbance_m_s3
-
-            f = first.column("force_n")
-            d_true = disturbance_m_s3(config.plant, f, np.gradient(f, t0))
-            ax.plot(t0, d_true, color="0.55", lw=0.7, label="d from F_d (model)", zorder=2)
-        lo = min(float(np.nanmin(d)) for d in d_hats.values())
-        hi = max(float(np.nanmax(d)) for d in d_hats.values())
-        for run in runs:
-            if run.controller in d_hats:
-                ax.plot(run.recorder.column("t_s"), d_hats[run.controller], color=COLORS.get(run.controller, _OTHER),
-                        lw=1.1, label=f"d^ {LABELS.get(run.controller, run.controller)}", zorder=5)
-        pad = 0.25 * (hi - lo) + 1e-12
-        ax.set_ylim(lo - pad, hi + pad)   # the d of a force step is a spike; the estimate is the point
-        ax.set_ylabel("d, d^ (m/s^3)")
+        _plot_d_hat(axes[i], runs, d_hats, config if show_force else None)
     axes[-1].set_xlabel("time (s)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -140,3 +114,43 @@ def build_figure(runs: Sequence["HilRun"], title: str | None = None, config: "Co
     fig.tight_layout(rect=(0, 0.02, 1, 1))
     fig.text(0.985, 0.004, _corner_text(runs, config), ha="right", va="bottom", fontsize=7, color="0.35")
     return fig
+
+
+def _plot_tracking(axes, runs: Sequence["HilRun"]) -> None:
+    """Position with the reference, tracking error and valve current of each run."""
+    for run in runs:
+        rec = run.recorder
+        t = rec.column("t_s")
+        label = LABELS.get(run.controller, run.controller)
+        color = COLORS.get(run.controller, _OTHER)
+        axes[0].plot(t, rec.column("y_meas_m") / MM, color=color, lw=1.1, label=label)
+        axes[1].plot(t, (rec.column("x_ref_m") - rec.column("y_meas_m")) / MM, color=color, lw=1.0, label=label)
+        axes[2].plot(t, rec.column("u_a") / MA, color=color, lw=0.8, label=label)
+    first = runs[0].recorder
+    axes[0].plot(first.column("t_s"), first.column("x_ref_m") / MM, label="reference", **REFERENCE_STYLE)
+    axes[1].axhline(0.0, color="black", lw=0.6, zorder=1)
+    axes[0].set_ylabel("position (mm)")
+    axes[1].set_ylabel("error x_d - y (mm)")
+    axes[2].set_ylabel("valve current (mA)")
+
+
+def _plot_d_hat(ax, runs: Sequence["HilRun"], d_hats: dict[str, np.ndarray],
+                config: "Config | None") -> None:
+    """Each observer's d^; with a config (and a logged force) the d that force gives."""
+    first = runs[0].recorder
+    t0 = first.column("t_s")
+    if config is not None:
+        from rtctl.model import disturbance_m_s3
+
+        f = first.column("force_n")
+        d_true = disturbance_m_s3(config.plant, f, np.gradient(f, t0))
+        ax.plot(t0, d_true, color="0.55", lw=0.7, label="d from F_d (model)", zorder=2)
+    lo = min(float(np.nanmin(d)) for d in d_hats.values())
+    hi = max(float(np.nanmax(d)) for d in d_hats.values())
+    for run in runs:
+        if run.controller in d_hats:
+            ax.plot(run.recorder.column("t_s"), d_hats[run.controller], color=COLORS.get(run.controller, _OTHER),
+                    lw=1.1, label=f"d^ {LABELS.get(run.controller, run.controller)}", zorder=5)
+    pad = 0.25 * (hi - lo) + 1e-12
+    ax.set_ylim(lo - pad, hi + pad)   # the d of a force step is a spike; the estimate is the point
+    ax.set_ylabel("d, d^ (m/s^3)")

@@ -21,6 +21,7 @@ import numpy as np
 from rtctl.plotting import COLORS, LABELS
 from rtctl.robustness import Campaign, iter_runs
 from rtctl.uncertainty import describe
+from rtctl.units import MM
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +99,7 @@ def _badness(r: dict[str, Any]) -> tuple[int, float]:
 
 def aggregate(c: Campaign) -> dict[str, Any]:
     """The campaign's result as one JSON-able object (numbers in the summaries' units)."""
-    resolution_mm = c.config.encoder.resolution_m * 1e3
+    resolution_mm = c.config.encoder.resolution_m * (1.0 / MM)   # as the session's summary
     results = []
     for sc, name, runs, nominal in iter_runs(c):
         variants = {v.index: v for v in c.variants[sc.name]}
@@ -236,68 +237,78 @@ def write_figures(c: Campaign, agg: dict[str, Any], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    res = agg["resolution_mm"]
     paths = []
     for sc in c.scenarios:
         ms = _plot_metrics(agg, sc.name)
         if not ms:
             continue
-        fig, axes = plt.subplots(len(ms), 1, figsize=(8, 2.6 * len(ms)), squeeze=False)
-        for ax, m in zip(axes[:, 0], ms):
-            for name in c.controllers:
-                vals = np.sort([_value(r, m.key) for r in c.runs[(sc.name, name)]])
-                vals = vals[np.isfinite(vals)]
-                if vals.size == 0:
-                    continue
-                ax.step(vals, np.arange(1, vals.size + 1) / len(c.runs[(sc.name, name)]), where="post",
-                        color=COLORS.get(name), label=LABELS.get(name, name))
-                nom = c.nominal[(sc.name, name)].get(m.key)
-                if nom is not None:
-                    ax.axvline(nom, color=COLORS.get(name), ls=":", lw=1)
-            _log_if_wide(ax, m, c, sc.name)
-            if m.length:
-                ax.axvline(res, color="k", ls="--", lw=0.8, label="1 encoder count")
-            ax.axhline(0.95, color="grey", lw=0.5)
-            ax.set_xlabel(m.label)
-            ax.set_ylabel("fraction of samples")
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=7, loc="lower right")
-        fig.suptitle(f"{sc.name}: distribution over {c.samples} samples (dotted: nominal plant)", fontsize=10)
-        fig.tight_layout()
-        p = out / f"{sc.name}-distribution.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
-
-        params = list(c.config.uncertainty.names)
-        variants = {v.index: v for v in c.variants[sc.name]}
-        for m in (m for m in ms if m.key in SCATTER):
-            ncol = 4
-            nrow = max(1, math.ceil(len(params) / ncol))
-            fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
-            for ax, pname in zip(axes.flat, params):
-                xlabel, xof = _axis(c, sc.name, pname)
-                for name in c.controllers:
-                    runs = c.runs[(sc.name, name)]
-                    x = [xof(variants[r["variant"]]) for r in runs]
-                    y = [_value(r, m.key) for r in runs]
-                    ax.scatter(x, y, s=6, alpha=0.6, color=COLORS.get(name), label=LABELS.get(name, name))
-                ax.set_xlabel(xlabel, fontsize=8)
-                ax.tick_params(labelsize=7)
-                _log_if_wide(ax, m, c, sc.name, axis="y")
-                if m.length:
-                    ax.axhline(res, color="k", ls="--", lw=0.6)
-                ax.grid(True, alpha=0.3)
-            for ax in list(axes.flat)[len(params):]:
-                ax.axis("off")
-            axes[0, 0].legend(fontsize=6)
-            fig.suptitle(f"{sc.name}: {m.label} against each parameter", fontsize=10)
-            fig.tight_layout()
-            p = out / f"{sc.name}-{m.key}-vs-parameters.png"
-            fig.savefig(p, dpi=100)
-            plt.close(fig)
-            paths.append(p)
+        paths.append(_distribution_figure(plt, c, sc.name, ms, agg["resolution_mm"], out))
+        paths += [_scatter_figure(plt, c, sc.name, m, agg["resolution_mm"], out)
+                  for m in ms if m.key in SCATTER]
     return paths
+
+
+def _distribution_figure(plt, c: Campaign, scenario: str, ms: list[Metric], res: float,
+                         out: Path) -> Path:
+    """One panel a metric: the empirical CDF of each controller, its nominal value dotted."""
+    fig, axes = plt.subplots(len(ms), 1, figsize=(8, 2.6 * len(ms)), squeeze=False)
+    for ax, m in zip(axes[:, 0], ms):
+        for name in c.controllers:
+            vals = np.sort([_value(r, m.key) for r in c.runs[(scenario, name)]])
+            vals = vals[np.isfinite(vals)]
+            if vals.size == 0:
+                continue
+            ax.step(vals, np.arange(1, vals.size + 1) / len(c.runs[(scenario, name)]), where="post",
+                    color=COLORS.get(name), label=LABELS.get(name, name))
+            nom = c.nominal[(scenario, name)].get(m.key)
+            if nom is not None:
+                ax.axvline(nom, color=COLORS.get(name), ls=":", lw=1)
+        _log_if_wide(ax, m, c, scenario)
+        if m.length:
+            ax.axvline(res, color="k", ls="--", lw=0.8, label="1 encoder count")
+        ax.axhline(0.95, color="grey", lw=0.5)
+        ax.set_xlabel(m.label)
+        ax.set_ylabel("fraction of samples")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    return _save(plt, fig, f"{scenario}: distribution over {c.samples} samples (dotted: nominal plant)",
+                 out / f"{scenario}-distribution.png", dpi=110)
+
+
+def _scatter_figure(plt, c: Campaign, scenario: str, m: Metric, res: float, out: Path) -> Path:
+    """One panel an uncertain parameter: the metric of every run against the parameter's value."""
+    params = list(c.config.uncertainty.names)
+    variants = {v.index: v for v in c.variants[scenario]}
+    ncol = 4
+    nrow = max(1, math.ceil(len(params) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    for ax, pname in zip(axes.flat, params):
+        xlabel, xof = _axis(c, scenario, pname)
+        for name in c.controllers:
+            runs = c.runs[(scenario, name)]
+            x = [xof(variants[r["variant"]]) for r in runs]
+            y = [_value(r, m.key) for r in runs]
+            ax.scatter(x, y, s=6, alpha=0.6, color=COLORS.get(name), label=LABELS.get(name, name))
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+        _log_if_wide(ax, m, c, scenario, axis="y")
+        if m.length:
+            ax.axhline(res, color="k", ls="--", lw=0.6)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(params):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    return _save(plt, fig, f"{scenario}: {m.label} against each parameter",
+                 out / f"{scenario}-{m.key}-vs-parameters.png", dpi=100)
+
+
+def _save(plt, fig, title: str, path: Path, dpi: int) -> Path:
+    """Title the figure, write it to `path` and free it."""
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def _log_if_wide(ax, m: Metric, c: Campaign, scenario: str, axis: str = "x") -> None:

@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.units import MM
+from rtctl.units import MA, MM
 
 __all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "read_log", "objective",
            "summarise", "main", "LOST_MM", "FAIL_PENALTY", "TARGETS_MM"]
@@ -165,7 +165,7 @@ def run_figures(config: Any, scenario: Any, controller: str, variant_index: int,
         cause = "lost the reference"
     du = float(np.sum(np.abs(np.diff(u)))) if finite else math.inf
     return RunFigures(controller, scenario.name, variant_index, max_err / MM, final_rms / MM,
-                      iae / MM, du * 1e3, bool(cause), cause)
+                      iae / MM, du / MA, bool(cause), cause)
 
 
 # --- the campaign, in a pool of worker processes ----------------------------------------------

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Mapping
 from typing import Any
 
 from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.text import json_ready
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -66,20 +66,4 @@ def load(args: argparse.Namespace):
 
 def dump_json(obj: Any) -> str:
     """JSON with NaN/inf as null, so every consumer can parse it."""
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, Mapping):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        return x
-    return json.dumps(clean(obj), indent=None, sort_keys=False)
-
-
-def format_value(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}" if math.isfinite(v) else "-"
-    return str(v)
+    return json.dumps(json_ready(obj), indent=None, sort_keys=False)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from rtctl.commands.common import (add_config_arg, add_controller_arg, add_rate_arg, dump_json,
-                                   duration_float, format_value, load)
+                                   duration_float, load)
+from rtctl.text import format_figure
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,24 +44,43 @@ def fault_spec(text: str):
 
 
 def main(args: argparse.Namespace) -> int:
-    import time
-
     from rtctl.cli import EXIT_FAULT, error
-    from rtctl.logfile import check_output_path, log_metadata, open_log, remove_quietly, write_header
     from rtctl.scenario import load_scenario
-    from rtctl.session import run_hil
-    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
     # Every output checked (and the log created) before the run: a bad path costs no run.
     if args.plot:
+        from rtctl.logfile import check_output_path
         from rtctl.plotting import require_matplotlib
         require_matplotlib("--plot")
         check_output_path(args.plot, "plot", overwrite=True)
-    log_file = None
-    if args.log:
-        log_file = open_log(args.log, overwrite=args.overwrite)
+    run = _run_logged(args, config, scenario)
+    if args.plot:
+        from rtctl.plotting import plot_runs
+        plot_runs([run], args.plot, config=config)
+    _print_run(run, scenario, args.json)
+    if run.runaway is not None:
+        rw = run.runaway
+        taken = (f"; {run.fallback['controller']} took over" if run.fallback is not None
+                 and run.fallback["cycle"] == rw["cycle"] else "")
+        error(f"runaway at cycle {rw['cycle']} (t = {rw['t_s']:.3f} s): {rw['cause']}{taken}")
+    if run.result.fault is not None:
+        error(f"fault at cycle {run.result.fault_cycle}: {run.result.fault}; valve set to the safe current")
+        return EXIT_FAULT
+    return 0
+
+
+def _run_logged(args: argparse.Namespace, config, scenario):
+    """The HIL run, with its telemetry written to --log (created before the run, removed if
+    the run or the writing fails: no half log left behind)."""
+    import time
+
+    from rtctl.logfile import log_metadata, open_log, remove_quietly, write_header
+    from rtctl.session import run_hil
+    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
+
+    log_file = open_log(args.log, overwrite=args.overwrite) if args.log else None
     try:
         if log_file is not None:
             from rtctl.telemetry_writer import log_ring
@@ -85,29 +105,22 @@ def main(args: argparse.Namespace) -> int:
                 log_file.close()
             except OSError:
                 pass
-            remove_quietly([args.log])   # no half log left behind
+            remove_quietly([args.log])
         raise
-    if args.plot:
-        from rtctl.plotting import plot_runs
-        plot_runs([run], args.plot, config=config)
+    return run
+
+
+def _print_run(run, scenario, as_json: bool) -> None:
+    """The run's summary: JSON, or a line a metric and a line an injected fault."""
     summary = run.summary()
-    if args.json:
+    if as_json:
         print(dump_json(summary))
-    else:
-        print(f"{run.controller} on {scenario.name} ({run.rate_hz:g} Hz, {scenario.description})")
-        for key, value in summary.items():
-            if key not in ("controller", "scenario", "rate_hz", "faults", "runaway", "fallback"):
-                print(f"  {key:24s} {format_value(value)}")
-        for f in run.faults:
-            print(f"  inject {f['fault']}@{f['at_s']:g}: " + (
-                f"{f['cause']} at cycle {f['cycle']}, safe current after {f['cycles_to_safe']} cycles"
-                if f["cause"] else "no fault latched"))
-    if run.runaway is not None:
-        rw = run.runaway
-        taken = (f"; {run.fallback['controller']} took over" if run.fallback is not None
-                 and run.fallback["cycle"] == rw["cycle"] else "")
-        error(f"runaway at cycle {rw['cycle']} (t = {rw['t_s']:.3f} s): {rw['cause']}{taken}")
-    if run.result.fault is not None:
-        error(f"fault at cycle {run.result.fault_cycle}: {run.result.fault}; valve set to the safe current")
-        return EXIT_FAULT
-    return 0
+        return
+    print(f"{run.controller} on {scenario.name} ({run.rate_hz:g} Hz, {scenario.description})")
+    for key, value in summary.items():
+        if key not in ("controller", "scenario", "rate_hz", "faults", "runaway", "fallback"):
+            print(f"  {key:24s} {format_figure(value)}")
+    for f in run.faults:
+        print(f"  inject {f['fault']}@{f['at_s']:g}: " + (
+            f"{f['cause']} at cycle {f['cycle']}, safe current after {f['cycles_to_safe']} cycles"
+            if f["cause"] else "no fault latched"))

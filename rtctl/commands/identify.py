@@ -48,14 +48,29 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
 
 def main(args: argparse.Namespace) -> int:
     from rtctl.commands.common import dump_json, load
-    from rtctl.config import default_config_path
+
+    config = load(args)
+    model_path, plots = _outputs(args)
+    log, result = _identify(args, config)
+    files = _write_outputs(args, config, result, model_path, plots)
+    summary = result.summary()
+    if summary["validation"]:
+        summary["validation"] = {k: v for k, v in summary["validation"].items() if k != "trace"}
+    summary["files"] = files
+    if args.json:
+        print(dump_json(summary))
+        return 0
+    _print_result(log, result, files)
+    return 0
+
+
+def _identify(args: argparse.Namespace, config):
+    """Read the log (and the validation log), check their excitation, fit the model."""
     from rtctl.identification.fit import held_spread, identify
     from rtctl.identification.log import LogError, check_excitation, read_log
     from rtctl.schema import ConfigError
     from rtctl.supervisor import STATE_NAMES
 
-    config = load(args)
-    model_path, plots = _outputs(args)
     running = STATE_NAMES.index("running")
     period = config.loop.period_s
     try:
@@ -71,6 +86,14 @@ def main(args: argparse.Namespace) -> int:
                           validation=validation, spread=held_spread(config.model, config.uncertainty))
     except (LogError, ValueError) as exc:
         raise ConfigError(str(exc)) from None
+    return log, result
+
+
+def _write_outputs(args: argparse.Namespace, config, result, model_path: Path | None,
+                   plots: Path | None) -> list[str]:
+    """The model overlay and the residual plots asked for; the paths written."""
+    from rtctl.config import default_config_path
+
     files = []
     if model_path is not None:
         from rtctl.identification.output import overlay_text
@@ -83,13 +106,11 @@ def main(args: argparse.Namespace) -> int:
         from rtctl.identification.output import plot_residuals
 
         files += plot_residuals(result, plots)
-    summary = result.summary()
-    if summary["validation"]:
-        summary["validation"] = {k: v for k, v in summary["validation"].items() if k != "trace"}
-    summary["files"] = files
-    if args.json:
-        print(dump_json(summary))
-        return 0
+    return files
+
+
+def _print_result(log, result, files: list[str]) -> None:
+    """The fit as text: the parameters with their standard errors, correlations, validation."""
     print(f"identified from {log.source}: {result.segments} segments of 0.1 s, residual "
           f"{result.residual_rms_m * 1e6:.3g} um RMS, fit {result.fit_percent:.2f} % ({result.wall_s:.1f} s)")
     print(f"  {'parameter':24s} {'value':>12s} {'se (fit)':>10s} {'se (held)':>10s} {'prior':>10s}")
@@ -108,4 +129,3 @@ def main(args: argparse.Namespace) -> int:
               f"{v['segment_s']:g} s from the measured position), error {v['rms_error_um']:.3g} um RMS")
     for f in files:
         print(f"  wrote {f}")
-    return 0

@@ -6,8 +6,9 @@ import argparse
 import shlex
 import sys
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, format_value, load, positive_float
+from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load, positive_float
 from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.text import format_figure
 
 MAX_SAMPLES = 1_000_000
 
@@ -82,17 +83,9 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.scenario import load_scenario
     from rtctl.schema import ConfigError
 
-    if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
-        raise ConfigError("--variant and --write-variant: give one of them")
-    if args.dask and args.workers:
-        raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
-    if args.dask and (args.variant is not None or args.write_variant):
-        raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
-    try:
-        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
-    except ImportError:
-        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
-        return EXIT_CONFIG
+    problem = _check_options(args)
+    if problem is not None:
+        return problem
     config = load(args)
     if not config.uncertainty.ranges:
         raise ConfigError(f"{config.source}: uncertainty: the config has no uncertainty set")
@@ -138,6 +131,25 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_options(args: argparse.Namespace) -> int | None:
+    """Options that exclude each other (raised), and the sampler's dependency (an exit code)."""
+    from rtctl.cli import EXIT_CONFIG, error
+    from rtctl.schema import ConfigError
+
+    if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
+        raise ConfigError("--variant and --write-variant: give one of them")
+    if args.dask and args.workers:
+        raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
+    if args.dask and (args.variant is not None or args.write_variant):
+        raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
+    try:
+        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
+    except ImportError:
+        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
+        return EXIT_CONFIG
+    return None
+
+
 def _one_variant(args, config, scenarios, controllers) -> int:
     from rtctl.robustness import make_tasks, run_task, select_variant
 
@@ -160,7 +172,7 @@ def _one_variant(args, config, scenarios, controllers) -> int:
         print(f"{r['controller']} on {r['scenario']}:")
         for key, value in r.items():
             if key not in ("controller", "scenario", "variant"):
-                print(f"  {key:24s} {format_value(value)}")
+                print(f"  {key:24s} {format_figure(value)}")
     return 0
 
 

@@ -23,13 +23,14 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
 
-from rtctl.params import HydraulicParams
 from rtctl.controllers.base import Controller
 from rtctl.dob import ChenDOB
 from rtctl.model import third_order_model
 from rtctl.observers import ObserverGains, SlidingModeObserver, warn_gains
+from rtctl.params import HydraulicParams
 from rtctl.reference import RefSample
 from rtctl.schema import Reader
+from rtctl.units import MS
 
 __all__ = ["SWITCHING", "Switching", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains",
            "parse_smc_config", "make_smc", "SMC_NAMES"]
@@ -80,7 +81,7 @@ def parse_smc_gains(name: str, r: Reader) -> SmcConfig:
     beta = r.number("beta_m_s3", ge=0.0)
     switching = r.string("switching", "sat", choices=SWITCHING)
     phi = r.number("boundary_layer_m_s2", 1.0, gt=0.0)
-    tau_b = r.number("bumpless_tau_ms", 20.0, gt=0.0) * 1e-3
+    tau_b = r.number("bumpless_tau_ms", 20.0, gt=0.0) * MS
     observer = ObserverGains.from_reader(r.section("observer", required=True))
     dob_bw = None
     if name == "smc-sdob":

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.telemetry import engineering_name
+from rtctl.text import exception_line
+from rtctl.units import MA, MM
 
 # SI column -> what the fit uses it for
 TIME, POSITION, CURRENT = "t_s", "y_meas_m", "u_a"
@@ -71,7 +73,7 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
     try:
         data = np.loadtxt(lines, delimiter=",", ndmin=2)
     except ValueError as exc:
-        raise LogError(f"{path}: unreadable row: {str(exc).splitlines()[0]}") from None
+        raise LogError(f"{path}: unreadable row: {exception_line(exc)}") from None
     if data.shape[1] != len(header):
         raise LogError(f"{path}: {data.shape[1]} values per row, but the header names {len(header)}")
     return header, data
@@ -127,5 +129,5 @@ def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: flo
         raise LogError(f"{log.source}: current saturated at the limit in {100 * saturated.mean():.0f} % "
                        "of the cycles: the valve's response is not seen")
     if float(np.std(u)) < 0.005 * current_limit_a or float(np.ptp(y)) < 10.0 * resolution_m:
-        raise LogError(f"{log.source}: no excitation: current std {np.std(u) * 1e3:.3g} mA, position range "
-                       f"{np.ptp(y) * 1e3:.3g} mm (run the identify scenario: --scenario identify)")
+        raise LogError(f"{log.source}: no excitation: current std {np.std(u) / MA:.3g} mA, position range "
+                       f"{np.ptp(y) / MM:.3g} mm (run the identify scenario: --scenario identify)")

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rtctl.identification.fit import DELAY_KEY, FitResult
+from rtctl.units import MM
 
 NARROW_SIGMAS = 3.0   # the narrowed uncertainty set spans the identified value +- 3 standard errors
 
@@ -86,11 +87,11 @@ def plot_residuals(result: FitResult, out_dir: str | Path) -> list[str]:
     files = []
     tr = result.residual_trace
     fig, axes = plt.subplots(2, 1, figsize=(9, 6))
-    axes[0].plot(tr["t_s"], tr["residual_m"] * 1e3, ".", ms=1)
+    axes[0].plot(tr["t_s"], tr["residual_m"] / MM, ".", ms=1)
     axes[0].set_xlabel("time (s)")
     axes[0].set_ylabel("residual (mm)")
     axes[0].set_title(f"fit residual, {result.segments} segments: {result.residual_rms_m * 1e6:.3g} um RMS")
-    axes[1].hist(tr["residual_m"] * 1e3, bins=80)
+    axes[1].hist(tr["residual_m"] / MM, bins=80)
     axes[1].set_xlabel("residual (mm)")
     axes[1].set_ylabel("samples")
     fig.tight_layout()
@@ -101,7 +102,7 @@ def plot_residuals(result: FitResult, out_dir: str | Path) -> list[str]:
     if result.validation:
         v = result.validation["trace"]
         fig, ax = plt.subplots(figsize=(9, 3.5))
-        ax.plot(v["t_s"], np.asarray(v["error_m"]) * 1e3, ".", ms=1)
+        ax.plot(v["t_s"], np.asarray(v["error_m"]) / MM, ".", ms=1)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("simulation error (mm)")
         ax.set_title(f"validation on {Path(result.validation['log']).name}: "
