@@ -13,6 +13,8 @@ import sys
 import time
 from typing import Any
 
+from rtctl.text import first_line
+
 # section -> (module, function); each function returns a JSON-able dict.
 SECTIONS: dict[str, tuple[str, str]] = {
     "hil": ("benchmarks.hil", "bench_hil"),
@@ -26,7 +28,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="bench", description=first_line(__doc__))
     parser.add_argument("sections", nargs="*", choices=[*SECTIONS, []], help="default: all")
     parser.add_argument("--json", metavar="FILE", help="also write all results to FILE")
     args = parser.parse_args(argv)

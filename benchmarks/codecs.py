@@ -32,6 +32,7 @@ from typing import Any
 
 from rtctl.drivers import can_codec, protocol, serial_codec
 from rtctl.drivers.base import ProtocolError
+from rtctl.text import first_line
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")
@@ -352,7 +353,7 @@ def bench_codecs(n: int = 10**6, seed: int = 1) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.codecs", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.codecs", description=first_line(__doc__))
     ap.add_argument("--frames", type=int, default=10**6, help="frames per codec (default 10^6)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)

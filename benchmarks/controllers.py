@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from rtctl.reference import RefSample, Sine
+from rtctl.text import first_line
 
 __all__ = ["bench_controllers", "main"]
 
@@ -97,7 +98,7 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.controllers",
-                                 description=__doc__.splitlines()[0])
+                                 description=first_line(__doc__))
     ap.add_argument("--repeats", type=int, default=20000)
     ap.add_argument("--config", default=None)
     args = ap.parse_args(argv)

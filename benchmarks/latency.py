@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from rtctl.clock import percentile_from_counts
+from rtctl.text import first_line
 
 _QUANTILES = (("p50", 0.5), ("p99", 0.99), ("p99.9", 0.999))
 HIST_MAX_US = 20000  # histogram range of both (rtctl.clock.TimingHistogram's default 20 ms)
@@ -231,7 +232,7 @@ def report(res: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.latency", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.latency", description=first_line(__doc__))
     p.add_argument("--seconds", type=float, default=60.0, help="of each (default 60)")
     p.add_argument("--rounds", type=int, default=6, help="alternating rounds the time is split into")
     p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority for both (0: none)")

@@ -51,7 +51,7 @@ def _apply_formatter(parser: argparse.ArgumentParser, depth: int = 0) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="rtctl", description=first_line(__doc__),
                                      epilog="`rtctl COMMAND --help` describes each command; "
                                             "`rtctl list` names the scenarios, controllers, faults and drivers.")
     parser.add_argument("--version", action="version", version=f"rtctl {__version__}")

@@ -20,6 +20,7 @@ import numpy as np
 
 from rtctl.plotting import COLORS, LABELS
 from rtctl.robustness import Campaign, iter_runs
+from rtctl.text import json_ready
 from rtctl.uncertainty import describe
 from rtctl.units import MM
 
@@ -114,8 +115,7 @@ def aggregate(c: Campaign) -> dict[str, Any]:
             row = {"nominal": nominal.get(m.key),
                    **{f"p{q}": percentile(vals, q) for q in PERCENTILES},
                    "max": max(vals), "missing": sum(1 for v in vals if not math.isfinite(v))}
-            metrics[m.key] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                              for k, v in row.items()}
+            metrics[m.key] = json_ready(row)
         entry["metrics"] = metrics
         entry["not_available"] = sorted({cnt.key for cnt in COUNTS if entry[cnt.name] is None}
                                         | {m.key for m in METRICS if m.key not in entry["metrics"]

@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from rtctl.text import first_line
 from rtctl.units import MA, MM
 
 __all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "read_log", "objective",
@@ -321,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     from rtctl.config import default_config_path
 
     ap = argparse.ArgumentParser(prog="python -m rtctl.tuning_robust",
-                                 description=__doc__.splitlines()[0])
+                                 description=first_line(__doc__))
     ap.add_argument("--config", default=str(default_config_path()))
     ap.add_argument("--controller", action="append", default=None)
     ap.add_argument("--scenario", action="append", default=None)
