@@ -8,7 +8,7 @@ from typing import Any
 
 from rtctl.config import Config
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.metrics import COUNT_KEYS
+from rtctl.metrics import BELOW_ONE_COUNT, COUNT_KEYS
 from rtctl.paper import PAPER_RESULTS, paper_value
 from rtctl.plotting import LABELS, plot_runs
 from rtctl.scenario import Scenario
@@ -24,7 +24,6 @@ STEP_ROWS = ("rise_time_s", "reference_rise_time_s", "steady_state_error_mm", "r
 TRACKING_ROWS = ("max_abs_error_mm", "rms_error_mm", "final_rms_error_mm", "final_p2p_error_mm",
                  "iae_mm_s", "ise_mm2_s", "max_current_ma", "sum_abs_du_ma", "current_limit_fraction")
 COUNT_ROWS = ("cycles", "overruns", "end_stop_hits", "soft_limit_contacts", "runaway", "fault")
-BELOW_ONE_COUNT = "< 1 count"
 NOT_SETTLED = "not settled"
 
 

@@ -274,3 +274,4 @@ def report(m: StepMetrics | TrackingMetrics | FinalWindowMetrics) -> dict[str, f
 
 # Report keys (engineering units, mm) shown as "< 1 count" in tables when below one encoder count.
 COUNT_KEYS: frozenset[str] = frozenset(key for key, _ in _REPORT_UNITS.values() if key.endswith("_mm"))
+BELOW_ONE_COUNT = "< 1 count"

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from rtctl.metrics import BELOW_ONE_COUNT
 from rtctl.plotting import COLORS, LABELS
 from rtctl.robustness import Campaign, iter_runs
 from rtctl.text import json_ready
@@ -149,7 +150,7 @@ def fmt(value: float | None, length: bool, resolution_mm: float) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-"
     if length and abs(value) < resolution_mm:
-        return "< 1 count"
+        return BELOW_ONE_COUNT
     return f"{value:.3g}" if abs(value) < 1e4 else f"{value:.3e}"
 
 
@@ -325,7 +326,7 @@ def markdown_report(c: Campaign, agg: dict[str, Any], figures: Sequence[Path], c
              f"`{agg['config']}`, {agg['rate_hz']:g} Hz. The controllers keep the config's nominal model; "
              "only the simulated plant, encoder and disturbance vary. Percentiles are sample values "
              "(95 % of the samples do not exceed p95); position figures below one encoder count "
-             f"({agg['resolution_mm']:g} mm) show as \"< 1 count\".", "",
+             f"({agg['resolution_mm']:g} mm) show as \"{BELOW_ONE_COUNT}\".", "",
              "## The set", "", "| parameter | range | basis |", "|---|---|---|"]
     for r in agg["uncertainty"]:
         kind = "x nominal" if r["kind"] == "factor" else "(absolute)"

@@ -50,6 +50,21 @@ def bounded_float(lo: float, hi: float):
     return parse
 
 
+def whole_number(lo: int, hi: int | None = None):
+    """argparse type: an integer >= lo (and <= hi when given)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if hi is None and n < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {n}")
+        if hi is not None and not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"must be {lo}..{hi}, got {n}")
+        return n
+    return parse
+
+
 def duration_float(text: str) -> float:
     """argparse type of `hil --duration`: seconds, at most a scenario's longest duration_s."""
     from rtctl.scenario import MAX_TIME_S

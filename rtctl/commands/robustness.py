@@ -6,41 +6,14 @@ import argparse
 import shlex
 import sys
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load, positive_float
+from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load, positive_float, whole_number
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.text import format_figure
 
 MAX_SAMPLES = 1_000_000
 
 
-def _samples(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= n <= MAX_SAMPLES:
-        raise argparse.ArgumentTypeError(f"must be 1..{MAX_SAMPLES}, got {n}")
-    return n
-
-
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= n <= 1024:
-        raise argparse.ArgumentTypeError(f"must be 1..1024, got {n}")
-    return n
-
-
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+MAX_WORKERS = 1024
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -56,9 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="controller (repeatable; default: all three)")
     p.add_argument("--scenario", action="append",
                    help="scenario name in configs/scenarios/ or a YAML path (repeatable; default: step)")
-    p.add_argument("--samples", type=_samples, default=200, help="Latin-hypercube samples (default: 200)")
-    p.add_argument("--seed", type=_seed, default=1, help="sampling seed (default: 1)")
-    p.add_argument("--workers", type=_workers, help="local worker processes (default: the CPUs available)")
+    p.add_argument("--samples", type=whole_number(1, MAX_SAMPLES), default=200, help="Latin-hypercube samples (default: 200)")
+    p.add_argument("--seed", type=whole_number(0), default=1, help="sampling seed (default: 1)")
+    p.add_argument("--workers", type=whole_number(1, MAX_WORKERS), help="local worker processes (default: the CPUs available)")
     add_config_arg(p)
     add_rate_arg(p)
     p.add_argument("--duration", type=positive_float, help="seconds per run (default: the scenario's)")
