@@ -24,6 +24,8 @@ import tty
 from collections.abc import Callable
 from pathlib import Path
 
+from rtctl.units import MS
+
 ROOT = Path(__file__).resolve().parent.parent
 
 _ECHO = """
@@ -208,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'transport':<12} {'protocol median':>16} {'p99':>9} {'raw median':>11} {'p99':>9}  (ms)")
     for name, r in res.items():
         p, w = r["protocol"], r["raw"]
-        print(f"{name:<12} {p['median_s'] * 1e3:16.3f} {p['p99_s'] * 1e3:9.3f} "
-              f"{w['median_s'] * 1e3:11.3f} {w['p99_s'] * 1e3:9.3f}")
+        print(f"{name:<12} {p['median_s'] / MS:16.3f} {p['p99_s'] / MS:9.3f} "
+              f"{w['median_s'] / MS:11.3f} {w['p99_s'] / MS:9.3f}")
     return 0
 
 

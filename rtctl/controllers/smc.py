@@ -122,6 +122,8 @@ class SmcSOb(Controller):
         self.beta = cfg.beta_m_s3
         self.inv_phi = 1.0 / cfg.boundary_layer_m_s2
         self.switching = Switching(cfg.switching)
+        self._reaching = {Switching.SIGN: self._reach_sign, Switching.SAT: self._reach_sat,
+                          Switching.IMPLICIT: self._reach_implicit}[self.switching]
         self.inv_ku = 1.0 / model.k_u
         # The valve's spool is centred at -bias: the law computes the current the valve must
         # see (which the observer's model takes as its input), the command is that minus the
@@ -145,7 +147,6 @@ class SmcSOb(Controller):
         o = self.obs
         c1 = self.c1
         c2 = self.c2
-        c3 = self.c3
         e1 = ref.x_m - o.x1
         e2 = ref.v_m_s - o.x2
         e3 = ref.a_m_s2 - o.x3
@@ -153,33 +154,39 @@ class SmcSOb(Controller):
         m = self.model
         f = m.a1 * o.x1 + m.a2 * o.x2 + m.a3 * o.x3
         beta = self.beta
-        switching = self.switching
-        if switching is Switching.SAT:
-            sw = s * self.inv_phi
-            if sw > 1.0:
-                sw = 1.0
-            elif sw < -1.0:
-                sw = -1.0
-            reach = c3 * s + beta * sw
-        elif switching is Switching.SIGN:
-            sw = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-            reach = c3 * s + beta * sw
-        else:
-            # Implicit (backward-Euler) reaching law s' = -c3 s - beta Sgn(s) (Acary & Brogliato 2010).
-            hb = h * beta
-            if hb > 0.0:
-                sw = s / hb
-                if sw > 1.0:
-                    sw = 1.0
-                elif sw < -1.0:
-                    sw = -1.0
-            else:
-                sw = 0.0
-            reach = c3 * (s - hb * sw) / (1.0 + h * c3) + beta * sw
+        sw, reach = self._reaching(s, h)
         self.s = s
         self.u_sw = beta * sw * self.inv_ku
         # The paper's Eq. 14/27 add +d^; with d entering x3' with + (docs/model.md 2) it is subtracted.
         return (reach + ref.j_m_s3 + c2 * e3 + c1 * e2 + f - o.d_hat) * self.inv_ku
+
+    # The reaching laws, one per `Switching`: (switching term, c3 s + beta sw or its implicit form).
+
+    def _reach_sign(self, s: float, h: float) -> tuple[float, float]:
+        sw = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        return sw, self.c3 * s + self.beta * sw
+
+    def _reach_sat(self, s: float, h: float) -> tuple[float, float]:
+        sw = s * self.inv_phi
+        if sw > 1.0:
+            sw = 1.0
+        elif sw < -1.0:
+            sw = -1.0
+        return sw, self.c3 * s + self.beta * sw
+
+    def _reach_implicit(self, s: float, h: float) -> tuple[float, float]:
+        # Implicit (backward-Euler) reaching law s' = -c3 s - beta Sgn(s) (Acary & Brogliato 2010).
+        c3, beta = self.c3, self.beta
+        hb = h * beta
+        if hb > 0.0:
+            sw = s / hb
+            if sw > 1.0:
+                sw = 1.0
+            elif sw < -1.0:
+                sw = -1.0
+        else:
+            sw = 0.0
+        return sw, c3 * (s - hb * sw) / (1.0 + h * c3) + beta * sw
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
         u_a += self.bias     # as the valve sees it
