@@ -54,7 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.units import MM
+from rtctl.text import first_line
+from rtctl.units import MA, MM
 
 __all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "read_log", "objective",
            "summarise", "main", "LOST_MM", "FAIL_PENALTY", "TARGETS_MM"]
@@ -164,7 +165,7 @@ def run_figures(config: Any, scenario: Any, controller: str, variant_index: int,
         cause = "lost the reference"
     du = float(np.sum(np.abs(np.diff(u)))) if finite else math.inf
     return RunFigures(controller, scenario.name, variant_index, max_err / MM, final_rms / MM,
-                      iae / MM, du * 1e3, bool(cause), cause)
+                      iae / MM, du / MA, bool(cause), cause)
 
 
 # --- the campaign, in a pool of worker processes ----------------------------------------------
@@ -320,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     from rtctl.config import default_config_path
 
     ap = argparse.ArgumentParser(prog="python -m rtctl.tuning_robust",
-                                 description=__doc__.splitlines()[0])
+                                 description=first_line(__doc__))
     ap.add_argument("--config", default=str(default_config_path()))
     ap.add_argument("--controller", action="append", default=None)
     ap.add_argument("--scenario", action="append", default=None)

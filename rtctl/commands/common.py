@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Mapping
 from typing import Any
 
 from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.text import json_ready
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -50,6 +50,21 @@ def bounded_float(lo: float, hi: float):
     return parse
 
 
+def whole_number(lo: int, hi: int | None = None):
+    """argparse type: an integer >= lo (and <= hi when given)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if hi is None and n < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {n}")
+        if hi is not None and not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"must be {lo}..{hi}, got {n}")
+        return n
+    return parse
+
+
 def duration_float(text: str) -> float:
     """argparse type of `hil --duration`: seconds, at most a scenario's longest duration_s."""
     from rtctl.scenario import MAX_TIME_S
@@ -66,20 +81,4 @@ def load(args: argparse.Namespace):
 
 def dump_json(obj: Any) -> str:
     """JSON with NaN/inf as null, so every consumer can parse it."""
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, Mapping):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        return x
-    return json.dumps(clean(obj), indent=None, sort_keys=False)
-
-
-def format_value(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}" if math.isfinite(v) else "-"
-    return str(v)
+    return json.dumps(json_ready(obj), indent=None, sort_keys=False)

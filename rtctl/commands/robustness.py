@@ -6,40 +6,14 @@ import argparse
 import shlex
 import sys
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, format_value, load, positive_float
+from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load, positive_float, whole_number
 from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.text import format_figure
 
 MAX_SAMPLES = 1_000_000
 
 
-def _samples(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= n <= MAX_SAMPLES:
-        raise argparse.ArgumentTypeError(f"must be 1..{MAX_SAMPLES}, got {n}")
-    return n
-
-
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= n <= 1024:
-        raise argparse.ArgumentTypeError(f"must be 1..1024, got {n}")
-    return n
-
-
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+MAX_WORKERS = 1024
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -55,9 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="controller (repeatable; default: all three)")
     p.add_argument("--scenario", action="append",
                    help="scenario name in configs/scenarios/ or a YAML path (repeatable; default: step)")
-    p.add_argument("--samples", type=_samples, default=200, help="Latin-hypercube samples (default: 200)")
-    p.add_argument("--seed", type=_seed, default=1, help="sampling seed (default: 1)")
-    p.add_argument("--workers", type=_workers, help="local worker processes (default: the CPUs available)")
+    p.add_argument("--samples", type=whole_number(1, MAX_SAMPLES), default=200, help="Latin-hypercube samples (default: 200)")
+    p.add_argument("--seed", type=whole_number(0), default=1, help="sampling seed (default: 1)")
+    p.add_argument("--workers", type=whole_number(1, MAX_WORKERS), help="local worker processes (default: the CPUs available)")
     add_config_arg(p)
     add_rate_arg(p)
     p.add_argument("--duration", type=positive_float, help="seconds per run (default: the scenario's)")
@@ -82,17 +56,9 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.scenario import load_scenario
     from rtctl.schema import ConfigError
 
-    if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
-        raise ConfigError("--variant and --write-variant: give one of them")
-    if args.dask and args.workers:
-        raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
-    if args.dask and (args.variant is not None or args.write_variant):
-        raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
-    try:
-        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
-    except ImportError:
-        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
-        return EXIT_CONFIG
+    problem = _check_options(args)
+    if problem is not None:
+        return problem
     config = load(args)
     if not config.uncertainty.ranges:
         raise ConfigError(f"{config.source}: uncertainty: the config has no uncertainty set")
@@ -138,6 +104,25 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_options(args: argparse.Namespace) -> int | None:
+    """Options that exclude each other (raised), and the sampler's dependency (an exit code)."""
+    from rtctl.cli import EXIT_CONFIG, error
+    from rtctl.schema import ConfigError
+
+    if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
+        raise ConfigError("--variant and --write-variant: give one of them")
+    if args.dask and args.workers:
+        raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
+    if args.dask and (args.variant is not None or args.write_variant):
+        raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
+    try:
+        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
+    except ImportError:
+        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
+        return EXIT_CONFIG
+    return None
+
+
 def _one_variant(args, config, scenarios, controllers) -> int:
     from rtctl.robustness import make_tasks, run_task, select_variant
 
@@ -160,7 +145,7 @@ def _one_variant(args, config, scenarios, controllers) -> int:
         print(f"{r['controller']} on {r['scenario']}:")
         for key, value in r.items():
             if key not in ("controller", "scenario", "variant"):
-                print(f"  {key:24s} {format_value(value)}")
+                print(f"  {key:24s} {format_figure(value)}")
     return 0
 
 
