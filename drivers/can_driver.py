@@ -14,6 +14,7 @@ from typing import Any
 from rtctl.drivers import can_codec, protocol
 from rtctl.drivers.base import DriverInitError, DriverIOError, ProtocolError
 from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
+from rtctl.text import exception_line
 
 # Upper bound of frames taken per read(), so a flooded bus cannot stall the cycle.
 MAX_DRAIN = 1024
@@ -37,7 +38,7 @@ class CanDriver(ProtocolDriver):
         _option(isinstance(channel, (str, int)) and not isinstance(channel, bool),
                 "can: channel must be a string or an integer")
         _option(bitrate is None or (isinstance(bitrate, int) and not isinstance(bitrate, bool)
-                                    and bitrate > 0), f"can: bitrate must be a positive integer")
+                                    and bitrate > 0), "can: bitrate must be a positive integer")
         _option(isinstance(node_id, int) and 0 <= node_id <= protocol.MAX_NODE_ID,
                 f"can: node_id must be an integer 0..{protocol.MAX_NODE_ID}, got {node_id!r}")
         _option(tx_timeout_s is None or (_is_num(tx_timeout_s) and tx_timeout_s >= 0),
@@ -77,7 +78,7 @@ class CanDriver(ProtocolDriver):
         try:
             self._bus = can.Bus(interface=self.interface, channel=self.channel, **kwargs)
         except Exception as exc:  # CanError, ValueError, OSError, ImportError from the backend
-            raise DriverInitError(f"{self._describe()}: cannot open: {_one_line(exc)}") from None
+            raise DriverInitError(f"{self._describe()}: cannot open: {exception_line(exc)}") from None
         # One preallocated message per command id: write() refills data in place.
         self._msgs = {}
         for m in protocol.MESSAGES:
@@ -100,7 +101,7 @@ class CanDriver(ProtocolDriver):
         try:
             self._bus.send(msg, timeout=self.tx_timeout_s)
         except Exception as exc:  # CanOperationError (bus off, ENOBUFS), OSError, queue.Full
-            text = f"{self._describe()}: send failed: {_one_line(exc)}"
+            text = f"{self._describe()}: send failed: {exception_line(exc)}"
             self._status.last_error = text
             raise DriverIOError(text) from None
 
@@ -118,7 +119,7 @@ class CanDriver(ProtocolDriver):
                         break
                     continue
             except Exception as exc:  # CanOperationError, OSError, serial errors of slcan
-                text = f"{self._describe()}: receive failed: {_one_line(exc)}"
+                text = f"{self._describe()}: receive failed: {exception_line(exc)}"
                 st.last_error = text
                 raise DriverIOError(text) from None
             if msg.is_error_frame:
@@ -142,10 +143,6 @@ class CanDriver(ProtocolDriver):
             rx_s = now_s - lag if 0.0 <= lag < _TIMESTAMP_TRUST_S else now_s
             self._on_message(cmd_id, payload, rx_s)
 
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
 
 
 __all__ = ["CanDriver"]

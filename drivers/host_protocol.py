@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 import time
 
-from rtctl.drivers.base import (Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback)
+from rtctl.drivers.base import Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback
 from rtctl.drivers.protocol import (CMD_COMMAND, CMD_FEEDBACK, CMD_FW_VERSION, CMD_HEARTBEAT, CMD_PARAM_READ,
                                     CMD_PARAM_VALUE, CMD_VERSION_REQUEST, COMMAND, FEEDBACK, FW_VERSION,
                                     HEARTBEAT, PARAM_ENCODER_RESOLUTION_M, PARAM_READ, PARAM_VALUE,
                                     PROTOCOL_VERSION, pack_command)
+from rtctl.units import MM
 
 _CMD_SEQ = COMMAND.field("seq")
 
@@ -57,8 +58,8 @@ class ProtocolDriver(Driver):
         _option(_is_num(open_timeout_s) and open_timeout_s > 0, f"{self.name}: open_timeout_s must be > 0")
         _option(handshake or resolution_mm is not None,
                 f"{self.name}: resolution_mm is required when handshake is off")
-        self._resolution_opt_m = None if resolution_mm is None else float(resolution_mm) * 1e-3
-        self._offset_m = float(position_offset_mm) * 1e-3
+        self._resolution_opt_m = None if resolution_mm is None else float(resolution_mm) * MM
+        self._offset_m = float(position_offset_mm) * MM
         self._handshake_on = bool(handshake)
         self._open_timeout_s = float(open_timeout_s)
         self.feedback = Feedback()
@@ -150,8 +151,8 @@ class ProtocolDriver(Driver):
             raise DriverInitError(f"{self._describe()}: DSP reports no encoder resolution")
         if self._resolution_opt_m is not None and \
                 abs(dev_res - self._resolution_opt_m) > 1e-6 * self._resolution_opt_m:
-            raise DriverInitError(f"{self._describe()}: encoder resolution {dev_res * 1e3:g} mm on "
-                                  f"the DSP, {self._resolution_opt_m * 1e3:g} mm in the config")
+            raise DriverInitError(f"{self._describe()}: encoder resolution {dev_res / MM:g} mm on "
+                                  f"the DSP, {self._resolution_opt_m / MM:g} mm in the config")
         if self._resolution_opt_m is None:
             self._resolution_m = float(f"{dev_res:.7g}")   # float32 on the wire
         # Open returns with a position in hand, so the first control cycle has one.

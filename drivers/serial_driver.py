@@ -13,6 +13,7 @@ import os
 from rtctl.drivers import serial_codec
 from rtctl.drivers.base import DriverInitError, DriverIOError, DriverStatus
 from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
+from rtctl.text import exception_line
 
 
 class SerialDriver(ProtocolDriver):
@@ -53,7 +54,7 @@ class SerialDriver(ProtocolDriver):
             ser = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0,
                                         write_timeout=self.write_timeout_s)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise DriverInitError(f"serial {self.port}: cannot open: {_one_line(exc)}") from None
+            raise DriverInitError(f"serial {self.port}: cannot open: {exception_line(exc)}") from None
         self.low_latency = False
         if self.low_latency_requested and hasattr(ser, "set_low_latency_mode"):
             try:
@@ -90,7 +91,7 @@ class SerialDriver(ProtocolDriver):
         except BlockingIOError:
             self._fail("write failed: output buffer full (is the DSP reading?)")
         except Exception as exc:  # SerialException, SerialTimeoutException, OSError
-            self._fail(f"write failed: {_one_line(exc)}")
+            self._fail(f"write failed: {exception_line(exc)}")
 
     def _fail(self, what: str) -> None:
         msg = f"serial {self.port}: {what}"
@@ -105,7 +106,7 @@ class SerialDriver(ProtocolDriver):
             if n:
                 self._decoder.feed(ser.read(n))
         except Exception as exc:  # SerialException, OSError (unplugged adapter: EIO)
-            self._fail(f"read failed: {_one_line(exc)}")
+            self._fail(f"read failed: {exception_line(exc)}")
         d = self._decoder
         st = self._status
         st.crc_errors = d.crc_errors
@@ -122,10 +123,6 @@ class SerialDriver(ProtocolDriver):
         st.extra["dropped_bytes"] = float(self._decoder.dropped_bytes)
         return st
 
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
 
 
 __all__ = ["SerialDriver"]

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rtctl.units import MS
+
 # RK4 sub-step as a fraction of 1/|lambda_max|: |lambda| h = 0.3 keeps RK4's
 # amplitude and phase error per sub-step near 1e-5 on the hydraulic mode.
 RK4_SUBSTEP_FRACTION = 0.3
@@ -160,6 +162,6 @@ def check_substeps(params: HydraulicParams, period_s: float) -> None:
     params.check()
     n = max(1.0, math.ceil(period_s / params.rk4_substep_s() - 1e-9))
     if n > MAX_SUBSTEPS_PER_PERIOD:
-        raise ValueError(f"needs {n:.3g} RK4 sub-steps per {period_s * 1e3:g} ms "
+        raise ValueError(f"needs {n:.3g} RK4 sub-steps per {period_s / MS:g} ms "
                          f"period (at most {MAX_SUBSTEPS_PER_PERIOD}): its fastest mode is "
                          f"{params.fastest_rate_rad_s:.3g} rad/s; check bulk_modulus_pa, total_volume_m3, mass_kg")

@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from rtctl.text import exception_line
+
 _MISSING: Any = object()
 
 
@@ -73,11 +75,11 @@ def load_yaml(path: str | Path) -> Mapping[str, Any]:
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except (ValueError, RecursionError) as exc:  # a 5000-digit integer; nesting too deep
-        raise ConfigError(f"{p}: invalid YAML: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise ConfigError(f"{p}: invalid YAML: {exception_line(exc)}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        problem = getattr(exc, "problem", None) or exception_line(exc)
         raise ConfigError(f"{p}: {where}invalid YAML: {problem}") from None
     if data is None:
         data = {}

@@ -17,6 +17,7 @@ from typing import IO
 import numpy as np
 
 from rtctl.reference import RefSample
+from rtctl.units import BAR, MA, MM
 
 # Fixed leading columns of every record; controller terms follow.
 BASE_COLUMNS: tuple[str, ...] = (
@@ -33,8 +34,8 @@ N_BASE = len(BASE_COLUMNS)
 
 # SI suffix -> (engineering suffix, scale). Longest suffixes first.
 _ENGINEERING: tuple[tuple[str, str, float], ...] = (
-    ("_m_s3", "_mm_s3", 1e3), ("_m_s2", "_mm_s2", 1e3), ("_m_s", "_mm_s", 1e3),
-    ("_m", "_mm", 1e3), ("_a", "_ma", 1e3), ("_pa", "_bar", 1e-5),
+    ("_m_s3", "_mm_s3", 1.0 / MM), ("_m_s2", "_mm_s2", 1.0 / MM), ("_m_s", "_mm_s", 1.0 / MM),
+    ("_m", "_mm", 1.0 / MM), ("_a", "_ma", 1.0 / MA), ("_pa", "_bar", 1.0 / BAR),
 )
 
 

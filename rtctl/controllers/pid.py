@@ -15,6 +15,7 @@ from rtctl.params import HydraulicParams
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
 from rtctl.schema import Reader
+from rtctl.units import MS
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,7 +32,7 @@ def parse_pid_gains(r: Reader) -> PIDGains:
     """Validate the `controllers.pid` section: kp, ki (1/s), kd (s), derivative_filter_ms."""
     g = PIDGains(kp=r.number("kp", ge=0.0), ki_per_s=r.number("ki", ge=0.0),
                  kd_s=r.number("kd", ge=0.0),
-                 derivative_filter_s=r.number("derivative_filter_ms", ge=0.0) * 1e-3)
+                 derivative_filter_s=r.number("derivative_filter_ms", ge=0.0) * MS)
     r.done()
     return g
 
