@@ -26,7 +26,7 @@ import re
 import sys
 import tomllib
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -75,7 +75,6 @@ class Rule:
     rooms: list[Room]
     doors: list[Door]
     computed: list[Computed]
-    layer_names: dict[int, str] = field(default_factory=dict)
 
 
 def _glob(pattern: str) -> str:
@@ -134,7 +133,6 @@ def parse_rule(text: str) -> Rule:
                 raise ValueError(f"{DOC.name}:{i + 1}: layer {number} follows layer {layer}: the map "
                                  f"lists the layers from the top down, one by one to layer 1")
             layer, name = number, m["name"]
-            rule.layer_names[layer] = name
         elif not layer:
             raise ValueError(f"{DOC.name}:{i + 1}: a room before the first layer")
         rule.rooms.extend(Room(layer, name, r, i + 1) for r in m["rooms"].split())
@@ -278,9 +276,7 @@ class Checked:
     modules: dict[str, Module]
     layer_of: dict[str, Room]
     imports: list[Import]
-    unclaimed: list[str]
-    claimed_twice: list[str]
-    empty_rooms: list[str]
+    placement: list[str]      # modules in no room or in two; rule entries that name no module
     not_installed: list[str]
     violations: list[str]
     cycles: list[str]
@@ -303,77 +299,97 @@ def _where(imp: Import, modules: dict[str, Module]) -> str:
     return f"{modules[imp.importer].path}:{imp.line}"
 
 
-def check(root: Path, rule: Rule) -> Checked:
-    modules = walk_modules(root)
-    _, installed = package_dirs(root)
+def place(modules: dict[str, Module], rule: Rule) -> tuple[dict[str, Room], list[str]]:
+    """Each module's room, and the problems: a module in no room or in two, an entry of the
+    rule (room, door, computed import) that names no module."""
     layer_of: dict[str, Room] = {}
-    unclaimed, twice = [], []
+    problems: list[str] = []
     for m in modules.values():
         rooms = [r for r in rule.rooms if matches(m.path, r.pattern)]
         if not rooms:
-            unclaimed.append(f"{m.path} ({m.name}): no room of the map in {DOC.name} claims it")
+            problems.append(f"{m.path} ({m.name}): no room of the map in {DOC.name} claims it")
         elif len(rooms) > 1:
-            twice.append(f"{m.path}: claimed by " + ", ".join(f"{r.pattern} (layer {r.layer}, "
-                                                              f"{DOC.name}:{r.line})" for r in rooms))
+            problems.append(f"{m.path}: claimed by " + ", ".join(
+                f"{r.pattern} (layer {r.layer}, {DOC.name}:{r.line})" for r in rooms))
         if rooms:
             layer_of[m.name] = rooms[0]
-    empty = [f"{DOC.name}:{r.line}: room {r.pattern} (layer {r.layer}) claims no module"
-             for r in rule.rooms if not any(matches(m.path, r.pattern) for m in modules.values())]
-    not_installed = [f"{m.path}: its package {m.name if m.is_package else m.name.rpartition('.')[0]} is "
-                     f"not in pyproject.toml's [tool.setuptools] packages (it would not be installed)"
-                     for m in modules.values()
-                     if (m.name if m.is_package else m.name.rpartition(".")[0]) not in installed]
+    paths = [m.path for m in modules.values()]
+    entries = [(r.line, f"room {r.pattern} (layer {r.layer})", r.pattern) for r in rule.rooms]
+    for door in rule.doors:
+        entries += [(door.line, f"closed door: {p}", p) for p in (*door.importers, *door.targets,
+                                                                   *door.exceptions) if not p.startswith("layer ")]
+    for c in rule.computed:
+        entries += [(c.line, f"computed import: {p}", p) for p in (c.module, *c.targets)]
+    problems += [f"{DOC.name}:{line}: {what} names no module" for line, what, pattern in entries
+                 if not any(matches(path, pattern) for path in paths)]
+    return layer_of, problems
 
+
+def gather_imports(root: Path, rule: Rule, modules: dict[str, Module]) -> tuple[list[Import], list[str]]:
+    """Every import of the package, a computed one as an import of each module it may reach;
+    and the problems with computed imports."""
     imports: list[Import] = []
-    computed_problems: list[str] = []
+    problems: list[str] = []
     for m in modules.values():
         found = imports_of(m, root, modules)
-        allowance = [c for c in rule.computed if c.module == m.path]
-        for imp in found:
-            if imp.how != "computed":
-                imports.append(imp)
-            elif not allowance:
-                computed_problems.append(
-                    f"{_where(imp, modules)}: imports a computed name ({imp.target}); the rule allows that "
-                    f"only in the modules of the computed-imports table of {DOC.name}")
-        if allowance:
-            targets = [t for c in allowance for t in c.targets]
-            calls = [imp for imp in found if imp.how == "computed"]
-            if not calls:
-                computed_problems.append(f"{DOC.name}:{allowance[0].line}: {m.path} is allowed computed "
-                                         f"imports but makes none: drop the row")
-            line = calls[0].line if calls else 0
-            reach = [o for o in modules.values() if _in(o.path, targets) and o.name != m.name]
-            imports.extend(Import(m.name, o.name, line, "computed", True) for o in reach)
-            for lit_line, literal in module_literals(m, root, modules):
-                if not _in(modules[literal].path, targets):
-                    computed_problems.append(
-                        f"{m.path}:{lit_line}: names {literal} ({modules[literal].path}), which its "
-                        f"computed-imports row ({DOC.name}:{allowance[0].line}) does not cover")
+        imports += [i for i in found if i.how != "computed"]
+        calls = [i for i in found if i.how == "computed"]
+        rows = [c for c in rule.computed if c.module == m.path]
+        if not rows:
+            problems += [f"{_where(i, modules)}: imports a computed name ({i.target}); the rule allows "
+                         f"that only in the modules of the computed-imports table of {DOC.name}" for i in calls]
+            continue
+        if not calls:
+            problems.append(f"{DOC.name}:{rows[0].line}: {m.path} may import by a computed name but does "
+                            f"not: drop the row")
+        targets = [t for c in rows for t in c.targets]
+        line = calls[0].line if calls else 0
+        imports += [Import(m.name, o.name, line, "computed") for o in modules.values()
+                    if _in(o.path, targets) and o.name != m.name]
+        problems += [f"{m.path}:{lit_line}: names {literal} ({modules[literal].path}), which its "
+                     f"computed-imports row ({DOC.name}:{rows[0].line}) does not cover"
+                     for lit_line, literal in module_literals(m, root, modules)
+                     if not _in(modules[literal].path, targets)]
+    return sorted(set(imports), key=lambda i: (modules[i.importer].path, i.line, i.target, i.how)), problems
 
-    imports = sorted(set(imports), key=lambda i: (modules[i.importer].path, i.line, i.target, i.how))
-    violations = []
-    for imp in imports:
-        where = _where(imp, modules)
-        if not imp.resolved:
-            violations.append(f"{where}: {imp.how} of {imp.target}: no such module in the package")
-            continue
-        if imp.target == imp.importer or imp.importer not in layer_of or imp.target not in layer_of:
-            continue
-        src, dst = layer_of[imp.importer], layer_of[imp.target]
-        if dst.layer > src.layer:
-            violations.append(
-                f"{where}: {imp.how} of {imp.target} ({modules[imp.target].path}): layer {src.layer} "
-                f"{src.layer_name} ({src.pattern}) imports layer {dst.layer} {dst.layer_name} "
-                f"({dst.pattern}); imports point down")
-        for door in rule.doors:
-            src_path, dst_path = modules[imp.importer].path, modules[imp.target].path
-            if (_in(src_path, _expand(door.importers, rule)) and not _in(src_path, door.exceptions)
-                    and _in(dst_path, door.targets)):
-                violations.append(f"{where}: {imp.how} of {imp.target} ({dst_path}): a closed door "
-                                  f"({DOC.name}:{door.line}): {door.because}")
-    return Checked(modules, layer_of, imports, unclaimed, twice, empty, not_installed, violations,
-                   find_cycles(imports, modules), computed_problems)
+
+def judge(imp: Import, rule: Rule, modules: dict[str, Module], layer_of: dict[str, Room]) -> list[str]:
+    """What is wrong with one import: an unknown module, an upward arrow, a closed door."""
+    where = _where(imp, modules)
+    if not imp.resolved:
+        return [f"{where}: {imp.how} of {imp.target}: no such module in the package"]
+    if imp.target == imp.importer or imp.importer not in layer_of or imp.target not in layer_of:
+        return []
+    out = []
+    src, dst = layer_of[imp.importer], layer_of[imp.target]
+    src_path, dst_path = modules[imp.importer].path, modules[imp.target].path
+    if dst.layer > src.layer:
+        out.append(f"{where}: {imp.how} of {imp.target} ({dst_path}): layer {src.layer} {src.layer_name} "
+                   f"({src.pattern}) imports layer {dst.layer} {dst.layer_name} ({dst.pattern}); "
+                   f"imports point down")
+    for door in rule.doors:
+        if (_in(src_path, _expand(door.importers, rule)) and not _in(src_path, door.exceptions)
+                and _in(dst_path, door.targets)):
+            out.append(f"{where}: {imp.how} of {imp.target} ({dst_path}): a closed door "
+                       f"({DOC.name}:{door.line}): {door.because}")
+    return out
+
+
+def check(root: Path, rule: Rule) -> Checked:
+    modules = walk_modules(root)
+    _, installed = package_dirs(root)
+    layer_of, placement = place(modules, rule)
+
+    def package_of(m: Module) -> str:
+        return m.name if m.is_package else m.name.rpartition(".")[0]
+
+    not_installed = [f"{m.path}: its package {package_of(m)} is not in pyproject.toml's [tool.setuptools] "
+                     f"packages (it would not be installed)" for m in modules.values()
+                     if package_of(m) not in installed]
+    imports, computed = gather_imports(root, rule, modules)
+    violations = [v for imp in imports for v in judge(imp, rule, modules, layer_of)]
+    return Checked(modules, layer_of, imports, placement, not_installed, violations,
+                   find_cycles(imports, modules), computed)
 
 
 def find_cycles(imports: list[Import], modules: dict[str, Module]) -> list[str]:
@@ -463,12 +479,9 @@ def checked() -> Checked:
     return check(ROOT, parse_rule(DOC.read_text(encoding="utf-8")))
 
 
-def test_every_module_is_claimed_by_one_room(checked):
-    _report("modules the map does not place in exactly one room", checked.unclaimed + checked.claimed_twice)
-
-
-def test_every_room_claims_a_module(checked):
-    _report("rooms of the map with no module", checked.empty_rooms)
+def test_every_module_is_in_one_room_and_every_rule_entry_names_a_module(checked):
+    _report("modules the map does not place in exactly one room, entries of the rule with no module",
+            checked.placement)
 
 
 def test_every_module_is_installed(checked):
@@ -552,8 +565,7 @@ def checker(tmp_path):
 
 def test_checker_passes_the_clean_package(checker):
     c = checker()
-    assert not (c.unclaimed or c.claimed_twice or c.empty_rooms or c.not_installed or c.violations
-                or c.cycles or c.computed), c
+    assert not (c.placement or c.not_installed or c.violations or c.cycles or c.computed), c
     assert c.layer_of["pkg.cli"].layer == 3 and c.layer_of["pkg.sim.plant"].layer == 1
     # the computed import reaches its declared backend; the relative import resolves
     assert any(i.importer == "pkg.reg" and i.target == "pkg.mid" and i.how == "computed" for i in c.imports)
@@ -589,7 +601,7 @@ def test_checker_reports_a_cycle_with_each_edge(checker):
 
 def test_checker_reports_unclaimed_unknown_and_uninstalled_modules(checker):
     c = checker({"pkg/extra.py": "import pkg.gone\n", "pkg/sub/x.py": ""})
-    assert any(u.startswith("pkg/extra.py") for u in c.unclaimed)
+    assert any(u.startswith("pkg/extra.py (pkg.extra): no room") for u in c.placement)
     assert any("pkg.gone: no such module" in v for v in c.violations)
     assert any(n.startswith("pkg/sub/x.py") for n in c.not_installed)
 
@@ -600,6 +612,13 @@ def test_checker_reports_undeclared_computed_imports(checker):
                                "def get(n):\n    return importlib.import_module(B[n])\n"})
     assert any(p.startswith("pkg/mid.py:4: imports a computed name (n)") for p in c.computed)
     assert any(p.startswith("pkg/reg.py:2: names pkg.sim.plant") for p in c.computed)
+
+
+def test_checker_reports_a_rule_entry_that_names_no_module(tmp_path):
+    rule = make_package(tmp_path, CLEAN)
+    rule.doors[0] = Door(("layer 2",), ("pkg/simulator/",), (), "renamed", 99)
+    c = check(tmp_path, rule)
+    assert c.placement == [f"{DOC.name}:99: closed door: pkg/simulator/ names no module"]
 
 
 def test_checker_rejects_a_malformed_map():
