@@ -8,7 +8,8 @@ of pyproject.toml's `package-dir`) with `ast` and fails on
 
 * an import that points to a higher layer, or through a closed door;
 * a cycle between modules (sideways imports within a layer are allowed, cycles never);
-* a module that no room claims, or that two rooms claim; a room that claims no module;
+* a module that no room claims, or that two rooms claim; an entry of the rule that names no
+  module (a room, a door, a computed import: the rule must not go stale);
 * an `importlib.import_module` of a computed name outside the declared ones;
 * a module in a folder that pyproject.toml does not install.
 
@@ -23,7 +24,6 @@ from __future__ import annotations
 import ast
 import fnmatch
 import re
-import sys
 import tomllib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -403,7 +403,6 @@ def find_cycles(imports: list[Import], modules: dict[str, Module]) -> list[str]:
     stack: list[str] = []
     on_stack: set[str] = set()
     components: list[list[str]] = []
-    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10 * len(modules) + 100))
 
     def visit(v: str) -> None:   # Tarjan
         index[v] = low[v] = len(index)
@@ -498,6 +497,19 @@ def test_no_import_cycle(checked):
 
 def test_computed_imports_are_the_declared_ones(checked):
     _report("computed imports outside the rule", checked.computed)
+
+
+SCREEN_LINES, SCREEN_COLUMNS = 45, 100   # the "fits on one screen" of a terminal or a page
+
+
+def test_the_map_fits_one_screen():
+    lines = DOC.read_text(encoding="utf-8").splitlines()
+    start = lines.index(MAP_HEADING)
+    fence = next(i for i in range(start, len(lines)) if lines[i].startswith("```"))
+    end = next(i for i in range(fence + 1, len(lines)) if lines[i].startswith("```"))
+    block = lines[fence + 1:end]
+    assert len(block) <= SCREEN_LINES and max(map(len, block)) <= SCREEN_COLUMNS, (
+        f"the map is {len(block)} lines of up to {max(map(len, block))} characters")
 
 
 def test_the_check_sees_the_package():
