@@ -63,7 +63,7 @@ def in_world(name: str) -> bool:
 
 
 def import_chains(stderr: str) -> dict[str, list[str]]:
-    """Each module -importtime logged -> the modules whose import pulled it in, innermost first.
+    """Each module `-X importtime` logged -> the modules whose import pulled it in, innermost first.
     importtime prints a module after what it imports, one level less indented."""
     lines = [(len(m[1]) // 2, m[2]) for m in map(IMPORTTIME.match, stderr.splitlines()) if m]
     chains: dict[str, list[str]] = {}
