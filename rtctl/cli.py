@@ -14,14 +14,13 @@ import sys
 from collections.abc import Sequence
 
 from rtctl import __version__
+from rtctl.commands.common import error
+from rtctl.exit_codes import EXIT_CONFIG, EXIT_INTERNAL, EXIT_LINK, EXIT_OK
 from rtctl.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
 COMMANDS: tuple[str, ...] = ("hil", "compare", "robustness", "identify", "run", "ctl", "check_config", "list",
                              "dbc", "completion")
-
-EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_LINK, EXIT_FAULT = 0, 1, 2, 3, 4
-
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows an option's default unless it has none (None/False) or its help already says it."""
@@ -75,17 +74,13 @@ def setup_logging(verbose: bool, quiet: bool) -> None:
     logging.basicConfig(stream=sys.stderr, level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
-def error(message: str) -> None:
-    """The one line a user sees for a failure."""
-    print(f"rtctl: {first_line(message, 'unknown error')}", file=sys.stderr)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     from rtctl.drivers.base import DriverError
     from rtctl.schema import ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.root_parser = parser   # `rtctl completion` describes the whole command line
     setup_logging(args.verbose, args.quiet)
     try:
         return int(args.func(args))

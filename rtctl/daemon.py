@@ -470,7 +470,7 @@ class Daemon:
                  lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.fault)
         if self.ring.dropped:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
-        from rtctl.cli import EXIT_FAULT, EXIT_LINK
+        from rtctl.exit_codes import EXIT_FAULT, EXIT_LINK
 
         if self.link_lost:
             return EXIT_LINK

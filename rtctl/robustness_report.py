@@ -355,7 +355,7 @@ def markdown_report(c: Campaign, agg: dict[str, Any], figures: Sequence[Path], c
 
 def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command: str) -> list[Path]:
     """report.md, campaign.json, samples.csv and the figures in out_dir."""
-    from rtctl.commands.common import dump_json
+    from rtctl.text import dump_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

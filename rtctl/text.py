@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -28,6 +29,11 @@ def json_ready(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [json_ready(v) for v in value]
     return value
+
+
+def dump_json(obj: Any) -> str:
+    """JSON with NaN/inf as null, so every consumer can parse it."""
+    return json.dumps(json_ready(obj), indent=None, sort_keys=False)
 
 
 def format_figure(value: Any, missing: str = "-") -> str:

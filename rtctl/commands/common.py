@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from typing import Any
+import sys
 
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.text import json_ready
+from rtctl.text import first_line
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -79,6 +78,6 @@ def load(args: argparse.Namespace):
     return load_config(args.config or default_config_path())
 
 
-def dump_json(obj: Any) -> str:
-    """JSON with NaN/inf as null, so every consumer can parse it."""
-    return json.dumps(json_ready(obj), indent=None, sort_keys=False)
+def error(message: str) -> None:
+    """The one line a user sees for a failure."""
+    print(f"rtctl: {first_line(message, 'unknown error')}", file=sys.stderr)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load
+from rtctl.commands.common import add_config_arg, add_rate_arg, load
+from rtctl.text import dump_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.cli import EXIT_FAULT
+    from rtctl.exit_codes import EXIT_FAULT
     from rtctl.compare import as_json, run_compare, table, write_outputs
     from rtctl.scenario import load_scenario
 

@@ -51,8 +51,9 @@ def socket_path(args: argparse.Namespace) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.cli import EXIT_CONFIG, EXIT_LINK, error
-    from rtctl.commands.common import dump_json
+    from rtctl.exit_codes import EXIT_CONFIG, EXIT_LINK
+    from rtctl.commands.common import error
+    from rtctl.text import dump_json
     from rtctl.control_socket import ControlSocketError, RequestError, request
 
     try:

@@ -44,7 +44,8 @@ def fault_spec(text: str):
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.cli import EXIT_FAULT, error
+    from rtctl.exit_codes import EXIT_FAULT
+    from rtctl.commands.common import error
     from rtctl.scenario import load_scenario
 
     config = load(args)

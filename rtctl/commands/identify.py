@@ -47,7 +47,8 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.commands.common import dump_json, load
+    from rtctl.commands.common import load
+    from rtctl.text import dump_json
 
     config = load(args)
     model_path, plots = _outputs(args)

@@ -6,7 +6,8 @@ import argparse
 import shlex
 import sys
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, dump_json, load, positive_float, whole_number
+from rtctl.commands.common import add_config_arg, add_rate_arg, load, positive_float, whole_number
+from rtctl.text import dump_json
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.text import format_figure
 
@@ -50,7 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.cli import EXIT_CONFIG, EXIT_LINK, error
+    from rtctl.exit_codes import EXIT_CONFIG, EXIT_LINK
+    from rtctl.commands.common import error
     from rtctl.robustness import CampaignError, ProgressBar, default_workers, run_campaign
     from rtctl.robustness_report import aggregate, text_table, write_report
     from rtctl.scenario import load_scenario
@@ -106,7 +108,8 @@ def main(args: argparse.Namespace) -> int:
 
 def _check_options(args: argparse.Namespace) -> int | None:
     """Options that exclude each other (raised), and the sampler's dependency (an exit code)."""
-    from rtctl.cli import EXIT_CONFIG, error
+    from rtctl.exit_codes import EXIT_CONFIG
+    from rtctl.commands.common import error
     from rtctl.schema import ConfigError
 
     if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
