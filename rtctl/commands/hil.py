@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import (add_config_arg, add_controller_arg, add_rate_arg, dump_json,
-                                   duration_float, load)
-from rtctl.text import format_figure
+from rtctl.commands.common import add_config_arg, add_controller_arg, add_rate_arg, duration_float, load
+from rtctl.text import dump_json, format_figure
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
