@@ -46,7 +46,8 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
 
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
-    from rtctl.safety import RunawayMonitor, parse_safety
+    from rtctl.runaway import RunawayMonitor
+    from rtctl.safety import parse_safety
 
     cfg = load_config(config_path or default_config_path())
     dt = 1.0 / cfg.loop.rate_hz

@@ -42,6 +42,22 @@ class Feedback:
     fresh: bool = False           # a new frame arrived since the previous read()
 
 
+@dataclass(frozen=True, slots=True)
+class DriverCapabilities:
+    """What a driver class offers beyond open / read / write / close / status (declared, not probed).
+
+    `heartbeat`: the device sends heartbeats and `heartbeat_rx_s` (time.monotonic of the newest,
+    -inf before any) says when the last one arrived; the safety checks trip when it is too old.
+    `lockstep`: the device advances one loop period per command, in step with a simulated clock
+    (the loop may run faster than real time). `truth`: `truth()` returns the true position (m)
+    and the disturbance force (N) of a simulated plant, for the record beside the measurement.
+    """
+
+    heartbeat: bool = False
+    lockstep: bool = False
+    truth: bool = False
+
+
 @dataclass(slots=True)
 class DriverStatus:
     """Counters a driver keeps for the supervisor and `rtctl ctl status`."""
@@ -65,6 +81,8 @@ class Driver(ABC):
     OPTION_RANGES: dict[str, tuple[float, float]] = {}
 
     name: str = "driver"
+    capabilities: DriverCapabilities = DriverCapabilities()   # each driver class declares its own
+    feedback: Feedback   # the object read() returns, kept up to date by the driver
 
     @abstractmethod
     def open(self) -> None:

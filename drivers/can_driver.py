@@ -12,7 +12,7 @@ import time
 from typing import Any
 
 from rtctl.drivers import can_codec, protocol
-from rtctl.drivers.base import DriverInitError, DriverIOError, ProtocolError
+from rtctl.drivers.base import DriverCapabilities, DriverInitError, DriverIOError, ProtocolError
 from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
 
 # Upper bound of frames taken per read(), so a flooded bus cannot stall the cycle.
@@ -25,6 +25,7 @@ class CanDriver(ProtocolDriver):
     """Host end of the CAN link to one DSP node."""
 
     name = "can"
+    capabilities = DriverCapabilities(heartbeat=True)
     # 10 kbit/s (the slowest CiA rate) to 8 Mbit/s (a CAN FD data phase).
     OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "bitrate": (10_000, 8_000_000),
                      "node_id": (0, protocol.MAX_NODE_ID), "tx_timeout_s": (0.0, 10.0)}

@@ -24,6 +24,7 @@ from rtctl.drivers import faults as F
 from rtctl.drivers import protocol, serial_codec
 from rtctl.drivers.base import (FAULT_END_STOP, FAULT_WATCHDOG, Driver, DriverIOError, DriverStatus,
                           Feedback, ProtocolError)
+from rtctl.drivers.base import DriverCapabilities
 from rtctl.hil.disturbance import Disturbance
 from rtctl.hil.dsp import DspSettings
 from rtctl.hil.encoder import Encoder
@@ -44,6 +45,7 @@ class LoopbackDriver(Driver):
     """The simulated water-jet servo, stepped by one `period_s` per command."""
 
     name = "loopback"
+    capabilities = DriverCapabilities(lockstep=True, truth=True)
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from rtctl.drivers import serial_codec
-from rtctl.drivers.base import DriverInitError, DriverIOError, DriverStatus
+from rtctl.drivers.base import DriverCapabilities, DriverInitError, DriverIOError, DriverStatus
 from rtctl.drivers.host_protocol import ProtocolDriver, _is_num, _option
 
 
@@ -19,6 +19,7 @@ class SerialDriver(ProtocolDriver):
     """Host end of the serial link to the DSP."""
 
     name = "serial"
+    capabilities = DriverCapabilities(heartbeat=True)
     # 50 baud to the 12 Mbaud of the fastest USB-serial bridges.
     OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "baud": (50, 12_000_000), "write_timeout_s": (0.0, 10.0)}
 

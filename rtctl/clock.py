@@ -15,6 +15,8 @@ class Clock(ABC):
     """Absolute-deadline scheduling. Times are seconds on the clock's own time base."""
 
     realtime: bool = False  # True when deadlines are wall-clock instants other threads share
+    spin_s: float = 0.0     # the busy-wait before each deadline (other threads get none of it)
+    sleep_overshoot_s: float = math.nan   # how late the OS ended the last sleep; NaN: not known
 
     @abstractmethod
     def now(self) -> float:

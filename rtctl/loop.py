@@ -20,7 +20,6 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 from rtctl.drivers.base import Driver, DriverError, Feedback
@@ -28,7 +27,8 @@ from rtctl.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
-from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor, controller_id
+from rtctl.fault import FEEDBACK, LINK, TIMING, Fault, code_of
+from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
 Truth = Callable[[], tuple[float, float]]
@@ -43,6 +43,7 @@ _FOREVER = sys.maxsize
 # check owns that case); the controller then steps one period.
 _MAX_GAP_PERIODS = 50
 _NO_TERMS: tuple[float, ...] = ()
+_isfinite = math.isfinite
 
 
 def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> str | None:
@@ -70,27 +71,47 @@ class Sink(Protocol):
                latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0) -> None: ...
 
 
-@dataclass(slots=True)
 class LoopResult:
-    """What a run did: counts, and the fault that stopped it (None when it ran to the end)."""
+    """What a run did: counts, and the latest fault the supervisor latched (None when none)."""
 
-    cycles: int = 0
-    overruns: int = 0
-    fault: str | None = None
-    fault_cycle: int = -1
+    __slots__ = ("cycles", "overruns", "_supervisor")
+
+    def __init__(self, supervisor: Supervisor) -> None:
+        self.cycles = 0
+        self.overruns = 0
+        self._supervisor = supervisor
+
+    @property
+    def last_fault(self) -> Fault | None:
+        return self._supervisor.last_fault
+
+    @property
+    def fault(self) -> str | None:
+        """The cause of the latest fault latched (kept after a reset), None when none."""
+        fault = self._supervisor.last_fault
+        return fault.cause if fault is not None else None
+
+    @property
+    def fault_cycle(self) -> int:
+        fault = self._supervisor.last_fault
+        return fault.cycle if fault is not None else -1
 
 
 class ControlLoop:
-    """Runs `controller` on `driver` at a fixed period on `clock`, under `supervisor`.
+    """Runs the supervisor's controller on `driver` at a fixed period on `clock`.
 
     Without a supervisor the loop arms at start, ends at a fault and has no fallback
-    (a HIL run). The safety hooks, each in one place of the cycle:
-    `checks` run in order right after the read (default: the position is finite);
-    `output_limits.apply` replaces the plain clamp to +-current_limit_a;
+    (a HIL run). The supervisor owns every state change, the active controller and the
+    reference; the loop reports to it and reads them back. The safety hooks, each in one
+    place of the cycle: `checks` run in order right after the read (default: the position
+    is finite); `output_limits.apply` replaces the plain clamp to +-current_limit_a;
     `timing_check` sees the periods each cycle missed. A hook returning a cause latches
     a fault; a check object with a `reset()` method is reset when the fault is reset.
     `recorder` takes the HIL columns of the initial controller; `sink` takes every
     cycle plus the final safe command (the daemon's telemetry ring).
+
+    One cycle, each phase a method: `_read_and_check`, `_commit_requests`,
+    `_update_with_fallback`, `_limit`, `_write`, `_record`, `_wait`.
     """
 
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
@@ -101,21 +122,19 @@ class ControlLoop:
         if not period_s > 0.0:
             raise ValueError("period_s must be > 0")
         self.driver = driver
-        self.controller = controller
-        self.ctl_id = controller_id(controller.name)
-        self.reference = reference
         self.clock = clock
         self.period_s = period_s
         self.limits = limits
         self.recorder = recorder
         self.truth = truth
         self.supervisor = supervisor if supervisor is not None else Supervisor(stop_on_fault=True)
+        self.supervisor.attach(controller, reference)
         self.checks: tuple[Check, ...] = tuple(checks) if checks is not None else DEFAULT_CHECKS
         self.output_limits = output_limits
         self.timing_check = timing_check
         self.sink = sink
         self.ref = RefSample()
-        self.result = LoopResult()
+        self.result = LoopResult(self.supervisor)
         self.u_a = limits.safe_current_a   # the last current written to the driver
         self.u_out_a = limits.safe_current_a
         self.y_m = math.nan
@@ -127,225 +146,258 @@ class ControlLoop:
         self.t0_s = math.nan               # clock time of cycle 0's deadline
         self.sleep_deadline_s = 0.0        # deadline being slept towards; 0 while computing
         self.last_cycle_end_s = math.nan   # clock time when the last cycle finished
-        self._rec_controller = controller
-        self._rec_nan_terms = (math.nan,) * len(controller.term_names)
+        self._recorded_controller = controller
+        self._nan_terms = (math.nan,) * len(controller.term_names)
+        self._begin_run_state()
 
-    def set_controller(self, controller: Controller) -> None:
-        """Make `controller` active (the supervisor calls this between read and update)."""
-        self.controller = controller
-        self.ctl_id = controller_id(controller.name)
+    def _begin_run_state(self) -> None:
+        self._slot = 0                     # scheduled slot; skipped slots advance it without a cycle
+        self._dt_s = self.period_s         # device time since the previous sample (the update's step)
+        self._max_gap_s = _MAX_GAP_PERIODS * self.period_s
+        self._t_device_s = math.nan        # device time of the previous feedback
+        self._new_sample = True
+        self._held_controller: Controller | None = None   # the controller whose output is held
+        self._held_command_a = math.nan
+        self._truth_now: tuple[float, float] = (math.nan, math.nan)
 
-    def _fault(self, cycle: int, t_s: float, cause: str) -> None:
-        self.supervisor.latch(cycle, t_s, cause)
-        self.result.fault = cause
-        self.result.fault_cycle = cycle
+    @property
+    def controller(self) -> Controller:
+        """The active controller (the supervisor's)."""
+        return self.supervisor.controller
 
-    def _finish(self, t_s: float, x_true_m: float, force_n: float) -> None:
+    @property
+    def reference(self) -> Reference:
+        """The reference being tracked (the supervisor's)."""
+        return self.supervisor.reference
+
+    @property
+    def ctl_id(self) -> int:
+        return self.supervisor.controller_id
+
+    def reset_checks(self) -> None:
+        """Forget the checks' history (the supervisor calls this when it clears a fault)."""
+        for check in self.checks:
+            reset = getattr(check, "reset", None)
+            if reset is not None:
+                reset()
+
+    def run(self, duration_s: float) -> LoopResult:
+        """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
+        period = self.period_s
+        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / period))
+        sup = self.supervisor
+        ref = self.ref
+        result = self.result
+        record_latency = self.latency.add
+        record_compute = self.compute.add
+        now = self.clock.now
+        read_and_check = self._read_and_check
+        update_with_fallback = self._update_with_fallback
+        limit = self._limit
+        write = self._write
+        record = self._record
+        wait = self._wait
+        sup.request_arm()
+        self._begin_run_state()
+        self.running = True
+        t0 = wake = self.t0_s = now()
+        t = 0.0
+        cycle = 0
+        try:
+            while self._slot < n_slots:
+                t = self._slot * period
+                latency = wake - (t0 + t)
+                record_latency(latency)
+                self.t_s = t
+                cause = read_and_check(t)
+                y = self.y_m
+                sup.reference.sample(t, ref)
+                sup.feedback_judged(cycle, t, cause, FEEDBACK)
+                if cause is not None and sup.ends_run:
+                    break
+                if sup.pending and self._commit_requests(cycle, t, y):
+                    break
+                u_cmd = update_with_fallback(cycle, t, y)
+                if u_cmd != u_cmd and sup.ends_run:   # NaN: not active, or a fault latched
+                    break
+                state = sup.state
+                u = limit(u_cmd, y, state)
+                if not write(cycle, t, u, state):
+                    break
+                compute = now() - wake
+                record_compute(compute)
+                record(t, y, u_cmd, u, state, latency, compute)
+                cycle += 1
+                result.cycles = cycle
+                wake = wait(cycle - 1, t)
+                if wake is None:
+                    break
+            else:
+                t = self._slot * period
+        except BaseException:
+            result.cycles = cycle
+            self._finish(t)  # valve safe even when an error escapes the cycle
+            raise
+        finally:
+            self.running = False
+            self.sleep_deadline_s = 0.0
+        result.cycles = cycle
+        self._finish(t)
+        return result
+
+    # --- the phases of one cycle -------------------------------------------------------------
+
+    def _read_and_check(self, t_s: float) -> str | None:
+        """Read the feedback (into `y_m`), find the device time since the last sample, and run
+        the checks: None when the feedback is acceptable, else the first cause found."""
+        try:
+            fb = self.driver.read()
+            y = fb.position_m
+            # The controller integrates over the device time between the samples it is given
+            # (more than a period after an overrun or a late frame); without a new sample it
+            # is not stepped at all, or its observers would run ahead.
+            gap = fb.device_time_s - self._t_device_s
+            self._new_sample = gap != 0.0
+            self._dt_s = gap if 0.0 < gap <= self._max_gap_s else self.period_s
+            self._t_device_s = fb.device_time_s
+            self.y_m = y
+            # --- feedback checks: the one place where feedback is judged ---
+            u_last = self.u_a
+            for check in self.checks:
+                cause = check(fb, t_s, u_last)
+                if cause is not None:
+                    return cause
+            return None
+        except DriverError as exc:
+            self.y_m = math.nan
+            return f"{LINK}: {exc}"
+
+    def _commit_requests(self, cycle: int, t_s: float, y_m: float) -> bool:
+        """Let the supervisor apply the posted requests (stop, reset, reference, switch, arm);
+        True when the loop is to stop."""
+        self.supervisor.commit(self, cycle, t_s, y_m)
+        return self.supervisor.state == STOPPING
+
+    def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
+        """The active controller's command (NaN when not armed or running), the fallback's when
+        it fails or runs away (the supervisor decides), the held one on a repeated sample."""
+        sup = self.supervisor
+        state = sup.state
+        if state != ARMED and state != RUNNING:
+            return math.nan
+        ctl = sup.controller
+        if not self._new_sample and ctl is self._held_controller:
+            return self._held_command_a   # no new sample: the command computed on the last one stands
+        try:
+            u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
+            failure = None if _isfinite(u_cmd) else u_cmd
+        except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
+            failure = exc
+        if failure is not None:
+            u_cmd = sup.controller_failed(self, cycle, t_s, y_m, failure)
+            ctl = sup.controller
+        # --- runaway supervision: is the active controller still following? ---
+        runaway = sup.runaway
+        if runaway is not None and sup.state != FAULT and runaway.check(
+                self.ref.x_m, y_m, ctl.innovation_m(), t_s):
+            u_cmd = sup.runaway_tripped(self, cycle, t_s, y_m, runaway.code)
+            ctl = sup.controller
+        self._held_command_a = u_cmd
+        self._held_controller = ctl
+        return u_cmd
+
+    def _limit(self, u_cmd_a: float, y_m: float, state: int) -> float:
+        """The current to send: the command shaped by the output limits while armed or running,
+        else the safe current. The one place where the command is shaped."""
+        if state != ARMED and state != RUNNING:
+            return self.limits.safe_current_a
+        shape = self.output_limits
+        if shape is not None:
+            return shape.apply(u_cmd_a, y_m, self.u_a)
+        limit = self.limits.current_limit_a
+        return limit if u_cmd_a > limit else (-limit if u_cmd_a < -limit else u_cmd_a)
+
+    def _write(self, cycle: int, t_s: float, u_a: float, state: int) -> bool:
+        """Send the current (enabled while armed or running); a link failure latches a fault.
+        False when the loop is to stop."""
+        self.u_out_a = u_a   # commanded this cycle, whether or not the write gets through
+        try:
+            self.driver.write(u_a, state == ARMED or state == RUNNING)
+        except DriverError as exc:
+            sup = self.supervisor
+            if sup.state != FAULT:
+                sup.latch(LINK, f"{LINK}: {exc}", cycle, t_s)
+                return not sup.ends_run
+            return True
+        self.u_a = u_a
+        if state == ARMED:
+            self.supervisor.command_sent()
+        return True
+
+    def _record(self, t_s: float, y_m: float, u_cmd_a: float, u_a: float, state: int,
+                latency_s: float, compute_s: float) -> None:
+        """The cycle to the recorder (HIL columns) and the sink (the daemon's telemetry)."""
+        active = state == ARMED or state == RUNNING
+        ctl = self.supervisor.controller
+        terms = ctl.terms() if active else _NO_TERMS
+        if self.truth is not None:
+            self._truth_now = self.truth()
+        x_true, force = self._truth_now
+        if self.recorder is not None:
+            self.recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
+                                 terms if ctl is self._recorded_controller and terms else self._nan_terms)
+        if self.sink is not None:
+            sup = self.supervisor
+            self.sink.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a, sup.controller_id, state,
+                             self.result.overruns, latency_s, compute_s, terms, sup.runaway_code)
+
+    def _wait(self, cycle: int, t_s: float) -> float | None:
+        """Count the periods cycle `cycle` overran (skipped, not caught up), run the timing
+        check, sleep to the next deadline; the wake-up time, None when the loop is to stop."""
+        period = self.period_s
+        t0 = self.t0_s
+        clock = self.clock
+        slot = self._slot + 1
+        end = clock.now()
+        self.last_cycle_end_s = end
+        late = end - (t0 + slot * period)
+        missed = 0
+        if late > 0.0:
+            missed = int(late // period) + 1
+            self.result.overruns += missed
+            slot += missed
+        self._slot = slot
+        if self.timing_check is not None:
+            cause = self.timing_check(missed)
+            sup = self.supervisor
+            if cause is not None and sup.state != FAULT:
+                sup.latch(code_of(cause, TIMING), cause, cycle, t_s)  # the next cycle sends the safe current
+                if sup.ends_run:
+                    return None
+        deadline = t0 + slot * period
+        self.sleep_deadline_s = deadline
+        wake = clock.sleep_until(deadline)
+        self.sleep_deadline_s = 0.0
+        if wake is None:  # a Clock that does not report its wake-up time
+            wake = clock.now()
+        if clock.realtime:
+            self.overshoot.add(clock.sleep_overshoot_s)
+        return wake
+
+    def _finish(self, t_s: float) -> None:
         """Valve to the safe current, disabled, and that command recorded. Never raises."""
         sup = self.supervisor
-        if sup.state != FAULT:
-            sup.state = STOPPING
+        sup.finish()
         self.u_a = self.u_out_a = self.limits.safe_current_a
         try:
             self.driver.write(self.u_a, False)
         except DriverError:
             pass
         if self.sink is not None:
-            self.sink.record(t_s, self.ref, self.y_m, x_true_m, force_n, math.nan, self.u_a,
-                             self.ctl_id, sup.state, self.result.overruns, math.nan, math.nan, _NO_TERMS,
-                             sup.runaway_code)
-
-    def run(self, duration_s: float) -> LoopResult:
-        """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
-        period = self.period_s
-        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / period))
-        limit = self.limits.current_limit_a
-        safe = self.limits.safe_current_a
-        ref = self.ref
-        res = self.result
-        rec = self.recorder
-        sink = self.sink
-        truth = self.truth
-        drv = self.driver
-        sup = self.supervisor
-        runaway = sup.runaway
-        checks = self.checks
-        shaper = self.output_limits
-        timing_check = self.timing_check
-        clock = self.clock
-        now = clock.now
-        lat_hist = self.latency
-        cmp_hist = self.compute
-        os_hist = self.overshoot
-        os_clock = clock if hasattr(clock, "sleep_overshoot_s") else None
-        isfinite = math.isfinite
-        nan = math.nan
-        x_true = force = nan
-
-        sup.request_arm()
-        ctl = self.controller
-        reference = self.reference
-        self.running = True
-        t0 = now()
-        self.t0_s = t0
-        t = 0.0
-        j = 0  # index of the scheduled slot; skipped slots advance it without a cycle
-        k = 0
-        dt = period
-        dt_max = _MAX_GAP_PERIODS * period
-        t_dev = math.nan  # device timestamp of the previous feedback
-        new_sample = True
-        held_ctl: Controller | None = None  # the controller whose last output `u_held` is
-        u_held = nan
-        wake = t0
-        try:
-            while j < n_slots:
-                lat = wake - (t0 + j * period)
-                lat_hist.add(lat)
-                t = j * period
-                self.t_s = t
-                cause = None
-                try:
-                    fb = drv.read()
-                    y = fb.position_m
-                    # The controller integrates over the device time between the samples it
-                    # is given (more than a period after an overrun or a late frame); without
-                    # a new sample it is not stepped at all, or its observers would run ahead.
-                    gap = fb.device_time_s - t_dev
-                    new_sample = gap != 0.0
-                    dt = gap if 0.0 < gap <= dt_max else period
-                    t_dev = fb.device_time_s
-                    # --- feedback checks: the one place where feedback is judged ---
-                    for check in checks:
-                        cause = check(fb, t, self.u_a)
-                        if cause is not None:
-                            break
-                except DriverError as exc:
-                    y = nan
-                    cause = f"link: {exc}"
-                if cause is None:
-                    sup.healthy_cycles += 1
-                else:
-                    sup.healthy_cycles = 0
-                    sup.last_cause = cause
-                self.y_m = y
-                reference.sample(t, ref)
-                if cause is not None and sup.state != FAULT:
-                    self._fault(k, t, cause)
-                    if sup.stop_on_fault:
-                        break
-                if sup.pending:
-                    sup.commit(self, k, t, y)
-                    ctl = self.controller
-                    reference = self.reference
-                    if sup.state == STOPPING:
-                        break
-
-                state = sup.state
-                u_cmd = nan
-                terms = _NO_TERMS
-                if (state == ARMED or state == RUNNING) and not new_sample and ctl is held_ctl:
-                    u_cmd = u_held  # no new sample: the command computed on the last one stands
-                    terms = ctl.terms()
-                elif state == ARMED or state == RUNNING:
-                    try:
-                        u_cmd = ctl.update(ref, y, self.u_a, dt)
-                        failure = None if isfinite(u_cmd) else u_cmd
-                    except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
-                        failure = exc
-                    if failure is not None:
-                        u_cmd = sup.controller_failed(self, k, t, y, failure)
-                        ctl = self.controller
-                        if sup.state == FAULT:
-                            res.fault = sup.fault
-                            res.fault_cycle = k
-                            if sup.stop_on_fault:
-                                break
-                    # --- runaway supervision: is the active controller still following? ---
-                    if runaway is not None and sup.state != FAULT and runaway.check(
-                            ref.x_m, y, ctl.innovation_m(), t):
-                        u_cmd = sup.runaway_tripped(self, k, t, y, runaway.code)
-                        ctl = self.controller
-                        if sup.state == FAULT:
-                            res.fault = sup.fault
-                            res.fault_cycle = k
-                            if sup.stop_on_fault:
-                                break
-                    u_held = u_cmd
-                    held_ctl = ctl
-                    state = sup.state
-                    if state != FAULT:
-                        terms = ctl.terms()
-                if state == ARMED or state == RUNNING:
-                    # --- output limits: the one place where the command is shaped ---
-                    if shaper is None:
-                        u = limit if u_cmd > limit else (-limit if u_cmd < -limit else u_cmd)
-                    else:
-                        u = shaper.apply(u_cmd, y, self.u_a)
-                    enable = True
-                else:
-                    u = safe
-                    enable = False
-                self.u_out_a = u   # commanded this cycle, whether or not the write gets through
-                try:
-                    drv.write(u, enable)
-                except DriverError as exc:
-                    if sup.state != FAULT:
-                        self._fault(k, t, f"link: {exc}")
-                        if sup.stop_on_fault:
-                            break
-                else:
-                    self.u_a = u
-                    if state == ARMED:
-                        sup.state = RUNNING
-                compute = now() - wake
-                cmp_hist.add(compute)
-
-                if truth is not None:
-                    x_true, force = truth()
-                if rec is not None:
-                    rec.record(t, ref, y, x_true, force, u_cmd, u,
-                               terms if ctl is self._rec_controller and terms else self._rec_nan_terms)
-                if sink is not None:
-                    sink.record(t, ref, y, x_true, force, u_cmd, u, self.ctl_id, state, res.overruns,
-                                lat, compute, terms, sup.runaway_code)
-                k += 1
-                res.cycles = k
-                j += 1
-                end = now()
-                self.last_cycle_end_s = end
-                late = end - (t0 + j * period)
-                missed = 0
-                if late > 0.0:
-                    missed = int(late // period) + 1
-                    res.overruns += missed
-                    j += missed
-                if timing_check is not None:
-                    cause = timing_check(missed)
-                    if cause is not None and sup.state != FAULT:
-                        self._fault(k - 1, t, cause)  # the next cycle sends the safe current
-                        if sup.stop_on_fault:
-                            break
-                deadline = t0 + j * period
-                self.sleep_deadline_s = deadline
-                wake = clock.sleep_until(deadline)
-                self.sleep_deadline_s = 0.0
-                if wake is None:  # a Clock that does not report its wake-up time
-                    wake = now()
-                if os_clock is not None:
-                    os_hist.add(os_clock.sleep_overshoot_s)
-            else:
-                t = j * period
-        except BaseException:
-            res.cycles = k
-            self._finish(t, x_true, force)  # valve safe even when an error escapes the cycle
-            raise
-        finally:
-            self.running = False
-            self.sleep_deadline_s = 0.0
-        res.cycles = k
-        self._finish(t, x_true, force)
-        return res
+            x_true, force = self._truth_now
+            self.sink.record(t_s, self.ref, self.y_m, x_true, force, math.nan, self.u_a,
+                             sup.controller_id, sup.state, self.result.overruns, math.nan, math.nan,
+                             _NO_TERMS, sup.runaway_code)
 
 
 class SlackGate:
@@ -367,7 +419,7 @@ class SlackGate:
         clock = loop.clock
         if not clock.realtime:
             return
-        spin = getattr(clock, "spin_s", 0.0)
+        spin = clock.spin_s
         give_up = time.monotonic() + self.max_wait_s
         while loop.running:
             now = time.monotonic()

@@ -4,11 +4,12 @@ the command, and their config.
     driver.read() -> InputChecks.check() -> controller.update() -> RunawayMonitor.check()
       -> OutputLimits.apply() -> write
 
-All three run once per control period: plain floats and ints, no allocation, no
-formatting. A check returns 0 or a code; the cause text of a code is built only when it
-is reported (`InputChecks.describe`, `RunawayMonitor.describe`). The supervisor
-(rtctl/supervisor.py) acts on a runaway: fallback controller, or the fault latch. The
-limits come from the config's `safety:` section (configs/testbed.yaml explains each value).
+All three run once per control period: plain floats, no allocation, no formatting. A
+check returns OK or a fault code (rtctl/fault.py, the one spelling); the cause text of a
+code is built only when it is reported (`InputChecks.describe`). The runaway bounds are
+rtctl/runaway.py; the supervisor (rtctl/supervisor.py) acts on a runaway: fallback
+controller, or the fault latch. The limits come from the config's `safety:` section
+(configs/testbed.yaml explains each value).
 """
 
 from __future__ import annotations
@@ -17,45 +18,26 @@ import math
 import time
 from dataclasses import dataclass
 
-from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Feedback
+from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver, Feedback
+from rtctl.fault import (DEVICE_FAULT, FROZEN, HEARTBEAT, JUMP, NON_FINITE, OK, OUT_OF_RANGE, OVERRUN,
+                         STALE_AGE, STALE_SEQ)
 from rtctl.params import HydraulicParams
 from rtctl.config import MA, MM, MS, Config, LimitsConfig
 from rtctl.schema import Reader
 
-# Fault codes. 0 is "no fault"; the loop and the supervisor report the others.
-OK = 0
-STALE_AGE = 1       # no new feedback frame for more than stale_periods
-STALE_SEQ = 2       # frames keep arriving with the same sequence number
-NON_FINITE = 3      # position is NaN or infinite
-OUT_OF_RANGE = 4    # position outside the stroke (plus margin): impossible
-JUMP = 5            # position moved further than the rated flow allows
-FROZEN = 6          # the command demands motion and the encoder does not move
-DEVICE_FAULT = 7    # the DSP reports a fault bit
-HEARTBEAT = 8       # no DSP heartbeat within heartbeat_timeout
-OVERRUN = 9         # a burst of missed control periods
-LINK = 10           # the driver raised (EIO, device gone, bus off)
-CONTROLLER = 11     # the controller returned a non-finite current
-STOPPED = 12        # the loop was asked to stop while active (SIGTERM, ctl stop)
-
-# Short names (for tables, status and JSON) and the fixed part of each cause text.
-FAULT_KEYS: tuple[str, ...] = ("ok", "stale", "stale-seq", "non-finite", "out-of-range", "jump",
-                               "frozen", "device-fault", "heartbeat", "overrun", "link",
-                               "controller", "stopped")
-CAUSES: tuple[str, ...] = (
-    "no fault",
-    "stale feedback: no new frame",
-    "stale feedback: repeated sequence number",
-    "non-finite encoder position",
-    "encoder position out of range",
-    "encoder jump beyond the rated flow",
-    "encoder frozen while the command demands motion",
-    "DSP reports a fault",
-    "DSP heartbeat missing",
-    "overrun burst",
-    "link failure",
-    "controller returned a non-finite current",
-    "stopped",
-)
+# The fixed part of the cause text of each code the checks here produce.
+CAUSES: dict[str, str] = {
+    OK: "no fault",
+    STALE_AGE: "stale feedback: no new frame",
+    STALE_SEQ: "stale feedback: repeated sequence number",
+    NON_FINITE: "non-finite encoder position",
+    OUT_OF_RANGE: "encoder position out of range",
+    JUMP: "encoder jump beyond the rated flow",
+    FROZEN: "encoder frozen while the command demands motion",
+    DEVICE_FAULT: "DSP reports a fault",
+    HEARTBEAT: "DSP heartbeat missing",
+    OVERRUN: "overrun burst",
+}
 
 DEVICE_BITS = {"watchdog": FAULT_WATCHDOG, "end_stop": FAULT_END_STOP, "sensor": FAULT_SENSOR,
                "overcurrent": FAULT_OVERCURRENT}
@@ -131,7 +113,7 @@ def parse_safety(config: Config) -> SafetyConfig:
 
 
 class InputChecks:
-    """Plausibility of each feedback sample; `check` returns OK or the first fault code found.
+    """Plausibility of each feedback sample; `check` returns OK or the code of the first fault found.
 
     After a fault, `value` and `limit` hold the measured quantity and its bound (SI) for
     `describe`. `reset` forgets the history (on arming).
@@ -171,13 +153,13 @@ class InputChecks:
         self._missed = 0
         self.code = OK
 
-    def _trip(self, code: int, value: float, limit: float) -> int:
+    def _trip(self, code: str, value: float, limit: float) -> str:
         self.code = code
         self.value = value
         self.limit = limit
         return code
 
-    def check(self, fb: Feedback, u_last_a: float, t_s: float, heartbeat_age_s: float = 0.0) -> int:
+    def check(self, fb: Feedback, u_last_a: float, t_s: float, heartbeat_age_s: float = 0.0) -> str:
         """Checks on the sample read at loop time t_s, with u_last_a the current applied since the last one."""
         if fb.age_s > self._stale_s:
             return self._trip(STALE_AGE, fb.age_s, self._stale_s)
@@ -229,7 +211,7 @@ class InputChecks:
             self._freeze_t0 = math.nan
         return OK
 
-    def timing(self, missed_periods: int) -> int:
+    def timing(self, missed_periods: int) -> str:
         """Overrun burst: `missed_periods` skipped by this cycle; consecutive late cycles add up."""
         if missed_periods <= 0:
             self._missed = 0
@@ -239,9 +221,9 @@ class InputChecks:
             return self._trip(OVERRUN, float(self._missed), float(self._overrun_n))
         return OK
 
-    def describe(self, code: int) -> str:
+    def describe(self, code: str) -> str:
         """The one-line cause of a fault code (formats: call once, on the fault path)."""
-        base = CAUSES[code] if 0 <= code < len(CAUSES) else f"fault {code}"
+        base = CAUSES.get(code, f"fault {code}")
         v, lim = self.value, self.limit
         if code == STALE_AGE:
             return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
@@ -264,110 +246,6 @@ class InputChecks:
         if code == OVERRUN:
             return f"{base}: {v:.0f} periods missed (limit {lim:.0f})"
         return base
-
-
-# Short names of the runaway codes (RunawayMonitor.OK / TRACKING / INNOVATION), for causes and telemetry.
-RUNAWAY_KEYS: tuple[str, ...] = ("ok", "tracking-error", "innovation")
-
-
-class RunawayMonitor:
-    """Runaway supervision of the active controller: is it still following the reference?
-
-    * Tracking error: |r - y| above runaway_error_floor + k |r - r_lag| continuously for
-      runaway_error_s, where r_lag is the reference through a first-order lag of
-      runaway_error_lag_s and k is runaway_error_lag_factor. |r - r_lag| is the error of a
-      sluggish but sane first-order follower: v * lag on a ramp at speed v, D e^(-t/lag)
-      after a raw step of D; k covers a follower slower than that (a PID on a plant with
-      less valve gain, the phase of its integral). The floor covers what a standing load
-      leaves (the PID's steady error).
-    * Innovation, for controllers that declare one (`Controller.innovation_m`, the SMCs'
-      |y - x1^|): above runaway_innovation_m continuously for runaway_innovation_s. A
-      diverging observer shows here well before the position error grows.
-
-    `check` is called once per active cycle (one period apart); it returns OK (0) or the
-    code of the first bound exceeded, with `value`, `limit` and `held_s` for `describe`.
-    `restart` forgets the timers (a new controller gets a fresh hold time); `reset` also
-    the lagged reference (on arming).
-    """
-
-    # Codes (`code`, returned by `check`); the input checks' fault codes are a separate set.
-    OK = 0
-    TRACKING = 1    # |r - y| beyond what the reference's motion explains, for runaway_error_s
-    INNOVATION = 2  # the controller's observer has lost the measurement: |y - x1^| too large
-
-    __slots__ = ("floor_m", "lag_factor", "error_s", "innov_m", "innov_s", "_k_lag", "_r_lag", "_t_err",
-                 "_t_inn", "code", "value", "limit", "held_s")
-
-    def __init__(self, cfg: SafetyConfig, period_s: float) -> None:
-        self.floor_m = cfg.runaway_error_floor_m
-        self.lag_factor = cfg.runaway_error_lag_factor
-        self.error_s = cfg.runaway_error_s - 1e-9     # float slack: hold / period cycles exactly
-        self.innov_m = cfg.runaway_innovation_m
-        self.innov_s = cfg.runaway_innovation_s - 1e-9
-        lag = cfg.runaway_error_lag_s
-        self._k_lag = 1.0 - math.exp(-period_s / lag) if lag > 0.0 else 1.0
-        self.value = self.limit = self.held_s = 0.0
-        self.reset()
-
-    def reset(self) -> None:
-        self._r_lag = math.nan
-        self.restart()
-
-    def restart(self) -> None:
-        self._t_err = math.nan
-        self._t_inn = math.nan
-        self.code = self.OK
-
-    def _trip(self, code: int, value: float, limit: float, held_s: float) -> int:
-        self.code = code
-        self.value = value
-        self.limit = limit
-        self.held_s = held_s
-        return code
-
-    def check(self, r_m: float, y_m: float, innovation_m: float | None, t_s: float) -> int:
-        """Judge one cycle: reference r_m, measured y_m, the controller's innovation (None: none)."""
-        rl = self._r_lag
-        if rl != rl:
-            rl = r_m
-        else:
-            rl += (r_m - rl) * self._k_lag
-        self._r_lag = rl
-        lag = r_m - rl
-        if lag < 0.0:
-            lag = -lag
-        allowed = self.floor_m + self.lag_factor * lag
-        e = r_m - y_m
-        if e < 0.0:
-            e = -e
-        if e > allowed:
-            t0 = self._t_err
-            if t0 != t0:
-                self._t_err = t_s
-            elif t_s - t0 >= self.error_s:
-                return self._trip(self.TRACKING, e, allowed, t_s - t0)
-        else:
-            self._t_err = math.nan
-        if innovation_m is not None:
-            a = innovation_m if innovation_m >= 0.0 else -innovation_m
-            if not a <= self.innov_m:   # NaN too: an observer gone non-finite has lost y
-                t0 = self._t_inn
-                if t0 != t0:
-                    self._t_inn = t_s
-                elif t_s - t0 >= self.innov_s:
-                    return self._trip(self.INNOVATION, a, self.innov_m, t_s - t0)
-            else:
-                self._t_inn = math.nan
-        return self.OK
-
-    def describe(self, code: int) -> str:
-        """The one-line cause of a runaway code (formats: call once, on the trip path)."""
-        v, lim, held = self.value * 1e3, self.limit * 1e3, self.held_s * 1e3
-        if code == self.TRACKING:
-            return f"tracking error {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
-        if code == self.INNOVATION:
-            return f"observer innovation |y - x1^| {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
-        return "no runaway"
 
 
 # Bits of OutputLimits.active: which limiter changed the command this cycle.
@@ -428,36 +306,27 @@ class SafetyMonitor:
         ControlLoop(..., checks=[monitor], output_limits=monitor.limits,
                     timing_check=monitor.timing)
 
-    A hook returns None, or the fault's one-line cause (`<key>: <cause>`, formatted only
-    then); `code` keeps the last fault code. With a driver that reports when the DSP's
-    last heartbeat arrived (`heartbeat_rx_s`, time.monotonic), a missing heartbeat trips
-    too; the time before the first one counts from the first check.
+    A hook returns None, or the fault's one-line cause (`<code>: <cause>`, formatted only
+    then). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
+    missing heartbeat trips too; the time before the first one counts from the first check.
     """
 
-    def __init__(self, config: Config, period_s: float, driver: object | None = None,
+    def __init__(self, config: Config, period_s: float, driver: Driver | None = None,
                  cfg: SafetyConfig | None = None) -> None:
         cfg = cfg if cfg is not None else parse_safety(config)
         self.cfg = cfg
         self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
                                   config.limits.safe_current_a)
         self.limits = OutputLimits(cfg, config.limits, period_s)
-        self._hb_driver = driver if hasattr(type(driver), "heartbeat_rx_s") else None
+        self._hb_driver = driver if driver is not None and driver.capabilities.heartbeat else None
         self._t_first = math.nan
-        self.code = OK
-
-    @property
-    def key(self) -> str:
-        """Short name of the last fault ("ok" when none)."""
-        return FAULT_KEYS[self.code]
 
     def reset(self) -> None:
         self.inputs.reset()
         self._t_first = math.nan
-        self.code = OK
 
-    def _cause(self, code: int) -> str:
-        self.code = code
-        return f"{FAULT_KEYS[code]}: {self.inputs.describe(code)}"
+    def _cause(self, code: str) -> str:
+        return f"{code}: {self.inputs.describe(code)}"
 
     def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
         hb_age = 0.0

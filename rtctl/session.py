@@ -12,10 +12,13 @@ from rtctl.drivers.faults import FaultSpec
 from rtctl.drivers.loopback import ENABLED, LoopbackDriver
 from rtctl import metrics
 from rtctl.clock import Clock, MonotonicClock, SimClock
-from rtctl.config import Config
+from rtctl.config import Config, LimitsConfig
 from rtctl.controllers import make_controller
+from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, LoopResult
-from rtctl.safety import RunawayMonitor, SafetyMonitor
+from rtctl.reference import Reference
+from rtctl.runaway import RunawayMonitor
+from rtctl.safety import SafetyMonitor
 from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import FAULT, STATE_NAMES, Event, Supervisor
@@ -61,31 +64,31 @@ class HilRun:
         return out
 
 
-class _Tripwire:
-    """The safety hooks, noting the device cycle at which one first returned a cause."""
+class SafetyHooks:
+    """The safety monitor's loop hooks, noting the device cycle at which one first returned a cause."""
 
-    __slots__ = ("monitor", "driver", "cycle")
+    __slots__ = ("monitor", "driver", "detected_cycle")
 
     def __init__(self, monitor: SafetyMonitor, driver: LoopbackDriver) -> None:
         self.monitor = monitor
         self.driver = driver
-        self.cycle = -1
+        self.detected_cycle = -1
 
     def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
         cause = self.monitor(fb, t_s, u_last_a)
-        if cause is not None and self.cycle < 0:
-            self.cycle = self.driver.cycle
+        if cause is not None and self.detected_cycle < 0:
+            self.detected_cycle = self.driver.cycle
         return cause
 
     def timing(self, missed_periods: int) -> str | None:
         cause = self.monitor.timing(missed_periods)
-        if cause is not None and self.cycle < 0:
-            self.cycle = self.driver.cycle   # noticed at the end of the late cycle
+        if cause is not None and self.detected_cycle < 0:
+            self.detected_cycle = self.driver.cycle   # noticed at the end of the late cycle
         return cause
 
     def reset(self) -> None:
         self.monitor.reset()
-        self.cycle = -1
+        self.detected_cycle = -1
 
 
 def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int) -> list[dict[str, Any]]:
@@ -138,6 +141,74 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float,
     return out
 
 
+def hil_loop(driver: LoopbackDriver, controller: Controller, reference: Reference, clock: Clock, *,
+             period_s: float, limits: LimitsConfig, recorder: ArrayRecorder,
+             safety: SafetyHooks | None = None, supervisor: Supervisor | None = None,
+             sink: TelemetryRing | None = None) -> ControlLoop:
+    """The one assembly of a loop on the loopback plant. With `safety`, its checks, output
+    limits and timing check are the loop's hooks; without, the loop's defaults (the position
+    is finite, a plain clamp to the current limit: a tuning study)."""
+    if safety is None:
+        return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
+                           recorder=recorder, truth=driver.truth, supervisor=supervisor, sink=sink)
+    return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
+                       recorder=recorder, truth=driver.truth, supervisor=supervisor, checks=(safety,),
+                       output_limits=safety.monitor.limits, timing_check=safety.timing, sink=sink)
+
+
+def run_on_loopback(driver: LoopbackDriver, loop: ControlLoop, duration_s: float) -> LoopResult:
+    """Open the plant, run the loop for `duration_s`, close. After a fault whose safe command
+    did not get through, the plant coasts until its own watchdog has disabled the valve."""
+    driver.open()
+    try:
+        result = loop.run(duration_s)
+        if result.fault is not None and driver.device_state == ENABLED:
+            driver.coast(driver.watchdog_s + 2 * loop.period_s)
+    finally:
+        driver.close()
+    return result
+
+
+def _loopback_for(config: Config, scenario: Scenario, rate_hz: float, faults: Sequence[FaultSpec],
+                  clock: Clock) -> LoopbackDriver:
+    """The config's plant with the scenario's disturbance and start, and `faults` injected."""
+
+    def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
+        clock.sleep_until(clock.now() + seconds)
+
+    try:
+        return LoopbackDriver(config.plant, config.encoder, 1.0 / rate_hz, scenario.disturbance,
+                              scenario.initial_position_m, faults=faults,
+                              safe_current_a=config.limits.safe_current_a, stall=stall)
+    except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
+        raise ConfigError(f"{config.source}: plant at {rate_hz:g} Hz: {exc}") from None
+
+
+def _recorded_cycles(scenario: Scenario, duration_s: float, rate_hz: float, period_s: float) -> int:
+    """Cycles a run of `duration_s` records; ConfigError when it cannot be evaluated or held."""
+    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
+    if duration_s <= start + 2.0 * period_s:
+        raise ConfigError(f"duration {duration_s:g} s ends before the evaluation of scenario "
+                          f"{scenario.name} starts (t = {start:g} s)")
+    cycles = int(round(duration_s * rate_hz)) + 1
+    if cycles > MAX_RECORDED_CYCLES:
+        raise ConfigError(f"{duration_s:g} s at {rate_hz:g} Hz is {cycles} cycles, more than the "
+                          f"{MAX_RECORDED_CYCLES} a run records; shorten the duration or lower the rate")
+    return cycles
+
+
+def _daemon_supervisor(config: Config, period_s: float, safety: SafetyHooks) -> Supervisor:
+    """After a fault the loop runs on with the valve safe: the latch holds to the end. The
+    fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
+    daemon would do."""
+    from rtctl.daemon import parse_daemon_section
+
+    fb_name = parse_daemon_section(config).fallback_controller
+    fallback = make_controller(fb_name, config, period_s) if fb_name is not None else None
+    return Supervisor(stop_on_fault=False, fallback=fallback,
+                      runaway=RunawayMonitor(safety.monitor.cfg, period_s))
+
+
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
             duration_s: float | None = None, realtime: bool = False,
             clock: Clock | None = None, faults: Sequence[FaultSpec] = (), log: bool = False) -> HilRun:
@@ -149,51 +220,26 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     duration = duration_s if duration_s is not None else scenario.duration_s
     if clock is None:
         clock = MonotonicClock() if realtime else SimClock()
-    run_clock = clock
-
-    def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
-        run_clock.sleep_until(run_clock.now() + seconds)
-
-    try:
-        driver = LoopbackDriver(config.plant, config.encoder, period, scenario.disturbance,
-                                scenario.initial_position_m, faults=faults,
-                                safe_current_a=config.limits.safe_current_a, stall=stall)
-    except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
-        raise ConfigError(f"{config.source}: plant at {rate:g} Hz: {exc}") from None
-    safety = _Tripwire(SafetyMonitor(config, period), driver)
+    driver = _loopback_for(config, scenario, rate, faults, clock)
+    safety = SafetyHooks(SafetyMonitor(config, period), driver)
     ctl = make_controller(controller, config, period)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
-    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
-    if duration <= start + 2.0 * period:
-        raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
-                          f"{scenario.name} starts (t = {start:g} s)")
-    cycles = int(round(duration * rate)) + 1
-    if cycles > MAX_RECORDED_CYCLES:
-        raise ConfigError(f"{duration:g} s at {rate:g} Hz is {cycles} cycles, more than the {MAX_RECORDED_CYCLES} "
-                          "a run records; shorten the duration or lower the rate")
+    cycles = _recorded_cycles(scenario, duration, rate, period)
     rec = ArrayRecorder(cycles, ctl.term_names)
     ring = log_ring(cycles + 7) if log else None
-    # After a fault the loop runs on with the valve safe: the latch holds to the end. The
-    # fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
-    # daemon would do.
-    from rtctl.daemon import parse_daemon_section
+    sup = _daemon_supervisor(config, period, safety)
+    loop = hil_loop(driver, ctl, reference, clock, period_s=period, limits=config.limits, recorder=rec,
+                    safety=safety, supervisor=sup, sink=ring)
+    run_on_loopback(driver, loop, duration)
+    return _outcome(config, scenario, controller, rate, driver, loop, safety, ring)
 
-    fb_name = parse_daemon_section(config).fallback_controller
-    fallback = make_controller(fb_name, config, period) if fb_name is not None else None
-    sup = Supervisor(stop_on_fault=False, fallback=fallback,
-                     runaway=RunawayMonitor(safety.monitor.cfg, period))
-    loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
-                       recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
-                       output_limits=safety.monitor.limits, timing_check=safety.timing, sink=ring)
-    driver.open()
-    try:
-        result = loop.run(duration)
-        if result.fault is not None and driver.device_state == ENABLED:
-            driver.coast(driver.watchdog_s + 2 * period)   # the safe command did not get through
-    finally:
-        driver.close()
-    run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
+
+def _outcome(config: Config, scenario: Scenario, controller: str, rate_hz: float, driver: LoopbackDriver,
+             loop: ControlLoop, safety: SafetyHooks, ring: TelemetryRing | None) -> HilRun:
+    """The HilRun of a finished run: counts, supervisor's log, fault report and metrics."""
+    sup, result, rec = loop.supervisor, loop.result, loop.recorder
+    run = HilRun(controller, scenario, rate_hz, result, rec, driver.plant.end_stop_hits,
                  final_state=STATE_NAMES[sup.state],
                  soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
                  runaway=sup.first_runaway, fallback=sup.fallback_info,
@@ -201,9 +247,8 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
                  ring=ring)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
-    detected = safety.cycle if safety.cycle >= 0 else (
-        round(sup.fault_t_s / period) if result.fault is not None else -1)   # a link failure
+    detected = safety.detected_cycle if safety.detected_cycle >= 0 else (
+        round(sup.fault_t_s / loop.period_s) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
     run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
     return run
-

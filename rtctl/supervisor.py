@@ -12,7 +12,7 @@ requester before posting. Requests are single slots (the latest wins), flagged b
 `pending`: the requester fills a slot, then sets the flag; the loop clears the flag,
 then empties the slots, so no request is lost without a lock in the loop.
 
-Runaway supervision (`runaway`, a rtctl.safety.RunawayMonitor, judged by the loop every
+Runaway supervision (`runaway`, a rtctl.runaway.RunawayMonitor, judged by the loop every
 active cycle): a controller that stops following the reference, or whose observer loses
 the measurement, is replaced by the fallback controller; if the fallback runs away too,
 or there is none, the fault latches and the valve goes safe.
@@ -30,8 +30,9 @@ from typing import Any, Protocol
 
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
+from rtctl.fault import CONTROLLER, RUNAWAY, Fault, code_of
 from rtctl.reference import MinSnapStep, Reference, RefSample, min_snap_duration_s
-from rtctl.safety import RUNAWAY_KEYS, RunawayMonitor
+from rtctl.runaway import RUNAWAY_KEYS, RunawayMonitor
 
 # Lifecycle states as plain ints (compared once per cycle); STATE_NAMES[state] is the name.
 CONFIGURED, ARMED, RUNNING, STOPPING, FAULT = range(5)
@@ -44,17 +45,14 @@ def controller_id(name: str) -> int:
 
 
 class LoopView(Protocol):
-    """What the supervisor touches of the loop (rtctl.loop.ControlLoop)."""
+    """What the supervisor reads of the loop (rtctl.loop.ControlLoop); it writes none of it."""
 
-    controller: Controller
-    reference: Reference
-    ref: RefSample
-    u_a: float
+    ref: RefSample          # this cycle's reference sample (the supervisor re-samples a new reference into it)
+    u_a: float              # the current applied since the last write
     period_s: float
-    checks: tuple[Any, ...]
     limits: Any             # rtctl.config.LimitsConfig: safe_current_a
 
-    def set_controller(self, controller: Controller) -> None: ...
+    def reset_checks(self) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,7 +61,7 @@ class Event:
 
     t_s: float
     cycle: int
-    kind: str       # "arm", "switch", "fallback", "fault", "reset", "reference", "stop", "refused"
+    kind: str       # "arm", "switch", "fallback", "fault", "reset", "reference"
     message: str
 
 
@@ -95,9 +93,12 @@ def describe_failure(failure: object) -> str:
 
 
 class Supervisor:
-    """Lifecycle state, request slots, fallback controller and fault latch of one loop.
+    """Lifecycle state, active controller and reference, request slots, fallback and fault latch of one loop.
 
-    `stop_on_fault`: the loop ends at a fault (HIL runs); otherwise it keeps cycling,
+    The one owner of every state change of a loop: the loop reports what it saw
+    (`feedback_judged`, `command_sent`, `controller_failed`, `runaway_tripped`, `latch`,
+    `finish`) and reads back `state`, `controller` and `reference`; it sets none of them.
+    `stop_on_fault`: the loop ends at a fault (`ends_run`); otherwise it keeps cycling,
     valve safe and disabled, until a reset or a stop (the daemon).
     """
 
@@ -106,10 +107,13 @@ class Supervisor:
                  reset_healthy_cycles: int = 1) -> None:
         self.state = CONFIGURED
         # A reset is refused until the feedback has passed every check for this many cycles
-        # in a row (the loop counts them in `healthy_cycles`; `last_cause` is the latest refusal).
+        # in a row (counted in `healthy_cycles`; `last_cause` is the latest refusal).
         self.reset_healthy_cycles = max(1, reset_healthy_cycles)
         self.healthy_cycles = 0
         self.last_cause: str | None = None
+        self.controller: Controller | None = None   # the active controller (set by `attach`)
+        self.controller_id = -1                     # its index in CONTROLLER_NAMES (telemetry)
+        self.reference: Reference | None = None     # what the loop tracks
         self.fallback = fallback
         self.runaway = runaway
         # The first runaway trip of the run: {cause, cycle, t_s, controller}; None if none.
@@ -118,10 +122,8 @@ class Supervisor:
         self.fallback_info: dict[str, Any] | None = None
         self.runaway_code = 0   # RunawayMonitor code behind the active fallback (telemetry), 0 if none
         self.stop_on_fault = stop_on_fault
-        self.fault: str | None = None       # the latched fault, None when clear
-        self.fault_cycle = -1
-        self.fault_t_s = math.nan
-        self.faults: deque[tuple[float, int, str]] = deque(maxlen=fault_history)
+        self.latched: Fault | None = None   # the latched fault, None when clear
+        self.faults: deque[Fault] = deque(maxlen=fault_history)   # every fault latched, oldest first
         self.events: SimpleQueue[Event] = SimpleQueue()
         self.switches = 0
         self.fallbacks = 0
@@ -132,6 +134,40 @@ class Supervisor:
         self._switch: Request | None = None
         self._reference: Request | None = None
         self._lock = threading.Lock()  # serialises requesters; the loop never takes it
+
+    @property
+    def fault(self) -> str | None:
+        """The cause of the latched fault, None when clear."""
+        return self.latched.cause if self.latched is not None else None
+
+    @property
+    def fault_cycle(self) -> int:
+        """The cycle of the latest fault latched (kept after a reset), -1 before any."""
+        return self.faults[-1].cycle if self.faults else -1
+
+    @property
+    def fault_t_s(self) -> float:
+        """The loop time of the latest fault latched (kept after a reset), NaN before any."""
+        return self.faults[-1].t_s if self.faults else math.nan
+
+    @property
+    def last_fault(self) -> Fault | None:
+        """The latest fault latched in this run, cleared or not (the run's result)."""
+        return self.faults[-1] if self.faults else None
+
+    @property
+    def ends_run(self) -> bool:
+        """The loop ends now: stopping, or faulted with `stop_on_fault`."""
+        return self.state == STOPPING or (self.state == FAULT and self.stop_on_fault)
+
+    def attach(self, controller: Controller, reference: Reference) -> None:
+        """The loop's initial controller and reference (the loop's constructor calls this)."""
+        self._activate(controller)
+        self.reference = reference
+
+    def _activate(self, controller: Controller) -> None:
+        self.controller = controller
+        self.controller_id = controller_id(controller.name)
 
     # --- requests (any thread; the loop applies them at its next cycle) ------------------
 
@@ -170,100 +206,130 @@ class Supervisor:
 
     # --- called by the loop -------------------------------------------------------------
 
+    def feedback_judged(self, cycle: int, t_s: float, cause: str | None, default_code: str) -> None:
+        """This cycle's feedback passed every check (`cause` None), or failed one: latch."""
+        if cause is None:
+            self.healthy_cycles += 1
+            return
+        self.healthy_cycles = 0
+        self.last_cause = cause
+        if self.state != FAULT:
+            self.latch(code_of(cause, default_code), cause, cycle, t_s)
+
+    def command_sent(self) -> None:
+        """The first command of an armed loop went out: running."""
+        if self.state == ARMED:
+            self.state = RUNNING
+
+    def finish(self) -> None:
+        """The loop has ended (the valve goes safe): stopping, unless a fault is latched."""
+        if self.state != FAULT:
+            self.state = STOPPING
+
+    def latch(self, code: str, cause: str, cycle: int, t_s: float) -> None:
+        """Latch a fault (the loop then sends the safe current). A second fault keeps the first."""
+        if self.state == FAULT:
+            return
+        fault = Fault(code, cause, cycle, t_s)
+        self.state = FAULT
+        self.latched = fault
+        self.faults.append(fault)
+        self.events.put(Event(t_s, cycle, "fault", cause))
+
     def commit(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
         """Apply the pending requests between read and update: stop, reset, reference, switch, arm."""
         self.pending = False
         if self._stop:
-            self.state = STOPPING
-            for slot in ("_reset", "_reference", "_switch"):
-                req = getattr(self, slot)
-                if req is not None:
-                    setattr(self, slot, None)
-                    req.finish(cycle, "the loop is stopping")
+            self._commit_stop(cycle)
             return
-        req = self._reset
-        if req is not None:
-            self._reset = None
-            if self.state != FAULT:
-                req.finish(cycle, f"not in fault (state {STATE_NAMES[self.state]})")
-            elif not math.isfinite(y_m):
-                req.finish(cycle, "no valid position feedback: the fault stays latched")
-            elif self.healthy_cycles < self.reset_healthy_cycles:
-                req.finish(cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
-                                  f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
-                                  "the fault stays latched")
-            else:
-                for check in loop.checks:
-                    reset = getattr(check, "reset", None)
-                    if reset is not None:
-                        reset()
-                self._begin_reference(loop, req.payload, t_s, y_m)
-                self.fault = None
-                self.state = CONFIGURED
-                self._arm = True
-                self.events.put(Event(t_s, cycle, "reset", "fault cleared by request"))
-                req.finish(cycle)
-        req = self._reference
-        if req is not None:
-            self._reference = None
-            # From the reference being tracked; when not yet tracking, from where the piston is.
-            tracking = self.state == ARMED or self.state == RUNNING
-            x_from = loop.ref.x_m if tracking else y_m
-            if math.isfinite(x_from):
-                self._begin_reference(loop, req.payload, t_s, x_from)
-                if req.on_commit is not None:
-                    req.on_commit(t_s, loop)
-                self.events.put(Event(t_s, cycle, "reference", req.payload.label))
-                req.finish(cycle)
-            else:
-                req.finish(cycle, "no valid position to start the reference from")
-        req = self._switch
-        if req is not None:
-            self._switch = None
-            new = req.payload
-            old = loop.controller
-            # Bumpless: seeded from the measurement, the reference and the current now applied.
-            if math.isfinite(y_m):
-                new.reset(loop.ref, y_m, loop.u_a)
-            loop.set_controller(new)
-            self.switches += 1
-            self.fallback_info = None
-            self.runaway_code = 0
-            if self.runaway is not None:
-                self.runaway.restart()
-            self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
-            req.finish(cycle)
+        if self._reset is not None:
+            self._commit_reset(loop, cycle, t_s, y_m)
+        if self._reference is not None:
+            self._commit_reference(loop, cycle, t_s, y_m)
+        if self._switch is not None:
+            self._commit_switch(loop, cycle, t_s, y_m)
         if self._arm:
-            self._arm = False
-            if self.state == CONFIGURED and math.isfinite(y_m):
-                loop.controller.reset(loop.ref, y_m, loop.u_a)
-                if self.runaway is not None:
-                    self.runaway.reset()
-                self.state = ARMED
-                self.events.put(Event(t_s, cycle, "arm", loop.controller.name))
+            self._commit_arm(loop, cycle, t_s, y_m)
 
-    @staticmethod
-    def _begin_reference(loop: LoopView, program: "ReferenceProgram", t_s: float, x_from_m: float) -> None:
+    def _commit_stop(self, cycle: int) -> None:
+        self.state = STOPPING
+        for slot in ("_reset", "_reference", "_switch"):
+            req = getattr(self, slot)
+            if req is not None:
+                setattr(self, slot, None)
+                req.finish(cycle, "the loop is stopping")
+
+    def _commit_reset(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._reset
+        self._reset = None
+        if self.state != FAULT:
+            req.finish(cycle, f"not in fault (state {STATE_NAMES[self.state]})")
+        elif not math.isfinite(y_m):
+            req.finish(cycle, "no valid position feedback: the fault stays latched")
+        elif self.healthy_cycles < self.reset_healthy_cycles:
+            req.finish(cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
+                              f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
+                              "the fault stays latched")
+        else:
+            loop.reset_checks()
+            self._begin_reference(loop, req.payload, t_s, y_m)
+            self.latched = None
+            self.state = CONFIGURED
+            self._arm = True
+            self.events.put(Event(t_s, cycle, "reset", "fault cleared by request"))
+            req.finish(cycle)
+
+    def _commit_reference(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._reference
+        self._reference = None
+        # From the reference being tracked; when not yet tracking, from where the piston is.
+        tracking = self.state == ARMED or self.state == RUNNING
+        x_from = loop.ref.x_m if tracking else y_m
+        if math.isfinite(x_from):
+            self._begin_reference(loop, req.payload, t_s, x_from)
+            if req.on_commit is not None:
+                req.on_commit(t_s, loop)
+            self.events.put(Event(t_s, cycle, "reference", req.payload.label))
+            req.finish(cycle)
+        else:
+            req.finish(cycle, "no valid position to start the reference from")
+
+    def _commit_switch(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._switch
+        self._switch = None
+        new = req.payload
+        old = self.controller
+        # Bumpless: seeded from the measurement, the reference and the current now applied.
+        if math.isfinite(y_m):
+            new.reset(loop.ref, y_m, loop.u_a)
+        self._activate(new)
+        self.switches += 1
+        self.fallback_info = None
+        self.runaway_code = 0
+        if self.runaway is not None:
+            self.runaway.restart()
+        self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
+        req.finish(cycle)
+
+    def _commit_arm(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        self._arm = False
+        if self.state == CONFIGURED and math.isfinite(y_m):
+            self.controller.reset(loop.ref, y_m, loop.u_a)
+            if self.runaway is not None:
+                self.runaway.reset()
+            self.state = ARMED
+            self.events.put(Event(t_s, cycle, "arm", self.controller.name))
+
+    def _begin_reference(self, loop: LoopView, program: "ReferenceProgram", t_s: float, x_from_m: float) -> None:
         program.begin(t_s, x_from_m)
-        loop.reference = program
+        self.reference = program
         program.sample(t_s, loop.ref)
-
-    def latch(self, cycle: int, t_s: float, cause: str) -> None:
-        """Latch a fault (the loop then sends the safe current). A second fault keeps the first."""
-        if self.state == FAULT:
-            return
-        self.state = FAULT
-        self.fault = cause
-        self.fault_cycle = cycle
-        self.fault_t_s = t_s
-        self.faults.append((t_s, cycle, cause))
-        self.events.put(Event(t_s, cycle, "fault", cause))
 
     def controller_failed(self, loop: LoopView, cycle: int, t_s: float, y_m: float,
                           failure: object) -> float:
         """The active controller raised or returned a non-finite value: the fallback takes over
         (seeded bumplessly) and its command is returned; without one, fault and return NaN."""
-        failed = loop.controller
+        failed = self.controller
         fb = self.fallback
         if fb is not None and fb is not failed and math.isfinite(y_m):
             try:
@@ -272,14 +338,14 @@ class Supervisor:
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan
             if math.isfinite(u):
-                self._fell_back(loop, fb, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
+                self._fell_back(fb, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
                 return u
-        self.latch(cycle, t_s, f"controller {failed.name}: {describe_failure(failure)}")
+        self.latch(CONTROLLER, f"controller {failed.name}: {describe_failure(failure)}", cycle, t_s)
         return math.nan
 
-    def _fell_back(self, loop: LoopView, fb: Controller, cycle: int, t_s: float, cause: str) -> None:
-        failed = loop.controller
-        loop.set_controller(fb)
+    def _fell_back(self, fb: Controller, cycle: int, t_s: float, cause: str) -> None:
+        failed = self.controller
+        self._activate(fb)
         self.fallbacks += 1
         self.fallback_info = {"controller": fb.name, "replaced": failed.name, "cause": cause,
                               "cycle": cycle, "t_s": t_s}
@@ -298,7 +364,7 @@ class Supervisor:
         holding a saturated command) would carry the runaway on for seconds. The output
         limits' slew limit takes the valve from the runaway's current to the fallback's in a
         ramp (no step beyond the configured slew)."""
-        failed = loop.controller
+        failed = self.controller
         rw = self.runaway
         why = rw.describe(code) if rw is not None else RUNAWAY_KEYS[code]
         cause = f"runaway ({RUNAWAY_KEYS[code]}) of {failed.name}: {why}"
@@ -312,11 +378,11 @@ class Supervisor:
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan
             if math.isfinite(u):
-                self._fell_back(loop, fb, cycle, t_s, cause)
+                self._fell_back(fb, cycle, t_s, cause)
                 self.runaway_code = code
                 return u
-        self.latch(cycle, t_s, cause if fb is None or fb.name != failed.name
-                   else f"{cause} (the fallback itself; no other fallback)")
+        self.latch(RUNAWAY, cause if fb is None or fb.name != failed.name
+                   else f"{cause} (the fallback itself; no other fallback)", cycle, t_s)
         return math.nan
 
 

@@ -25,11 +25,10 @@ from rtctl.clock import SimClock
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.dob import ChenDOB
-from rtctl.loop import ControlLoop
 from rtctl.model import ThirdOrderModel, third_order_model
 from rtctl.observers import ObserverGains, SlidingModeObserver
 from rtctl.scenario import Scenario, make_reference
-from rtctl.session import evaluate
+from rtctl.session import evaluate, hil_loop, run_on_loopback
 from rtctl.telemetry import ArrayRecorder
 
 __all__ = ["CaseResult", "run_case", "CoupledCheck", "coupled_observer_check", "exact_zoh",
@@ -48,20 +47,17 @@ class CaseResult:
 
 def run_case(controller: Controller, plant: HydraulicParams, encoder: EncoderParams,
              scenario: Scenario, rate_hz: float, current_limit_a: float) -> CaseResult:
-    """One scenario in lockstep on the loopback plant, through the real control loop."""
+    """One scenario in lockstep on the loopback plant, through the real control loop (the
+    session's assembly, without the safety hooks: the loop's finite-position check and clamp)."""
     period = 1.0 / rate_hz
     driver = LoopbackDriver(plant, encoder, period, scenario.disturbance,
                             scenario.initial_position_m)
     reference = make_reference(scenario.reference, period)
     rec = ArrayRecorder(int(round(scenario.duration_s * rate_hz)) + 1, controller.term_names)
     limits = LimitsConfig(current_limit_a=current_limit_a, safe_current_a=0.0)
-    loop = ControlLoop(driver, controller, reference, SimClock(), period_s=period, limits=limits,
-                       recorder=rec, truth=driver.truth)
-    driver.open()
-    try:
-        res = loop.run(scenario.duration_s)
-    finally:
-        driver.close()
+    loop = hil_loop(driver, controller, reference, SimClock(), period_s=period, limits=limits,
+                    recorder=rec)
+    res = run_on_loopback(driver, loop, scenario.duration_s)
     return CaseResult(evaluate(scenario, rec, encoder.resolution_m), driver.plant.end_stop_hits,
                       res.fault, rec)
 

@@ -14,7 +14,8 @@ from conftest import CONFIGS, shipped_config
 from rtctl import rt_os
 from benchmarks.latency import parse_cyclictest
 from rtctl.config import parse_config
-from rtctl.daemon import Daemon, RunOptions, loop_healthy, parse_daemon_section
+from rtctl.daemon import Daemon, RunOptions, parse_daemon_section
+from rtctl.housekeeping import loop_healthy
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.sdnotify import Notifier
 
@@ -95,7 +96,7 @@ def test_no_watchdog_ping_while_the_loop_is_stalled_or_overrunning():
     d.notifier = FakeNotifier()
     res = d.loop.result
     d.loop.running = True
-    house = threading.Thread(target=d._housekeeping, daemon=True)
+    house = threading.Thread(target=d.house.run, daemon=True)
     house.start()
     try:
         res.cycles = 5
@@ -115,7 +116,7 @@ def test_no_watchdog_ping_while_the_loop_is_stalled_or_overrunning():
         assert d.notifier.sent.count("WATCHDOG") > n - 1
     finally:
         d.loop.running = False
-        d._house_stop.set()
+        d.house.stop_event.set()
         house.join(1.0)
 
 

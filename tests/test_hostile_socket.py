@@ -370,7 +370,7 @@ def test_a_request_queued_during_start_up_waits_for_the_first_cycles(tmp_path):
     """The request is sent the moment the socket exists, before the loop runs. The daemon takes
     the socket first (its instance lock) but serves it only from cycle START_CYCLES on, so the
     request's work (loading a scenario) never competes with the loop's first cycles."""
-    from rtctl.daemon import START_CYCLES
+    from rtctl.housekeeping import START_CYCLES
 
     sock, log = tmp_path / "s.sock", tmp_path / "r.csv"
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),

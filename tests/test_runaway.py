@@ -25,6 +25,7 @@ from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES, make_controller
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
+from rtctl.runaway import RunawayMonitor
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
@@ -55,8 +56,8 @@ def wrong_model(factor: float = 2.0) -> dict:
     return data
 
 
-def monitor(**safety) -> S.RunawayMonitor:
-    return S.RunawayMonitor(S.parse_safety(parse_config(config_data(safety=safety), "t.yaml")), DT)
+def monitor(**safety) -> RunawayMonitor:
+    return RunawayMonitor(S.parse_safety(parse_config(config_data(safety=safety), "t.yaml")), DT)
 
 
 # --- the bounds -----------------------------------------------------------------------------

@@ -246,6 +246,9 @@ def test_overrun_burst(sc):
 
 
 def test_every_code_has_a_name_and_a_cause():
-    codes = [v for k, v in vars(S).items() if k.isupper() and isinstance(v, int)
-             and not k.startswith("FAULT_") and k not in ("CLAMPED", "SLEWED", "SOFT_STROKE")]
-    assert sorted(codes) == list(range(len(S.CAUSES))) == list(range(len(S.FAULT_KEYS)))
+    # The codes the checks return are rtctl.fault's (one spelling, the name), each with a cause text.
+    from rtctl import fault
+
+    codes = [v for k, v in vars(S).items() if k.isupper() and isinstance(v, str)]
+    assert len(codes) == len(set(codes)) and set(codes) == set(S.CAUSES)
+    assert set(codes) - {fault.OK} <= fault.CODES

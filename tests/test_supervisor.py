@@ -164,7 +164,7 @@ def test_fault_sends_safe_at_once_latches_and_needs_a_reset():
     assert replies["reset"].error is None
     assert replies["reset"].cycle == 100 and state[100] == ARMED and (state[101:200] == RUNNING).all()
     assert check.resets == 1 and drv.writes[101][1] is True
-    assert "no valid encoder position" in sup.faults[0][2]
+    assert "no valid encoder position" in sup.faults[0].cause
     # the reset holds where the piston is
     assert r["x_ref_m"][100] == pytest.approx(r["y_meas_m"][100])
 

@@ -153,10 +153,10 @@ def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
     srv.settimeout(2.0)
     d = Daemon(shipped_config(), RunOptions(serve=False))
     d.notifier = Notifier({"NOTIFY_SOCKET": str(path)})
-    d._ready_sent = True
+    d.house.ready_sent = True
     d.supervisor.events.put(Event(1.0, 1000, "fault", "feedback: stale: seq 7 repeated 5 times"))
     d.supervisor.events.put(Event(2.0, 2000, "fallback", "controller smc-sdob raised ValueError; replaced by pid"))
-    d._drain_events()
+    d.house.drain_events()
     got = [srv.recv(4096).decode(), srv.recv(4096).decode()]
     assert got[0] == ("STATUS=faulted: feedback: stale: seq 7 repeated 5 times; valve at the safe current "
                       "until `rtctl ctl reset`")
