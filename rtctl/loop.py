@@ -1,8 +1,17 @@
 """The fixed-rate control loop: one code path for the daemon, HIL in real time and faster than real time.
 
-    driver.read() -> checks -> reference -> supervisor commit (stop / reset / reference / switch / arm)
-      -> controller.update() (fallback on failure) -> runaway check (fallback on a trip)
-      -> limits -> driver.write() -> record -> sleep
+One cycle, phase by phase (each a method of ControlLoop):
+
+    _read_and_check        driver.read(), the device time since the last sample, the feedback checks
+    _commit_requests       the supervisor applies stop / reset / reference / switch / arm
+    _update_with_fallback  controller.update() (the fallback on a failure), the runaway check
+    _limit                 the output limits (the safe current unless armed or running)
+    _write                 driver.write()
+    _record                recorder and telemetry sink
+    _wait                  overruns counted and skipped, the timing check, sleep to the next deadline
+
+The supervisor owns every state change (lifecycle, fault latch, active controller,
+reference): the loop reports what it saw and reads the result back.
 
 Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
 are absolute; a cycle that finishes late counts the periods it missed as overruns and
@@ -108,10 +117,8 @@ class ControlLoop:
     `timing_check` sees the periods each cycle missed. A hook returning a cause latches
     a fault; a check object with a `reset()` method is reset when the fault is reset.
     `recorder` takes the HIL columns of the initial controller; `sink` takes every
-    cycle plus the final safe command (the daemon's telemetry ring).
-
-    One cycle, each phase a method: `_read_and_check`, `_commit_requests`,
-    `_update_with_fallback`, `_limit`, `_write`, `_record`, `_wait`.
+    cycle plus the final safe command (the daemon's telemetry ring). The phases of a
+    cycle: see the module's docstring.
     """
 
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
@@ -159,6 +166,7 @@ class ControlLoop:
         self._held_controller: Controller | None = None   # the controller whose output is held
         self._held_command_a = math.nan
         self._truth_now: tuple[float, float] = (math.nan, math.nan)
+        self.t_s = 0.0
 
     @property
     def controller(self) -> Controller:
@@ -183,67 +191,63 @@ class ControlLoop:
 
     def run(self, duration_s: float) -> LoopResult:
         """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
+        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / self.period_s))
+        self.supervisor.request_arm()
+        self._begin_run_state()
+        self.running = True
+        try:
+            t = self._cycles(n_slots)
+        except BaseException:
+            self._finish(self.t_s)  # valve safe even when an error escapes the cycle
+            raise
+        finally:
+            self.running = False
+            self.sleep_deadline_s = 0.0
+        self._finish(t)
+        return self.result
+
+    def _cycles(self, n_slots: int) -> float:
+        """The cycles, phase by phase, until `n_slots` slots have passed or the supervisor ends
+        the run; the loop time the final safe command is recorded at."""
         period = self.period_s
-        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / period))
         sup = self.supervisor
         ref = self.ref
         result = self.result
         record_latency = self.latency.add
         record_compute = self.compute.add
         now = self.clock.now
-        read_and_check = self._read_and_check
-        update_with_fallback = self._update_with_fallback
-        limit = self._limit
-        write = self._write
-        record = self._record
-        wait = self._wait
-        sup.request_arm()
-        self._begin_run_state()
-        self.running = True
+        read_and_check, update_with_fallback = self._read_and_check, self._update_with_fallback
+        limit, write, record, wait = self._limit, self._write, self._record, self._wait
         t0 = wake = self.t0_s = now()
-        t = 0.0
         cycle = 0
-        try:
-            while self._slot < n_slots:
-                t = self._slot * period
-                latency = wake - (t0 + t)
-                record_latency(latency)
-                self.t_s = t
-                cause = read_and_check(t)
-                y = self.y_m
-                sup.reference.sample(t, ref)
-                sup.feedback_judged(cycle, t, cause, FEEDBACK)
-                if cause is not None and sup.ends_run:
-                    break
-                if sup.pending and self._commit_requests(cycle, t, y):
-                    break
-                u_cmd = update_with_fallback(cycle, t, y)
-                if u_cmd != u_cmd and sup.ends_run:   # NaN: not active, or a fault latched
-                    break
-                state = sup.state
-                u = limit(u_cmd, y, state)
-                if not write(cycle, t, u, state):
-                    break
-                compute = now() - wake
-                record_compute(compute)
-                record(t, y, u_cmd, u, state, latency, compute)
-                cycle += 1
-                result.cycles = cycle
-                wake = wait(cycle - 1, t)
-                if wake is None:
-                    break
-            else:
-                t = self._slot * period
-        except BaseException:
+        while self._slot < n_slots:
+            t = self.t_s = self._slot * period
+            latency = wake - (t0 + t)
+            record_latency(latency)
+            cause = read_and_check(t)
+            y = self.y_m
+            sup.reference.sample(t, ref)
+            sup.feedback_judged(cycle, t, cause, FEEDBACK)
+            if cause is not None and sup.ends_run:
+                return t
+            if sup.pending and self._commit_requests(cycle, t, y):
+                return t
+            u_cmd = update_with_fallback(cycle, t, y)
+            if u_cmd != u_cmd and sup.ends_run:   # NaN: not active, or a fault latched
+                return t
+            state = sup.state
+            u = limit(u_cmd, y, state)
+            if not write(cycle, t, u, state):
+                return t
+            compute = now() - wake
+            record_compute(compute)
+            record(t, y, u_cmd, u, state, latency, compute)
+            cycle += 1
             result.cycles = cycle
-            self._finish(t)  # valve safe even when an error escapes the cycle
-            raise
-        finally:
-            self.running = False
-            self.sleep_deadline_s = 0.0
-        result.cycles = cycle
-        self._finish(t)
-        return result
+            wake = wait(cycle - 1, t)
+            if wake is None:
+                return t
+        return self._slot * period
 
     # --- the phases of one cycle -------------------------------------------------------------
 

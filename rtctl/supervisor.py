@@ -330,29 +330,29 @@ class Supervisor:
         """The active controller raised or returned a non-finite value: the fallback takes over
         (seeded bumplessly) and its command is returned; without one, fault and return NaN."""
         failed = self.controller
-        fb = self.fallback
-        if fb is not None and fb is not failed and math.isfinite(y_m):
+        fallback = self.fallback
+        if fallback is not None and fallback is not failed and math.isfinite(y_m):
             try:
-                fb.reset(loop.ref, y_m, loop.u_a)
-                u = fb.update(loop.ref, y_m, loop.u_a, loop.period_s)
+                fallback.reset(loop.ref, y_m, loop.u_a)
+                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan
             if math.isfinite(u):
-                self._fell_back(fb, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
+                self._fell_back(fallback, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
                 return u
         self.latch(CONTROLLER, f"controller {failed.name}: {describe_failure(failure)}", cycle, t_s)
         return math.nan
 
-    def _fell_back(self, fb: Controller, cycle: int, t_s: float, cause: str) -> None:
+    def _fell_back(self, fallback: Controller, cycle: int, t_s: float, cause: str) -> None:
         failed = self.controller
-        self._activate(fb)
+        self._activate(fallback)
         self.fallbacks += 1
-        self.fallback_info = {"controller": fb.name, "replaced": failed.name, "cause": cause,
+        self.fallback_info = {"controller": fallback.name, "replaced": failed.name, "cause": cause,
                               "cycle": cycle, "t_s": t_s}
         self.runaway_code = 0   # set by the caller when the cause is a runaway
         if self.runaway is not None:
             self.runaway.restart()
-        self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fb.name}"))
+        self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fallback.name}"))
 
     def runaway_tripped(self, loop: LoopView, cycle: int, t_s: float, y_m: float, code: int) -> float:
         """The active controller ran away (`code` from `runaway.check`): the fallback takes over
@@ -365,23 +365,23 @@ class Supervisor:
         limits' slew limit takes the valve from the runaway's current to the fallback's in a
         ramp (no step beyond the configured slew)."""
         failed = self.controller
-        rw = self.runaway
-        why = rw.describe(code) if rw is not None else RUNAWAY_KEYS[code]
+        runaway = self.runaway
+        why = runaway.describe(code) if runaway is not None else RUNAWAY_KEYS[code]
         cause = f"runaway ({RUNAWAY_KEYS[code]}) of {failed.name}: {why}"
         if self.first_runaway is None:
             self.first_runaway = {"cause": cause, "cycle": cycle, "t_s": t_s, "controller": failed.name}
-        fb = self.fallback
-        if fb is not None and fb is not failed and fb.name != failed.name and math.isfinite(y_m):
+        fallback = self.fallback
+        if fallback is not None and fallback is not failed and fallback.name != failed.name and math.isfinite(y_m):
             try:
-                fb.restart(loop.ref, y_m, loop.limits.safe_current_a)
-                u = fb.update(loop.ref, y_m, loop.u_a, loop.period_s)
+                fallback.restart(loop.ref, y_m, loop.limits.safe_current_a)
+                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
             except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
                 u = math.nan
             if math.isfinite(u):
-                self._fell_back(fb, cycle, t_s, cause)
+                self._fell_back(fallback, cycle, t_s, cause)
                 self.runaway_code = code
                 return u
-        self.latch(RUNAWAY, cause if fb is None or fb.name != failed.name
+        self.latch(RUNAWAY, cause if fallback is None or fallback.name != failed.name
                    else f"{cause} (the fallback itself; no other fallback)", cycle, t_s)
         return math.nan
 

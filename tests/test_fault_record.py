@@ -1,0 +1,165 @@
+"""One Fault record (rtctl/fault.py) kept by the supervisor, which owns the loop's state and
+controller; declared driver capabilities instead of probes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from conftest import shipped_config
+from rtctl import fault
+from rtctl.clock import MonotonicClock, SimClock
+from rtctl.controllers import make_controller
+from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback
+from rtctl.drivers.can_driver import CanDriver
+from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.serial_driver import SerialDriver
+from rtctl.loop import ControlLoop
+from rtctl.safety import SafetyMonitor
+from rtctl.supervisor import FAULT, ReferenceProgram, Supervisor
+
+DT = 1e-3
+X0 = 0.03
+
+
+class Plant(Driver):
+    """The loopback plant; reads fail from cycle `fail_at` on (an unplugged device)."""
+
+    name = "plant"
+
+    def __init__(self, fail_at: int = -1) -> None:
+        cfg = shipped_config()
+        self.inner = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, X0)
+        self.feedback = self.inner.feedback
+        self.fail_at = fail_at
+        self.reads = 0
+
+    def open(self) -> None:
+        self.inner.open()
+
+    def read(self) -> Feedback:
+        self.reads += 1
+        if 0 <= self.fail_at < self.reads:
+            raise DriverIOError("device gone")
+        return self.inner.read()
+
+    def write(self, current_a: float, enable: bool) -> None:
+        self.inner.write(current_a, enable)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def status(self) -> DriverStatus:
+        return self.inner.status()
+
+
+def _loop(driver: Driver, **kw) -> tuple[ControlLoop, Supervisor]:
+    cfg = shipped_config()
+    sup = kw.pop("supervisor", None) or Supervisor(stop_on_fault=True)
+    driver.open()
+    loop = ControlLoop(driver, make_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
+                       period_s=DT, limits=cfg.limits, supervisor=sup, **kw)
+    return loop, sup
+
+
+def test_a_link_failure_is_one_fault_record_with_its_code_cycle_and_time():
+    loop, sup = _loop(Plant(fail_at=25))
+    res = loop.run(0.1)
+    latched = sup.latched
+    assert isinstance(latched, fault.Fault) and latched.code == fault.LINK
+    assert latched.cycle == 25 and latched.t_s == pytest.approx(25 * DT)
+    assert latched.cause == "link: device gone"
+    # the result, the history and the cause text all read that one record
+    assert res.last_fault is latched and sup.faults[-1] is latched
+    assert (res.fault, res.fault_cycle, sup.fault, sup.fault_t_s) == (latched.cause, 25, latched.cause, latched.t_s)
+
+
+@pytest.mark.parametrize("cause, default, code", [
+    ("stale: stale feedback: no new frame for 3.01 ms (limit 3 ms)", fault.FEEDBACK, fault.STALE_AGE),
+    ("feedback: no valid encoder position (nan)", fault.FEEDBACK, fault.FEEDBACK),
+    ("overrun burst", fault.TIMING, fault.TIMING),   # a hook's own words: the hook's kind
+    ("overrun: overrun burst: 5 periods missed (limit 5)", fault.TIMING, fault.OVERRUN),
+])
+def test_the_code_of_a_hooks_cause(cause, default, code):
+    assert fault.code_of(cause, default) == code
+
+
+def test_a_failing_controller_without_fallback_latches_a_controller_fault():
+    class Raises:
+        name = "pid"
+        term_names = ("pid_p", "pid_i", "pid_d")
+
+        def reset(self, ref, y_m, u_a):
+            pass
+
+        def update(self, ref, y_m, u_last_a, dt_s):
+            raise ZeroDivisionError("boom")
+
+        def terms(self):
+            return (0.0, 0.0, 0.0)
+
+        def innovation_m(self):
+            return None
+
+    cfg = shipped_config()
+    drv = Plant()
+    drv.open()
+    sup = Supervisor(stop_on_fault=True)
+    loop = ControlLoop(drv, Raises(), ReferenceProgram(None, 0.05), SimClock(), period_s=DT,
+                       limits=cfg.limits, supervisor=sup)
+    loop.run(0.05)
+    assert sup.state == FAULT and sup.latched.code == fault.CONTROLLER and sup.latched.cycle == 0
+
+
+def test_the_safety_checks_name_their_fault_code():
+    cfg = shipped_config()
+    drv = Plant()
+    loop, sup = _loop(drv, checks=(SafetyMonitor(cfg, DT, drv),))
+    drv.inner.feedback.position_m = 1.0   # far outside the stroke
+    loop.run(0.01)
+    assert sup.latched.code == fault.OUT_OF_RANGE and sup.latched.cause.startswith("out-of-range: ")
+
+
+def test_the_supervisor_owns_the_active_controller():
+    cfg = shipped_config()
+    loop, sup = _loop(Plant(), supervisor=Supervisor(stop_on_fault=False))
+    assert loop.controller is sup.controller and loop.reference is sup.reference
+    new = make_controller("smc-sob", cfg, DT)
+    sup.request_switch(new)
+    loop.run(0.02)
+    assert loop.controller is new is sup.controller and loop.ctl_id == sup.controller_id
+    with pytest.raises(AttributeError):
+        loop.controller = make_controller("pid", cfg, DT)   # read-only: only the supervisor sets it
+
+
+def test_each_driver_declares_its_capabilities():
+    assert SerialDriver.capabilities == DriverCapabilities(heartbeat=True)
+    assert CanDriver.capabilities == DriverCapabilities(heartbeat=True)
+    assert LoopbackDriver.capabilities == DriverCapabilities(lockstep=True, truth=True)
+    assert Driver.capabilities == DriverCapabilities()
+
+
+def test_the_heartbeat_check_follows_the_declaration_not_the_attribute():
+    class Silent(Plant):
+        heartbeat_rx_s = -math.inf    # an attribute alone: not a declared heartbeat
+
+    class Beating(Silent):
+        capabilities = DriverCapabilities(heartbeat=True)
+
+    cfg = shipped_config()
+    for cls, trips in ((Silent, False), (Beating, True)):
+        drv = cls()
+        drv.open()
+        mon = SafetyMonitor(cfg, DT, drv)
+        fb = drv.read()
+        assert mon(fb, 0.0, 0.0) is None
+        mon._t_first -= 10.0   # ten seconds without a heartbeat
+        cause = mon(drv.read(), DT, 0.0)
+        assert (cause is not None and cause.startswith("heartbeat: ")) == trips
+
+
+def test_a_clock_declares_its_spin_and_overshoot():
+    sim, wall = SimClock(), MonotonicClock(150e-6)
+    assert sim.spin_s == 0.0 and math.isnan(sim.sleep_overshoot_s)
+    assert wall.spin_s == 150e-6
