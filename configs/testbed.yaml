@@ -172,7 +172,7 @@ safety:
                                      # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
-  # --- runaway supervision (rtctl.safety.RunawayMonitor): a trip hands over to
+  # --- runaway supervision (rtctl.runaway.RunawayMonitor): a trip hands over to
   # daemon.fallback_controller; a runaway of the fallback (or none configured) latches ---
   runaway_error_floor_mm: 5.0        # |r - y| allowed = floor + factor x |r - r_lagged|; floor: the PID holds within 0.5 mm of a 550 N load, < 2 mm left 3 s after a step
   runaway_error_lag_ms: 250.0        # r_lagged: the reference through the PID's position-loop time constant (~0.24 s at the paper's gains)

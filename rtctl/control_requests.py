@@ -29,11 +29,10 @@ class ControlRequests:
     available: dict[str, tuple[str, ...]]
     unavailable: dict[str, str]
 
-    def make_controller(self, name: str) -> Controller:
-        raise NotImplementedError
+    if TYPE_CHECKING:   # the Daemon's
+        def make_controller(self, name: str) -> Controller: ...
 
-    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]:
-        raise NotImplementedError
+        def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]: ...
 
     def handle(self, req: Mapping[str, Any]) -> dict[str, Any]:
         """Validate and serve one request; RequestError for anything malformed or refused."""

@@ -29,7 +29,7 @@ FEEDBACK = "feedback"           # a feedback check other than the safety ones (r
 TIMING = "timing"               # a timing check other than the safety one
 LINK = "link"                   # the driver raised (EIO, device gone, bus off)
 CONTROLLER = "controller"       # the controller raised or returned a non-finite current, no fallback
-RUNAWAY = "runaway"             # the controller ran away (rtctl.safety.RunawayMonitor), no fallback
+RUNAWAY = "runaway"             # the controller ran away (rtctl.runaway.RunawayMonitor), no fallback
 
 CODES: frozenset[str] = frozenset((STALE_AGE, STALE_SEQ, NON_FINITE, OUT_OF_RANGE, JUMP, FROZEN,
                                    DEVICE_FAULT, HEARTBEAT, OVERRUN, FEEDBACK, TIMING, LINK,

@@ -10,7 +10,7 @@ small batches while the loop sleeps (`SlackGate`) and writes
   daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
   `overruns` (cumulative), `latency_s`, `compute_s`, `runaway_id` (while the fallback runs
   in place of a controller that ran away: the index of the cause in
-  rtctl.safety.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), then the terms of every
+  rtctl.runaway.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), then the terms of every
   controller (NaN where that controller was not the one running), after `#` metadata lines
   (rtctl.logfile: `pandas.read_csv(path, comment="#")`). With `rotate_bytes` the log goes on
   in `NAME.001.csv`, `NAME.002.csv`, ... once a part reaches that size, each part with its

@@ -1,4 +1,4 @@
-"""Runaway supervision (rtctl.safety.RunawayMonitor in the supervisor): the bounds, the hand-over
+"""Runaway supervision (rtctl.runaway.RunawayMonitor in the supervisor): the bounds, the hand-over
 to the fallback controller, the latch when the fallback runs away too, and the done-when runs:
 a deliberately wrong model (the model's valve flow gain 2x the plant's) trips the SMCs before
 the position error reaches 5 mm and PID then holds the nozzle off the soft limits, in HIL and
