@@ -213,9 +213,13 @@ class ControlLoop:
         sup = self.supervisor
         ref = self.ref
         result = self.result
+        safe_a = self.limits.safe_current_a
+        feedback = FEEDBACK
+        nan = math.nan
         record_latency = self.latency.add
         record_compute = self.compute.add
         now = self.clock.now
+        feedback_judged = sup.feedback_judged
         read_and_check, update_with_fallback = self._read_and_check, self._update_with_fallback
         limit, write, record, wait = self._limit, self._write, self._record, self._wait
         t0 = wake = self.t0_s = now()
@@ -227,21 +231,27 @@ class ControlLoop:
             cause = read_and_check(t)
             y = self.y_m
             sup.reference.sample(t, ref)
-            sup.feedback_judged(cycle, t, cause, FEEDBACK)
+            feedback_judged(cycle, t, cause, feedback)
             if cause is not None and sup.ends_run:
                 return t
             if sup.pending and self._commit_requests(cycle, t, y):
                 return t
-            u_cmd = update_with_fallback(cycle, t, y)
-            if u_cmd != u_cmd and sup.ends_run:   # NaN: not active, or a fault latched
-                return t
             state = sup.state
-            u = limit(u_cmd, y, state)
-            if not write(cycle, t, u, state):
+            if state == ARMED or state == RUNNING:
+                u_cmd = update_with_fallback(cycle, t, y)
+                state = sup.state
+                active = state != FAULT      # else the update latched a fault (no fallback)
+                if not active and sup.stop_on_fault:
+                    return t
+            else:
+                u_cmd = nan
+                active = False
+            u = limit(u_cmd, y) if active else safe_a
+            if not write(cycle, t, u, active, state):
                 return t
             compute = now() - wake
             record_compute(compute)
-            record(t, y, u_cmd, u, state, latency, compute)
+            record(t, y, u_cmd, u, state, active, latency, compute)
             cycle += 1
             result.cycles = cycle
             wake = wait(cycle - 1, t)
@@ -260,10 +270,11 @@ class ControlLoop:
             # The controller integrates over the device time between the samples it is given
             # (more than a period after an overrun or a late frame); without a new sample it
             # is not stepped at all, or its observers would run ahead.
-            gap = fb.device_time_s - self._t_device_s
+            t_device = fb.device_time_s
+            gap = t_device - self._t_device_s
             self._new_sample = gap != 0.0
             self._dt_s = gap if 0.0 < gap <= self._max_gap_s else self.period_s
-            self._t_device_s = fb.device_time_s
+            self._t_device_s = t_device
             self.y_m = y
             # --- feedback checks: the one place where feedback is judged ---
             u_last = self.u_a
@@ -283,12 +294,10 @@ class ControlLoop:
         return self.supervisor.state == STOPPING
 
     def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
-        """The active controller's command (NaN when not armed or running), the fallback's when
-        it fails or runs away (the supervisor decides), the held one on a repeated sample."""
+        """The active controller's command while armed or running; the fallback's when it fails
+        or runs away (the supervisor decides; NaN when it latched a fault instead); the held
+        command on a repeated sample."""
         sup = self.supervisor
-        state = sup.state
-        if state != ARMED and state != RUNNING:
-            return math.nan
         ctl = sup.controller
         if not self._new_sample and ctl is self._held_controller:
             return self._held_command_a   # no new sample: the command computed on the last one stands
@@ -310,23 +319,21 @@ class ControlLoop:
         self._held_controller = ctl
         return u_cmd
 
-    def _limit(self, u_cmd_a: float, y_m: float, state: int) -> float:
-        """The current to send: the command shaped by the output limits while armed or running,
-        else the safe current. The one place where the command is shaped."""
-        if state != ARMED and state != RUNNING:
-            return self.limits.safe_current_a
+    def _limit(self, u_cmd_a: float, y_m: float) -> float:
+        """The current to send while armed or running (else the loop sends the safe current):
+        the one place where the command is shaped."""
         shape = self.output_limits
         if shape is not None:
             return shape.apply(u_cmd_a, y_m, self.u_a)
         limit = self.limits.current_limit_a
         return limit if u_cmd_a > limit else (-limit if u_cmd_a < -limit else u_cmd_a)
 
-    def _write(self, cycle: int, t_s: float, u_a: float, state: int) -> bool:
+    def _write(self, cycle: int, t_s: float, u_a: float, enable: bool, state: int) -> bool:
         """Send the current (enabled while armed or running); a link failure latches a fault.
         False when the loop is to stop."""
         self.u_out_a = u_a   # commanded this cycle, whether or not the write gets through
         try:
-            self.driver.write(u_a, state == ARMED or state == RUNNING)
+            self.driver.write(u_a, enable)
         except DriverError as exc:
             sup = self.supervisor
             if sup.state != FAULT:
@@ -338,22 +345,24 @@ class ControlLoop:
             self.supervisor.command_sent()
         return True
 
-    def _record(self, t_s: float, y_m: float, u_cmd_a: float, u_a: float, state: int,
+    def _record(self, t_s: float, y_m: float, u_cmd_a: float, u_a: float, state: int, active: bool,
                 latency_s: float, compute_s: float) -> None:
         """The cycle to the recorder (HIL columns) and the sink (the daemon's telemetry)."""
-        active = state == ARMED or state == RUNNING
-        ctl = self.supervisor.controller
+        sup = self.supervisor
+        ctl = sup.controller
         terms = ctl.terms() if active else _NO_TERMS
-        if self.truth is not None:
-            self._truth_now = self.truth()
+        truth = self.truth
+        if truth is not None:
+            self._truth_now = truth()
         x_true, force = self._truth_now
-        if self.recorder is not None:
-            self.recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
-                                 terms if ctl is self._recorded_controller and terms else self._nan_terms)
-        if self.sink is not None:
-            sup = self.supervisor
-            self.sink.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a, sup.controller_id, state,
-                             self.result.overruns, latency_s, compute_s, terms, sup.runaway_code)
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
+                            terms if ctl is self._recorded_controller and terms else self._nan_terms)
+        sink = self.sink
+        if sink is not None:
+            sink.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a, sup.controller_id, state,
+                        self.result.overruns, latency_s, compute_s, terms, sup.runaway_code)
 
     def _wait(self, cycle: int, t_s: float) -> float | None:
         """Count the periods cycle `cycle` overran (skipped, not caught up), run the timing
@@ -371,8 +380,9 @@ class ControlLoop:
             self.result.overruns += missed
             slot += missed
         self._slot = slot
-        if self.timing_check is not None:
-            cause = self.timing_check(missed)
+        timing_check = self.timing_check
+        if timing_check is not None:
+            cause = timing_check(missed)
             sup = self.supervisor
             if cause is not None and sup.state != FAULT:
                 sup.latch(code_of(cause, TIMING), cause, cycle, t_s)  # the next cycle sends the safe current
