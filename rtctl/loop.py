@@ -5,7 +5,7 @@ One cycle, phase by phase (each a method of ControlLoop):
     _read_and_check        driver.read(), the device time since the last sample, the feedback checks
     _commit_requests       the supervisor applies stop / reset / reference / switch / arm
     _update_with_fallback  controller.update() (the fallback on a failure), the runaway check
-    _limit                 the output limits (the safe current unless armed or running)
+    limit                  output_limits.apply, or _clamp (the safe current unless armed or running)
     _write                 driver.write()
     _record                recorder and telemetry sink
     _wait                  overruns counted and skipped, the timing check, sleep to the next deadline
@@ -36,7 +36,7 @@ from rtctl.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
-from rtctl.fault import FEEDBACK, LINK, TIMING, Fault, code_of
+from rtctl.fault import LINK, TIMING, Fault, code_of
 from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
@@ -166,6 +166,7 @@ class ControlLoop:
         self._held_controller: Controller | None = None   # the controller whose output is held
         self._held_command_a = math.nan
         self._truth_now: tuple[float, float] = (math.nan, math.nan)
+        self._measure_overshoot = self.clock.realtime   # a wall clock's sleep ends late by its overshoot
         self.t_s = 0.0
 
     @property
@@ -214,14 +215,14 @@ class ControlLoop:
         ref = self.ref
         result = self.result
         safe_a = self.limits.safe_current_a
-        feedback = FEEDBACK
         nan = math.nan
         record_latency = self.latency.add
         record_compute = self.compute.add
         now = self.clock.now
         feedback_judged = sup.feedback_judged
         read_and_check, update_with_fallback = self._read_and_check, self._update_with_fallback
-        limit, write, record, wait = self._limit, self._write, self._record, self._wait
+        limit = self.output_limits.apply if self.output_limits is not None else self._clamp
+        write, record, wait = self._write, self._record, self._wait
         t0 = wake = self.t0_s = now()
         cycle = 0
         while self._slot < n_slots:
@@ -231,7 +232,7 @@ class ControlLoop:
             cause = read_and_check(t)
             y = self.y_m
             sup.reference.sample(t, ref)
-            feedback_judged(cycle, t, cause, feedback)
+            feedback_judged(cycle, t, cause)
             if cause is not None and sup.ends_run:
                 return t
             if sup.pending and self._commit_requests(cycle, t, y):
@@ -246,7 +247,7 @@ class ControlLoop:
             else:
                 u_cmd = nan
                 active = False
-            u = limit(u_cmd, y) if active else safe_a
+            u = limit(u_cmd, y, self.u_a) if active else safe_a
             if not write(cycle, t, u, active, state):
                 return t
             compute = now() - wake
@@ -319,12 +320,10 @@ class ControlLoop:
         self._held_controller = ctl
         return u_cmd
 
-    def _limit(self, u_cmd_a: float, y_m: float) -> float:
-        """The current to send while armed or running (else the loop sends the safe current):
-        the one place where the command is shaped."""
-        shape = self.output_limits
-        if shape is not None:
-            return shape.apply(u_cmd_a, y_m, self.u_a)
+    def _clamp(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
+        """The limit phase without output limits: the command clamped to +-current_limit_a.
+        (With them, `output_limits.apply` is the phase: the one place where the command is
+        shaped; the loop sends the safe current instead unless armed or running.)"""
         limit = self.limits.current_limit_a
         return limit if u_cmd_a > limit else (-limit if u_cmd_a < -limit else u_cmd_a)
 
@@ -353,8 +352,9 @@ class ControlLoop:
         terms = ctl.terms() if active else _NO_TERMS
         truth = self.truth
         if truth is not None:
-            self._truth_now = truth()
-        x_true, force = self._truth_now
+            x_true, force = self._truth_now = truth()
+        else:
+            x_true, force = self._truth_now
         recorder = self.recorder
         if recorder is not None:
             recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
@@ -394,7 +394,7 @@ class ControlLoop:
         self.sleep_deadline_s = 0.0
         if wake is None:  # a Clock that does not report its wake-up time
             wake = clock.now()
-        if clock.realtime:
+        if self._measure_overshoot:
             self.overshoot.add(clock.sleep_overshoot_s)
         return wake
 

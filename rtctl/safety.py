@@ -169,7 +169,7 @@ class InputChecks:
         if faults:
             return self._trip(DEVICE_FAULT, float(faults), float(self._dev_mask))
         y = fb.position_m
-        if not math.isfinite(y):
+        if not y - y == 0.0:    # NaN or infinite (math.isfinite without the call)
             return self._trip(NON_FINITE, y, 0.0)
         if y < self._lo or y > self._hi:
             return self._trip(OUT_OF_RANGE, y, self._lo if y < self._lo else self._hi)

@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
-from rtctl.fault import CONTROLLER, RUNAWAY, Fault, code_of
+from rtctl.fault import CONTROLLER, FEEDBACK, RUNAWAY, Fault, code_of
 from rtctl.reference import MinSnapStep, Reference, RefSample, min_snap_duration_s
 from rtctl.runaway import RUNAWAY_KEYS, RunawayMonitor
 
@@ -206,15 +206,16 @@ class Supervisor:
 
     # --- called by the loop -------------------------------------------------------------
 
-    def feedback_judged(self, cycle: int, t_s: float, cause: str | None, default_code: str) -> None:
-        """This cycle's feedback passed every check (`cause` None), or failed one: latch."""
+    def feedback_judged(self, cycle: int, t_s: float, cause: str | None) -> None:
+        """This cycle's feedback passed every check (`cause` None), or failed one: latch (the
+        code its cause names, `link` for a driver error, else `feedback`)."""
         if cause is None:
             self.healthy_cycles += 1
             return
         self.healthy_cycles = 0
         self.last_cause = cause
         if self.state != FAULT:
-            self.latch(code_of(cause, default_code), cause, cycle, t_s)
+            self.latch(code_of(cause, FEEDBACK), cause, cycle, t_s)
 
     def command_sent(self) -> None:
         """The first command of an armed loop went out: running."""
