@@ -383,8 +383,8 @@ class ControlLoop:
         timing_check = self.timing_check
         if timing_check is not None:
             cause = timing_check(missed)
-            sup = self.supervisor
-            if cause is not None and sup.state != FAULT:
+            if cause is not None and self.supervisor.state != FAULT:
+                sup = self.supervisor
                 sup.latch(code_of(cause, TIMING), cause, cycle, t_s)  # the next cycle sends the safe current
                 if sup.ends_run:
                     return None

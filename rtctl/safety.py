@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from rtctl.drivers.base import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG, Driver, Feedback
@@ -307,12 +308,12 @@ class SafetyMonitor:
                     timing_check=monitor.timing)
 
     A hook returns None, or the fault's one-line cause (`<code>: <cause>`, formatted only
-    then). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
+    then; `on_trip()` is called then too). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
     missing heartbeat trips too; the time before the first one counts from the first check.
     """
 
     def __init__(self, config: Config, period_s: float, driver: Driver | None = None,
-                 cfg: SafetyConfig | None = None) -> None:
+                 cfg: SafetyConfig | None = None, on_trip: Callable[[], None] | None = None) -> None:
         cfg = cfg if cfg is not None else parse_safety(config)
         self.cfg = cfg
         self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
@@ -320,13 +321,17 @@ class SafetyMonitor:
         self.limits = OutputLimits(cfg, config.limits, period_s)
         self._hb_driver = driver if driver is not None and driver.capabilities.heartbeat else None
         self._t_first = math.nan
+        self.on_trip = on_trip
 
     def reset(self) -> None:
         self.inputs.reset()
         self._t_first = math.nan
 
     def _cause(self, code: str) -> str:
-        return f"{code}: {self.inputs.describe(code)}"
+        cause = f"{code}: {self.inputs.describe(code)}"
+        if self.on_trip is not None:
+            self.on_trip()
+        return cause
 
     def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
         hb_age = 0.0

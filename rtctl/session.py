@@ -7,7 +7,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rtctl.drivers.base import Feedback
 from rtctl.drivers.faults import FaultSpec
 from rtctl.drivers.loopback import ENABLED, LoopbackDriver
 from rtctl import metrics
@@ -64,31 +63,18 @@ class HilRun:
         return out
 
 
-class SafetyHooks:
-    """The safety monitor's loop hooks, noting the device cycle at which one first returned a cause."""
+class FirstDetection:
+    """The safety monitor's `on_trip`: notes the device cycle at which a hook first returned a cause."""
 
-    __slots__ = ("monitor", "driver", "detected_cycle")
+    __slots__ = ("driver", "cycle")
 
-    def __init__(self, monitor: SafetyMonitor, driver: LoopbackDriver) -> None:
-        self.monitor = monitor
+    def __init__(self, driver: LoopbackDriver) -> None:
         self.driver = driver
-        self.detected_cycle = -1
+        self.cycle = -1
 
-    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
-        cause = self.monitor(fb, t_s, u_last_a)
-        if cause is not None and self.detected_cycle < 0:
-            self.detected_cycle = self.driver.cycle
-        return cause
-
-    def timing(self, missed_periods: int) -> str | None:
-        cause = self.monitor.timing(missed_periods)
-        if cause is not None and self.detected_cycle < 0:
-            self.detected_cycle = self.driver.cycle   # noticed at the end of the late cycle
-        return cause
-
-    def reset(self) -> None:
-        self.monitor.reset()
-        self.detected_cycle = -1
+    def __call__(self) -> None:
+        if self.cycle < 0:
+            self.cycle = self.driver.cycle   # a timing fault: noticed at the end of the late cycle
 
 
 def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int) -> list[dict[str, Any]]:
@@ -143,7 +129,7 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float,
 
 def hil_loop(driver: LoopbackDriver, controller: Controller, reference: Reference, clock: Clock, *,
              period_s: float, limits: LimitsConfig, recorder: ArrayRecorder,
-             safety: SafetyHooks | None = None, supervisor: Supervisor | None = None,
+             safety: SafetyMonitor | None = None, supervisor: Supervisor | None = None,
              sink: TelemetryRing | None = None) -> ControlLoop:
     """The one assembly of a loop on the loopback plant. With `safety`, its checks, output
     limits and timing check are the loop's hooks; without, the loop's defaults (the position
@@ -153,7 +139,7 @@ def hil_loop(driver: LoopbackDriver, controller: Controller, reference: Referenc
                            recorder=recorder, truth=driver.truth, supervisor=supervisor, sink=sink)
     return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
                        recorder=recorder, truth=driver.truth, supervisor=supervisor, checks=(safety,),
-                       output_limits=safety.monitor.limits, timing_check=safety.timing, sink=sink)
+                       output_limits=safety.limits, timing_check=safety.timing, sink=sink)
 
 
 def run_on_loopback(driver: LoopbackDriver, loop: ControlLoop, duration_s: float) -> LoopResult:
@@ -197,7 +183,7 @@ def _recorded_cycles(scenario: Scenario, duration_s: float, rate_hz: float, peri
     return cycles
 
 
-def _daemon_supervisor(config: Config, period_s: float, safety: SafetyHooks) -> Supervisor:
+def _daemon_supervisor(config: Config, period_s: float, safety: SafetyMonitor) -> Supervisor:
     """After a fault the loop runs on with the valve safe: the latch holds to the end. The
     fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
     daemon would do."""
@@ -206,7 +192,7 @@ def _daemon_supervisor(config: Config, period_s: float, safety: SafetyHooks) -> 
     fb_name = parse_daemon_section(config).fallback_controller
     fallback = make_controller(fb_name, config, period_s) if fb_name is not None else None
     return Supervisor(stop_on_fault=False, fallback=fallback,
-                      runaway=RunawayMonitor(safety.monitor.cfg, period_s))
+                      runaway=RunawayMonitor(safety.cfg, period_s))
 
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
@@ -221,7 +207,8 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     if clock is None:
         clock = MonotonicClock() if realtime else SimClock()
     driver = _loopback_for(config, scenario, rate, faults, clock)
-    safety = SafetyHooks(SafetyMonitor(config, period), driver)
+    detection = FirstDetection(driver)
+    safety = SafetyMonitor(config, period, on_trip=detection)
     ctl = make_controller(controller, config, period)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
@@ -232,22 +219,23 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     loop = hil_loop(driver, ctl, reference, clock, period_s=period, limits=config.limits, recorder=rec,
                     safety=safety, supervisor=sup, sink=ring)
     run_on_loopback(driver, loop, duration)
-    return _outcome(config, scenario, controller, rate, driver, loop, safety, ring)
+    return _outcome(config, scenario, controller, rate, driver, loop, safety, detection.cycle, ring)
 
 
 def _outcome(config: Config, scenario: Scenario, controller: str, rate_hz: float, driver: LoopbackDriver,
-             loop: ControlLoop, safety: SafetyHooks, ring: TelemetryRing | None) -> HilRun:
+             loop: ControlLoop, safety: SafetyMonitor, detected_cycle: int,
+             ring: TelemetryRing | None) -> HilRun:
     """The HilRun of a finished run: counts, supervisor's log, fault report and metrics."""
     sup, result, rec = loop.supervisor, loop.result, loop.recorder
     run = HilRun(controller, scenario, rate_hz, result, rec, driver.plant.end_stop_hits,
                  final_state=STATE_NAMES[sup.state],
-                 soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
+                 soft_limit_contacts=safety.limits.soft_stroke_cycles,
                  runaway=sup.first_runaway, fallback=sup.fallback_info,
                  fallback_active=sup.fallback_info is not None and sup.state != FAULT,
                  ring=ring)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
-    detected = safety.detected_cycle if safety.detected_cycle >= 0 else (
+    detected = detected_cycle if detected_cycle >= 0 else (
         round(sup.fault_t_s / loop.period_s) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
     run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
