@@ -224,6 +224,7 @@ class ControlLoop:
         limit = self.output_limits.apply if self.output_limits is not None else self._clamp
         write, record, wait = self._write, self._record, self._wait
         t0 = wake = self.t0_s = now()
+        reference = sup.reference    # changed only by a commit
         cycle = 0
         while self._slot < n_slots:
             t = self.t_s = self._slot * period
@@ -231,12 +232,14 @@ class ControlLoop:
             record_latency(latency)
             cause = read_and_check(t)
             y = self.y_m
-            sup.reference.sample(t, ref)
+            reference.sample(t, ref)
             feedback_judged(cycle, t, cause)
             if cause is not None and sup.ends_run:
                 return t
-            if sup.pending and self._commit_requests(cycle, t, y):
-                return t
+            if sup.pending:
+                if self._commit_requests(cycle, t, y):
+                    return t
+                reference = sup.reference
             state = sup.state
             if state == ARMED or state == RUNNING:
                 u_cmd = update_with_fallback(cycle, t, y)

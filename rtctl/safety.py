@@ -26,6 +26,7 @@ from rtctl.params import HydraulicParams
 from rtctl.config import MA, MM, MS, Config, LimitsConfig
 from rtctl.schema import Reader
 
+_NAN = math.nan
 # The fixed part of the cause text of each code the checks here produce.
 CAUSES: dict[str, str] = {
     OK: "no fault",
@@ -174,19 +175,21 @@ class InputChecks:
             return self._trip(NON_FINITE, y, 0.0)
         if y < self._lo or y > self._hi:
             return self._trip(OUT_OF_RANGE, y, self._lo if y < self._lo else self._hi)
-        if fb.seq == self._last_seq:
+        seq = fb.seq
+        if seq == self._last_seq:
             if fb.fresh:
                 self._repeats += 1
                 if self._repeats >= self._stale_n:
                     return self._trip(STALE_SEQ, float(self._repeats), float(self._stale_n))
             return OK       # no new sample: nothing else to judge
         self._repeats = 0
-        self._last_seq = fb.seq
+        self._last_seq = seq
+        t_dev = fb.device_time_s
         last = self._last_y
         if last == last:    # not NaN: there is a previous sample
             # Travel is judged over the device time between the two samples (a host stall
             # delivers a sample several periods newer), at least one period, at most 1 s.
-            dt = fb.device_time_s - self._last_dev_t
+            dt = t_dev - self._last_dev_t
             if not dt >= self.period_s:
                 dt = self.period_s
             elif dt > 1.0:
@@ -196,7 +199,7 @@ class InputChecks:
             if step > allowed:
                 return self._trip(JUMP, step, allowed)
         self._last_y = y
-        self._last_dev_t = fb.device_time_s
+        self._last_dev_t = t_dev
         # Frozen encoder: a demanding command and not one count of motion for freeze_s.
         du = u_last_a - self._null
         if (du >= self._freeze_i or -du >= self._freeze_i) and not fb.device_faults & FAULT_END_STOP:
@@ -209,7 +212,7 @@ class InputChecks:
             elif t_s - self._freeze_t0 >= self._freeze_s - 1e-9:
                 return self._trip(FROZEN, t_s - self._freeze_t0, self._freeze_s)
         else:
-            self._freeze_t0 = math.nan
+            self._freeze_t0 = _NAN
         return OK
 
     def timing(self, missed_periods: int) -> str:
