@@ -15,12 +15,13 @@ reference): the loop reports what it saw and reads the result back.
 
 Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
 are absolute; a cycle that finishes late counts the periods it missed as overruns and
-skips them (no catch-up burst). The controller is stepped by the device time between
-the samples it is given, and not at all on a repeated sample. Each cycle's wake-up latency (woken minus deadline) and
-compute time (woken to command written) go into histograms; the clock's `sleep_until`
-reports the wake-up instant, so the loop reads the clock once more per cycle, after
-the write, and once after the record for the overrun check. The cycle allocates no
-lists, dicts or strings except on the fault path.
+skips them (no catch-up burst). The controller is stepped by the device time between the
+samples it is given, and not at all on a repeated sample. Each cycle's wake-up latency
+(woken minus deadline) and compute time (woken to command written) go into histograms;
+the clock's `sleep_until` reports the wake-up instant, so the loop reads the clock once
+more per cycle, after the write, and once after the record for the overrun check. The
+cycle allocates no lists, dicts or strings except on the fault path; what it needs is
+bound once per run.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from rtctl.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
-from rtctl.fault import LINK, TIMING, Fault, code_of
+from rtctl.fault import FEEDBACK, LINK, TIMING, Fault, code_of
 from rtctl.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
 from rtctl.telemetry import ArrayRecorder
 
@@ -58,9 +59,7 @@ _isfinite = math.isfinite
 def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> str | None:
     """The encoder position must be a finite number."""
     y = fb.position_m
-    if y - y == 0.0:
-        return None
-    return f"feedback: no valid encoder position ({y})"
+    return None if y - y == 0.0 else f"{FEEDBACK}: no valid encoder position ({y})"
 
 
 DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
@@ -145,7 +144,6 @@ class ControlLoop:
         self.u_a = limits.safe_current_a   # the last current written to the driver
         self.u_out_a = limits.safe_current_a
         self.y_m = math.nan
-        self.t_s = 0.0
         self.latency = TimingHistogram()   # wake-up latency: woken minus deadline
         self.compute = TimingHistogram()   # woken to command written
         self.overshoot = TimingHistogram()  # how late the OS ended the clock's sleep (before its spin)
@@ -157,7 +155,7 @@ class ControlLoop:
         self._nan_terms = (math.nan,) * len(controller.term_names)
         self._begin_run_state()
 
-    def _begin_run_state(self) -> None:
+    def _begin_run_state(self) -> None:   # what one run keeps from cycle to cycle
         self._slot = 0                     # scheduled slot; skipped slots advance it without a cycle
         self._dt_s = self.period_s         # device time since the previous sample (the update's step)
         self._max_gap_s = _MAX_GAP_PERIODS * self.period_s
@@ -180,7 +178,7 @@ class ControlLoop:
         return self.supervisor.reference
 
     @property
-    def ctl_id(self) -> int:
+    def ctl_id(self) -> int:   # the active controller's index in CONTROLLER_NAMES (telemetry)
         return self.supervisor.controller_id
 
     def reset_checks(self) -> None:
