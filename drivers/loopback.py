@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 
 from rtctl.drivers import faults as F
 from rtctl.drivers import protocol, serial_codec
-from rtctl.drivers.base import Driver, DriverIOError, DriverStatus, Feedback, ProtocolError
+from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback, ProtocolError
 from rtctl.drivers.protocol import FAULT_SENSOR
 from rtctl.hil.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME, DeviceCore
 from rtctl.hil.disturbance import DelayedDisturbance, Disturbance
@@ -49,6 +49,7 @@ class LoopbackDriver(Driver):
     """The simulated water-jet servo, stepped by one `period_s` per command."""
 
     name = "loopback"
+    capabilities = DriverCapabilities(lockstep=True, truth=True, disturbance=True)
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,

@@ -7,15 +7,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rtctl.drivers.base import Feedback
 from rtctl.drivers.faults import FaultSpec
 from rtctl.drivers.loopback import ENABLED, LoopbackDriver
 from rtctl import metrics
 from rtctl.clock import Clock, MonotonicClock, SimClock
-from rtctl.config import Config
+from rtctl.config import Config, LimitsConfig
 from rtctl.controllers import make_controller
+from rtctl.controllers.base import Controller
 from rtctl.loop import ControlLoop, LoopResult
-from rtctl.safety import RunawayMonitor, SafetyMonitor
+from rtctl.reference import Reference
+from rtctl.runaway import RunawayMonitor
+from rtctl.safety import SafetyMonitor
 from rtctl.schema import ConfigError
 from rtctl.scenario import Scenario, make_reference
 from rtctl.supervisor import FAULT, STATE_NAMES, Event, Supervisor
@@ -61,31 +63,18 @@ class HilRun:
         return out
 
 
-class _Tripwire:
-    """The safety hooks, noting the device cycle at which one first returned a cause."""
+class FirstDetection:
+    """The safety monitor's `on_trip`: notes the device cycle at which a hook first returned a cause."""
 
-    __slots__ = ("monitor", "driver", "cycle")
+    __slots__ = ("driver", "cycle")
 
-    def __init__(self, monitor: SafetyMonitor, driver: LoopbackDriver) -> None:
-        self.monitor = monitor
+    def __init__(self, driver: LoopbackDriver) -> None:
         self.driver = driver
         self.cycle = -1
 
-    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
-        cause = self.monitor(fb, t_s, u_last_a)
-        if cause is not None and self.cycle < 0:
-            self.cycle = self.driver.cycle
-        return cause
-
-    def timing(self, missed_periods: int) -> str | None:
-        cause = self.monitor.timing(missed_periods)
-        if cause is not None and self.cycle < 0:
-            self.cycle = self.driver.cycle   # noticed at the end of the late cycle
-        return cause
-
-    def reset(self) -> None:
-        self.monitor.reset()
-        self.cycle = -1
+    def __call__(self) -> None:
+        if self.cycle < 0:
+            self.cycle = self.driver.cycle   # a timing fault: noticed at the end of the late cycle
 
 
 def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int) -> list[dict[str, Any]]:
@@ -138,6 +127,73 @@ def evaluate(scenario: Scenario, rec: ArrayRecorder, resolution_m: float,
     return out
 
 
+def hil_loop(driver: LoopbackDriver, controller: Controller, reference: Reference, clock: Clock, *,
+             period_s: float, limits: LimitsConfig, recorder: ArrayRecorder,
+             safety: SafetyMonitor | None = None, supervisor: Supervisor | None = None,
+             sink: TelemetryRing | None = None) -> ControlLoop:
+    """The one assembly of a loop on the loopback plant. With `safety`, its checks, output
+    limits and timing check are the loop's hooks; without, the loop's defaults (the position
+    is finite, a plain clamp to the current limit: a tuning study)."""
+    if safety is None:
+        return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
+                           recorder=recorder, truth=driver.truth, supervisor=supervisor, sink=sink)
+    return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
+                       recorder=recorder, truth=driver.truth, supervisor=supervisor, checks=(safety,),
+                       output_limits=safety.limits, timing_check=safety.timing, sink=sink)
+
+
+def run_on_loopback(driver: LoopbackDriver, loop: ControlLoop, duration_s: float) -> LoopResult:
+    """Open the plant, run the loop for `duration_s`, close. After a fault whose safe command
+    did not get through, the plant coasts until its own watchdog has disabled the valve."""
+    driver.open()
+    try:
+        result = loop.run(duration_s)
+        if result.fault is not None and driver.device_state == ENABLED:
+            driver.coast(driver.watchdog_s + 2 * loop.period_s)
+    finally:
+        driver.close()
+    return result
+
+
+def _loopback_for(config: Config, scenario: Scenario, rate_hz: float, faults: Sequence[FaultSpec],
+                  clock: Clock) -> LoopbackDriver:
+    """The config's plant with the scenario's disturbance and start, and `faults` injected."""
+
+    def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
+        clock.sleep_until(clock.now() + seconds)
+
+    try:
+        return LoopbackDriver(config.plant, config.encoder, 1.0 / rate_hz, scenario.disturbance,
+                              scenario.initial_position_m, faults=faults,
+                              safe_current_a=config.limits.safe_current_a, stall=stall)
+    except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
+        raise ConfigError(f"{config.source}: plant at {rate_hz:g} Hz: {exc}") from None
+
+
+def _recorded_cycles(scenario: Scenario, duration_s: float, rate_hz: float, period_s: float) -> int:
+    """Cycles a run of `duration_s` records; ConfigError when it cannot be evaluated or held."""
+    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
+    if duration_s <= start + 2.0 * period_s:
+        raise ConfigError(f"duration {duration_s:g} s ends before the evaluation of scenario "
+                          f"{scenario.name} starts (t = {start:g} s)")
+    cycles = int(round(duration_s * rate_hz)) + 1
+    if cycles > MAX_RECORDED_CYCLES:
+        raise ConfigError(f"{duration_s:g} s at {rate_hz:g} Hz is {cycles} cycles, more than the "
+                          f"{MAX_RECORDED_CYCLES} a run records; shorten the duration or lower the rate")
+    return cycles
+
+
+def _daemon_supervisor(config: Config, period_s: float, safety: SafetyMonitor) -> Supervisor:
+    """After a fault the loop runs on with the valve safe: the latch holds to the end. The
+    fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
+    daemon would do."""
+    fb_name = config.daemon.fallback_controller
+    fallback = (make_controller(fb_name, config.controllers, config.model, period_s, config.limits.current_limit_a)
+                if fb_name is not None else None)
+    return Supervisor(stop_on_fault=False, fallback=fallback,
+                      runaway=RunawayMonitor(safety.cfg, period_s))
+
+
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
             duration_s: float | None = None, realtime: bool = False,
             clock: Clock | None = None, faults: Sequence[FaultSpec] = (), log: bool = False) -> HilRun:
@@ -149,60 +205,37 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     duration = duration_s if duration_s is not None else scenario.duration_s
     if clock is None:
         clock = MonotonicClock() if realtime else SimClock()
-    run_clock = clock
-
-    def stall(seconds: float) -> None:  # an injected overrun costs the loop's clock that long
-        run_clock.sleep_until(run_clock.now() + seconds)
-
-    try:
-        driver = LoopbackDriver(config.plant, config.encoder, period, scenario.disturbance,
-                                scenario.initial_position_m, faults=faults,
-                                safe_current_a=config.limits.safe_current_a, stall=stall)
-    except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
-        raise ConfigError(f"{config.source}: plant at {rate:g} Hz: {exc}") from None
-    safety = _Tripwire(SafetyMonitor(config, period), driver)
+    driver = _loopback_for(config, scenario, rate, faults, clock)
+    detection = FirstDetection(driver)
+    safety = SafetyMonitor(config, period, on_trip=detection)
     ctl = make_controller(controller, config.controllers, config.model, period, config.limits.current_limit_a)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
-    start = scenario.step.t_step_s if scenario.step is not None else scenario.tracking_from_s
-    if duration <= start + 2.0 * period:
-        raise ConfigError(f"duration {duration:g} s ends before the evaluation of scenario "
-                          f"{scenario.name} starts (t = {start:g} s)")
-    cycles = int(round(duration * rate)) + 1
-    if cycles > MAX_RECORDED_CYCLES:
-        raise ConfigError(f"{duration:g} s at {rate:g} Hz is {cycles} cycles, more than the {MAX_RECORDED_CYCLES} "
-                          "a run records; shorten the duration or lower the rate")
+    cycles = _recorded_cycles(scenario, duration, rate, period)
     rec = ArrayRecorder(cycles, ctl.term_names)
     ring = log_ring(cycles + 7) if log else None
-    # After a fault the loop runs on with the valve safe: the latch holds to the end. The
-    # fallback is the daemon's (`daemon.fallback_controller`), so that HIL shows what the
-    # daemon would do.
-    fb_name = config.daemon.fallback_controller
-    fallback = (make_controller(fb_name, config.controllers, config.model, period, config.limits.current_limit_a)
-                if fb_name is not None else None)
-    sup = Supervisor(stop_on_fault=False, fallback=fallback,
-                     runaway=RunawayMonitor(safety.monitor.cfg, period))
-    loop = ControlLoop(driver, ctl, reference, clock, period_s=period, limits=config.limits,
-                       recorder=rec, truth=driver.truth, supervisor=sup, checks=(safety,),
-                       output_limits=safety.monitor.limits, timing_check=safety.timing, sink=ring)
-    driver.open()
-    try:
-        result = loop.run(duration)
-        if result.fault is not None and driver.device_state == ENABLED:
-            driver.coast(driver.watchdog_s + 2 * period)   # the safe command did not get through
-    finally:
-        driver.close()
-    run = HilRun(controller, scenario, rate, result, rec, driver.plant.end_stop_hits,
+    sup = _daemon_supervisor(config, period, safety)
+    loop = hil_loop(driver, ctl, reference, clock, period_s=period, limits=config.limits, recorder=rec,
+                    safety=safety, supervisor=sup, sink=ring)
+    run_on_loopback(driver, loop, duration)
+    return _outcome(config, scenario, controller, rate, driver, loop, safety, detection.cycle, ring)
+
+
+def _outcome(config: Config, scenario: Scenario, controller: str, rate_hz: float, driver: LoopbackDriver,
+             loop: ControlLoop, safety: SafetyMonitor, detected_cycle: int,
+             ring: TelemetryRing | None) -> HilRun:
+    """The HilRun of a finished run: counts, supervisor's log, fault report and metrics."""
+    sup, result, rec = loop.supervisor, loop.result, loop.recorder
+    run = HilRun(controller, scenario, rate_hz, result, rec, driver.plant.end_stop_hits,
                  final_state=STATE_NAMES[sup.state],
-                 soft_limit_contacts=safety.monitor.limits.soft_stroke_cycles,
+                 soft_limit_contacts=safety.limits.soft_stroke_cycles,
                  runaway=sup.first_runaway, fallback=sup.fallback_info,
                  fallback_active=sup.fallback_info is not None and sup.state != FAULT,
                  ring=ring)
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
-    detected = safety.cycle if safety.cycle >= 0 else (
-        round(sup.fault_t_s / period) if result.fault is not None else -1)   # a link failure
+    detected = detected_cycle if detected_cycle >= 0 else (
+        round(sup.fault_t_s / loop.period_s) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
     run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
     return run
-

@@ -1,4 +1,4 @@
-"""Runaway supervision (rtctl.safety.RunawayMonitor in the supervisor): the bounds, the hand-over
+"""Runaway supervision (rtctl.runaway.RunawayMonitor in the supervisor): the bounds, the hand-over
 to the fallback controller, the latch when the fallback runs away too, and the done-when runs:
 a deliberately wrong model (the model's valve flow gain 2x the plant's) trips the SMCs before
 the position error reaches 5 mm and PID then holds the nozzle off the soft limits, in HIL and
@@ -20,11 +20,11 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT, build_controller, run_cli, shipped_config, wait_daemon_running
-from rtctl import safety as S
 from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
+from rtctl.runaway import RunawayMonitor
 from rtctl.schema import ConfigError, load_yaml
 from rtctl.scenario import load_scenario
 from rtctl.session import run_hil
@@ -55,8 +55,8 @@ def wrong_model(factor: float = 2.0) -> dict:
     return data
 
 
-def monitor(**safety) -> S.RunawayMonitor:
-    return S.RunawayMonitor(parse_config(config_data(safety=safety), "t.yaml").safety, DT)
+def monitor(**safety) -> RunawayMonitor:
+    return RunawayMonitor(parse_config(config_data(safety=safety), "t.yaml").safety, DT)
 
 
 # --- the bounds -----------------------------------------------------------------------------
