@@ -44,11 +44,14 @@ class DriverCapabilities:
     `lockstep`: the device advances one loop period per command, in step with a simulated clock
     (the loop may run faster than real time). `truth`: `truth()` returns the true position (m)
     and the disturbance force (N) of a simulated plant, for the record beside the measurement.
+    `disturbance`: the driver simulates the water-flow force too, and `start_disturbance(params,
+    t0_s)` starts a scenario's from device time `t0_s` (a real rig has its own water).
     """
 
     heartbeat: bool = False
     lockstep: bool = False
     truth: bool = False
+    disturbance: bool = False
 
 
 @dataclass(slots=True)
