@@ -4,6 +4,13 @@ Each request is one line holding a JSON object with a "cmd" key; each reply is o
 line holding a JSON object with "ok" (and "error" when not ok). Requests are parsed
 and validated here and in the handler, in this thread: a malformed request gets an
 error reply and never reaches the loop.
+
+The server shares the interpreter with the control loop, so what it may spend is
+bounded (see the constants below): a request rate (beyond it, every request but
+`status` and `stop` is answered with a one-line "busy" error) and a duty cycle (the
+CPU time the control thread may take per second of wall time; past it the server
+stops reading and the requests wait in the kernel, so a flood slows its client, not
+the loop).
 """
 
 from __future__ import annotations
@@ -32,6 +39,29 @@ MAX_CLIENTS = 32
 # An integer literal longer than this is not a number any request needs (JSON allows any).
 _MAX_INT_DIGITS = 30
 _MAX_PATH_BYTES = 107  # sun_path is 108 bytes including the terminating NUL
+
+REQUEST_RATE_HZ = 50.0
+"""Requests a second served beyond `status` and `stop` (sustained). An operator or a
+supervising program sends a few a second; a `switch` builds a controller and a scenario
+`reference` reads a file in this thread, so a client sending more is refused ("busy")
+rather than served at the loop's expense."""
+REQUEST_BURST = 50
+"""Requests served at once above the sustained rate (a script's burst, 50 clients at once)."""
+ALWAYS_SERVED = frozenset({"status", "stop"})
+"""Never refused as busy: the operator must always be able to look and to stop (they are
+bounded by the duty cycle only, like everything the server does)."""
+DUTY_CYCLE = 0.05
+"""CPU time the control thread may take per second of wall time. Every interpreter-lock
+hand-over between it and the loop can delay a cycle by up to the switch interval (the
+daemon's `gil_switch_interval_us`), so the server's share is kept to 5 % of a core: at
+1 kHz, 50 us a period on average, a quarter of the loop's 200 us spin margin. A flood at
+full speed measured ~230-500 requests/s and 1-20 % missed deadlines without this bound."""
+DUTY_BURST_S = 0.010
+"""CPU time the server may spend at once above its duty cycle (a burst of requests after an
+idle spell: ~50 `status` replies)."""
+MAX_THROTTLE_S = 0.5
+"""Longest pause the duty cycle imposes at once (one very costly request must not stall the
+server for longer)."""
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
@@ -85,7 +115,16 @@ def parse_request(line: bytes) -> dict[str, Any]:
 def reply_to(line: bytes, handler: Handler) -> dict[str, Any]:
     """The reply to one request line (never raises)."""
     try:
-        reply = handler(parse_request(line))
+        req = parse_request(line)
+    except RequestError as exc:
+        return {"ok": False, "error": str(exc)}
+    return serve(req, handler)
+
+
+def serve(req: dict[str, Any], handler: Handler) -> dict[str, Any]:
+    """The reply to one parsed request (never raises)."""
+    try:
+        reply = handler(req)
     except RequestError as exc:
         return {"ok": False, "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a bug in a handler must not kill the server
@@ -139,18 +178,65 @@ def bind_unix(path: str) -> socket.socket:
     return sock
 
 
+class TokenBucket:
+    """`rate` tokens a second, at most `burst` held; `take` spends whole tokens, `charge`
+    spends a measured amount and may leave the bucket in debt (`debt_s` says how long the
+    refill takes to pay it off)."""
+
+    def __init__(self, rate: float, burst: float, *, now: Callable[[], float] = time.monotonic) -> None:
+        if not (rate > 0.0 and burst > 0.0):
+            raise ValueError("need rate > 0 and burst > 0")
+        self.rate = rate
+        self.burst = burst
+        self.tokens = burst
+        self._now = now
+        self._t = now()
+
+    def _refill(self) -> None:
+        t = self._now()
+        self.tokens = min(self.burst, self.tokens + (t - self._t) * self.rate)
+        self._t = t
+
+    def take(self, n: float = 1.0) -> bool:
+        """Spend `n` tokens if they are there."""
+        self._refill()
+        if self.tokens >= n:
+            self.tokens -= n
+            return True
+        return False
+
+    def charge(self, amount: float) -> None:
+        """Spend `amount` whether or not it is there."""
+        self._refill()
+        self.tokens -= amount
+
+    def debt_s(self) -> float:
+        """Seconds until the bucket is out of debt (0 when it is not in debt)."""
+        self._refill()
+        return -self.tokens / self.rate if self.tokens < 0.0 else 0.0
+
+
 class ControlServer:
     """Serves JSON-line requests on a Unix socket in one thread, with `handler` building replies.
 
-    `gate` (a rtctl.loop.SlackGate) times each request into the loop's sleep.
+    `gate` (a rtctl.loop.SlackGate) times the server's work into the loop's sleep; the
+    request rate and the duty cycle are bounded (REQUEST_RATE_HZ, DUTY_CYCLE).
+    `throttled` counts the pauses the duty cycle imposed, `busy` the requests refused.
     """
 
-    def __init__(self, path: str, handler: Handler, *, gate: Any = None, budget_s: float = 300e-6) -> None:
+    def __init__(self, path: str, handler: Handler, *, gate: Any = None, budget_s: float = 300e-6,
+                 rate_hz: float = REQUEST_RATE_HZ, burst: int = REQUEST_BURST,
+                 duty: float = DUTY_CYCLE, duty_burst_s: float = DUTY_BURST_S) -> None:
         self.path = path
         self.handler = handler
         self.gate = gate
         self.budget_s = budget_s
         self.requests = 0
+        self.busy = 0
+        self.throttled = 0
+        self.cpu_s = 0.0
+        self.rate = TokenBucket(rate_hz, burst)
+        self.duty = TokenBucket(duty, duty_burst_s)
         self._sock: socket.socket | None = None
         self._sel = selectors.DefaultSelector()
         self._buffers: dict[socket.socket, bytearray] = {}
@@ -193,16 +279,34 @@ class ControlServer:
         self._sel.close()
 
     def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                events = self._sel.select(timeout=0.2)
-            except OSError:
-                return
-            for key, _ in events:
-                if key.fileobj is self._sock:
-                    self._accept()
-                else:
-                    self._read(key.fileobj)  # type: ignore[arg-type]
+        cpu = time.thread_time
+        try:
+            while not self._stop.is_set():
+                pause = self.duty.debt_s()
+                if pause > 0.0:   # over the duty cycle: clients wait in the kernel's queues
+                    self.throttled += 1
+                    if self._stop.wait(min(pause, MAX_THROTTLE_S)):
+                        return
+                try:
+                    events = self._sel.select(timeout=0.2)
+                except OSError:
+                    return
+                for key, _ in events:
+                    if self.gate is not None:
+                        self.gate.wait(self.budget_s)
+                    c0 = cpu()
+                    if key.fileobj is self._sock:
+                        self._accept()
+                    elif key.fileobj in self._buffers:   # not dropped by an accept above
+                        self._read(key.fileobj)  # type: ignore[arg-type]
+                    used = cpu() - c0
+                    self.cpu_s += used
+                    self.duty.charge(used)
+                    if self.duty.tokens < 0.0:
+                        break   # the rest are still ready at the next select
+        finally:
+            log.info("control socket: %d requests served, %d refused busy, %.3f s CPU, "
+                     "%d pauses for the duty cycle", self.requests, self.busy, self.cpu_s, self.throttled)
 
     def _accept(self) -> None:
         assert self._sock is not None
@@ -248,12 +352,21 @@ class ControlServer:
             del buf[:nl + 1]
             if not line.strip():
                 continue
-            if self.gate is not None:
-                self.gate.wait(self.budget_s)
             self.requests += 1
-            if not self._send(conn, reply_to(line, self.handler)):
+            if not self._send(conn, self._reply(line)):
                 self._drop(conn)
                 return
+
+    def _reply(self, line: bytes) -> dict[str, Any]:
+        try:
+            req = parse_request(line)
+        except RequestError as exc:
+            req, error = None, str(exc)
+        if (req is None or req["cmd"] not in ALWAYS_SERVED) and not self.rate.take():
+            self.busy += 1
+            return {"ok": False, "error": f"busy: more than {self.rate.rate:g} requests/s on the control "
+                                          "socket; try again later (status and stop always answer)"}
+        return {"ok": False, "error": error} if req is None else serve(req, self.handler)
 
     @staticmethod
     def _send(conn: socket.socket, reply: Mapping[str, Any]) -> bool:

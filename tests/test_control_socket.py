@@ -6,12 +6,15 @@ import json
 import os
 import socket
 import stat
+import threading
+import time
 
 import pytest
 
 from conftest import shipped_config
-from rtctl.control_socket import (MAX_LINE_BYTES, ControlServer, ControlSocketError, RequestError,
-                                  bind_unix, parse_request, request)
+from rtctl.control_socket import (ALWAYS_SERVED, DUTY_BURST_S, DUTY_CYCLE, MAX_LINE_BYTES, REQUEST_BURST,
+                                  REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
+                                  TokenBucket, bind_unix, parse_request, request)
 from rtctl.daemon import Daemon, RunOptions
 
 
@@ -113,6 +116,83 @@ def test_client_error_when_nobody_listens(tmp_path):
 
 def test_parse_request_keeps_the_fields():
     assert parse_request(b'{"cmd": "switch", "controller": "pid"}') == {"cmd": "switch", "controller": "pid"}
+
+
+# --- what a flood may cost: the request rate and the duty cycle ---------------------------------
+
+def test_token_bucket_refills_at_its_rate_and_holds_at_most_its_burst():
+    t = [0.0]
+    b = TokenBucket(10.0, 3, now=lambda: t[0])
+    assert [b.take() for _ in range(4)] == [True, True, True, False]
+    t[0] = 0.25                                   # 2.5 tokens back
+    assert [b.take() for _ in range(3)] == [True, True, False]
+    t[0] = 100.0
+    assert b.tokens <= 3 and [b.take() for _ in range(4)] == [True, True, True, False]
+    b.charge(1.0)                                 # in debt by one token: 0.1 s to pay
+    assert b.debt_s() == pytest.approx(0.1)
+    t[0] += 0.1001
+    assert b.debt_s() == 0.0
+
+
+def test_a_flood_gets_one_line_busy_replies_and_status_and_stop_still_answer(server):
+    """Beyond REQUEST_BURST at once (and REQUEST_RATE_HZ sustained) a request is answered with
+    a one-line "busy" error and never reaches the handler; status and stop are always served."""
+    srv, handler = server
+    n = REQUEST_BURST + 40
+    t0 = time.monotonic()
+    replies = _raw(srv.path, b'{"cmd": "switch"}\n' * n + b'{"cmd": "status"}\n{"cmd": "stop"}\n')
+    elapsed = time.monotonic() - t0
+    assert len(replies) == n + 2
+    busy = [r for r in replies[:n] if not r["ok"]]
+    assert all(r["error"].startswith("busy:") and "\n" not in r["error"] for r in busy)
+    # served: the burst plus what the rate refilled while the replies went out
+    assert len(busy) >= n - REQUEST_BURST - REQUEST_RATE_HZ * elapsed - 1, (len(busy), elapsed)
+    assert srv.busy == len(busy) and len(handler.seen) == n - len(busy) + 2
+    assert replies[-2]["ok"] and replies[-2]["echo"] == {"cmd": "status"}
+    assert replies[-1]["ok"] and replies[-1]["echo"] == {"cmd": "stop"}
+    assert {"status", "stop"} <= ALWAYS_SERVED
+
+
+def test_the_duty_cycle_bounds_the_servers_cpu_time(tmp_path):
+    """A flood of `status` (never refused) whose every reply costs 2 ms of CPU: the control
+    thread takes at most DUTY_CYCLE of the wall time (plus its DUTY_BURST_S and one request
+    in progress); the flooding client is slowed instead, and every status still answers."""
+    cost_s = 2e-3
+
+    def costly(req: dict) -> dict:
+        end = time.thread_time() + cost_s
+        while time.thread_time() < end:
+            pass
+        return {}
+
+    srv = ControlServer(str(tmp_path / "ctl.sock"), costly)
+    srv.start()
+    try:
+        answered, worst = [0], [0.0]
+        stop = threading.Event()
+
+        def flood() -> None:
+            while not stop.is_set():
+                t0 = time.monotonic()
+                assert request(srv.path, {"cmd": "status"}, timeout_s=5.0)["ok"]
+                worst[0] = max(worst[0], time.monotonic() - t0)
+                answered[0] += 1
+
+        clients = [threading.Thread(target=flood) for _ in range(3)]
+        t0, c0 = time.monotonic(), srv.cpu_s
+        for c in clients:
+            c.start()
+        time.sleep(2.0)
+        stop.set()
+        for c in clients:
+            c.join(10)
+        wall, cpu = time.monotonic() - t0, srv.cpu_s - c0
+    finally:
+        srv.stop()
+    # unbounded, the three clients got ~1 request per 2 ms: ~100 % of a core
+    assert cpu <= DUTY_CYCLE * wall + DUTY_BURST_S + 2 * cost_s, (cpu, wall, answered[0])
+    assert srv.throttled > 0 and answered[0] >= 0.5 * DUTY_CYCLE * wall / cost_s, (answered[0], srv.throttled)
+    assert worst[0] < 2.0, worst[0]   # each waited for the duty cycle, none for ever
 
 
 @pytest.fixture(scope="module")

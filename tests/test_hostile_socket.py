@@ -177,11 +177,11 @@ def test_fuzz_requests_while_the_loop_runs(daemon, payload):
             assert_well_formed(reply)
 
 
-@pytest.mark.xfail(strict=False, reason="known defect (issue 11, open): a client flooding the control "
-                   "socket as fast as it can (~230 requests/s) makes the loop miss ~20 % of its "
-                   "deadlines on a quiet 2-core machine; the control thread needs a request-rate bound")
 def test_the_loop_kept_its_rate_through_the_fuzz(daemon):
-    """Quiet window vs an attacked window of the same length in the same run."""
+    """Quiet window vs an attacked window of the same length in the same run: one client
+    sending requests as fast as it can. The server's request rate and duty cycle are bounded
+    (rtctl.control_socket.REQUEST_RATE_HZ, DUTY_CYCLE), so the flood slows its client and
+    gets "busy" replies instead of costing the loop its deadlines."""
     a = daemon.status()
     time.sleep(QUIET_S)
     b = daemon.status()
