@@ -133,8 +133,8 @@ class TimingHistogram:
     def summary_us(self) -> dict[str, float]:
         """p50/p99/p99.9/max in microseconds, and the count (for status and benchmarks)."""
         c = self.counts()
-        out = {name: round(percentile_from_counts(c, q, self.resolution_s, self.max_s) * 1e6, 3)
-               for name, q in (("p50", 0.5), ("p99", 0.99), ("p99.9", 0.999))}
+        qs = percentiles_from_counts(c, (0.5, 0.99, 0.999), self.resolution_s, self.max_s)
+        out = {name: round(x * 1e6, 3) for name, x in zip(("p50", "p99", "p99.9"), qs)}
         out["max"] = round(self.max_s * 1e6, 3) if self.count else math.nan
         out["count"] = int(c.sum())
         return out
@@ -144,12 +144,24 @@ def percentile_from_counts(counts: np.ndarray, q: float, resolution_s: float,
                            max_s: float = math.nan) -> float:
     """Quantile of a histogram whose bin i holds values in [i, i+1) x resolution; the last bin
     is the overflow bin, reported as `max_s`."""
-    if not 0.0 < q <= 1.0:
+    return percentiles_from_counts(counts, (q,), resolution_s, max_s)[0]
+
+
+def percentiles_from_counts(counts: np.ndarray, qs: tuple[float, ...], resolution_s: float,
+                            max_s: float = math.nan) -> list[float]:
+    """`percentile_from_counts` for several quantiles at once. Only the occupied bins are
+    summed: a loop's histogram has ~20k bins and a few hundred occupied, and `status` reads
+    two of them in the control thread, holding the interpreter lock the loop needs."""
+    if not all(0.0 < q <= 1.0 for q in qs):
         raise ValueError("q must be in (0, 1]")
-    total = int(counts.sum())
+    occupied = np.flatnonzero(counts)
+    cum = np.cumsum(counts[occupied])
+    total = int(cum[-1]) if len(cum) else 0
     if total == 0:
-        return math.nan
-    i = int(np.searchsorted(np.cumsum(counts), q * total, side="left"))
-    if i >= len(counts) - 1:
-        return max_s
-    return i * resolution_s
+        return [math.nan] * len(qs)
+    last = len(counts) - 1
+    out = []
+    for q in qs:
+        i = int(occupied[np.searchsorted(cum, q * total, side="left")])
+        out.append(max_s if i >= last else i * resolution_s)
+    return out

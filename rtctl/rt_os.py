@@ -8,12 +8,15 @@ helper threads are started: they keep the normal policy and run on any CPU.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import logging
 import os
 import struct
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
@@ -144,3 +147,21 @@ def restore(st: RtState, *, osmod: ModuleType | Any = os, libc: Any = None) -> N
         except OSError:
             pass
         st._policy = None
+
+
+@contextlib.contextmanager
+def loop_thread(settings: RtSettings, switch_interval_s: float) -> Iterator[RtState]:
+    """Run the body as the daemon runs its loop: the interpreter's switch interval shortened
+    (a helper thread waiting for the interpreter lock takes it from the loop after this long,
+    and gives it back as soon; Python's default is 5 ms, ten loop periods at 2 kHz) and
+    `apply(settings)` (the collector frozen and off by default: a full collection of a large
+    process takes milliseconds), both undone on exit. Call from the loop's thread after any
+    helper threads are started."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(switch_interval_s)
+    st = apply(settings)
+    try:
+        yield st
+    finally:
+        restore(st)
+        sys.setswitchinterval(previous)

@@ -8,7 +8,14 @@ slot time minus the DSP's sample time: the DSP's and the link's jitter) plus the
 largest wake-up latency (the command's own lateness). A time metric moves by at most that
 extra delay at each of its two ends; the tracking error by at most the reference's peak
 speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
-they stay tight, and no run is repeated."""
+they stay tight, and no run is repeated.
+
+The loop runs under the daemon's own process settings (rtctl.rt_os.loop_thread with the
+`daemon:` defaults): without them, in this process the collector ran full collections of
+the test session's heap (up to ~10 ms each, triggered by the CAN driver's per-frame
+allocations) and helper threads (the DSP's output reader, the virtual DSP in the virtual-CAN
+test) held the interpreter lock for Python's default 5 ms switch interval, so a quiet
+machine saw 15-25 % missed deadlines and the tests skipped."""
 
 from __future__ import annotations
 
@@ -23,7 +30,7 @@ from rtctl.drivers.loopback import LoopbackDriver
 from rtctl.drivers.registry import make_driver
 from rtctl.hil import dsp as vdsp
 from rtctl.hil.params import DisturbanceParams
-from rtctl import metrics
+from rtctl import metrics, rt_os
 from rtctl.clock import MonotonicClock, SimClock
 from rtctl.config import load_config
 from rtctl.controllers import make_controller
@@ -72,7 +79,14 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     age = FeedbackAge()
     loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,
                        limits=cfg.limits, recorder=rec, checks=(age, finite_position))
-    res = loop.run(DURATION)
+    if clock.realtime:
+        from rtctl.daemon import DaemonConfig
+
+        daemon = DaemonConfig()
+        with rt_os.loop_thread(daemon.rt, daemon.gil_switch_interval_s):
+            res = loop.run(DURATION)
+    else:
+        res = loop.run(DURATION)
     assert res.fault is None, res.fault
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
@@ -103,8 +117,9 @@ def _same_results(rt: dict, lb: dict) -> None:
     from rtctl.daemon import DaemonConfig
 
     j = rt["jitter_s"]
-    why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns)"
     missed = rt["overruns"] / (rt["overruns"] + rt["cycles"])
+    why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns, {missed:.1%} of the deadlines missed)"
+    print(f"transport step: {why}")
     if missed > DaemonConfig().watchdog_max_miss_fraction:
         pytest.skip(f"the host starved the loop: {missed:.0%} of its deadlines missed {why}")
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
