@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.clock import MonotonicClock, SimClock, TimingHistogram, percentile_from_counts
+from rtctl.clock import (MonotonicClock, SimClock, TimingHistogram, percentile_from_counts,
+                         percentiles_from_counts)
 
 
 class FakeTime:
@@ -135,3 +136,18 @@ def test_slack_gate_waits_for_the_loops_sleep():
     assert 0.05 <= time.monotonic() - t < 0.5                          # waited, then gave up
     loop.running = False
     SlackGate(loop, max_wait_s=10.0).wait(1e-3)                        # a stopped loop: at once
+
+
+def test_percentiles_from_occupied_bins_equal_the_full_cumulative_sum():
+    """The summary sums only the occupied bins; the result is the full cumsum's, overflow bin included."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        counts = np.zeros(2001, dtype=np.int64)
+        idx = rng.integers(0, 2001, size=rng.integers(1, 40))
+        counts[idx] = rng.integers(1, 50, size=len(idx))
+        qs = (0.001, 0.5, 0.99, 0.999, 1.0)
+        cum = np.cumsum(counts)
+        full = [7.5 if (i := int(np.searchsorted(cum, q * cum[-1], side="left"))) >= 2000 else i * 1e-6
+                for q in qs]
+        assert percentiles_from_counts(counts, qs, 1e-6, 7.5) == full
+    assert all(math.isnan(x) for x in percentiles_from_counts(np.zeros(10, dtype=np.int64), (0.5,), 1e-6))
