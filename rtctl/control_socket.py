@@ -291,6 +291,10 @@ class ControlServer:
                     events = self._sel.select(timeout=0.2)
                 except OSError:
                     return
+                # Requests of open connections before a new connection: under the duty cycle
+                # the accepts would otherwise outrun the reads, and MAX_CLIENTS would close
+                # connections whose request is waiting.
+                events.sort(key=lambda ev: ev[0].fileobj is self._sock)
                 for key, _ in events:
                     if self.gate is not None:
                         self.gate.wait(self.budget_s)
