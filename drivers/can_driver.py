@@ -88,6 +88,10 @@ class CanDriver(ProtocolDriver):
         # slcan's recv() also returns None for a non-frame line (an adapter's "z\r" ack), so
         # "None" only means "drained" once its serial port has no byte waiting.
         self._pending = getattr(self._bus, "serialPortOrig", None)
+        if self._pending is not None:   # slcan: read its port in chunks, not a byte per call
+            from rtctl.drivers.slcan_port import ChunkedPort
+
+            self._pending = self._bus.serialPortOrig = ChunkedPort(self._pending)
 
     def _close_transport(self) -> None:
         bus, self._bus = self._bus, None

@@ -15,7 +15,9 @@ The loop runs under the daemon's own process settings (rtctl.rt_os.loop_thread w
 the test session's heap (up to ~10 ms each, triggered by the CAN driver's per-frame
 allocations) and helper threads (the DSP's output reader, the virtual DSP in the virtual-CAN
 test) held the interpreter lock for Python's default 5 ms switch interval, so a quiet
-machine saw 15-25 % missed deadlines and the tests skipped."""
+machine saw 15-25 % missed deadlines and the tests skipped. Over slcan, python-can read the
+pty a byte per system call (~0.5 ms a cycle); the CAN driver now reads it in chunks
+(rtctl.drivers.slcan_port)."""
 
 from __future__ import annotations
 
