@@ -9,6 +9,7 @@ range, and a short run with it must finish within its bound.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -50,9 +51,16 @@ NUMBER_TEXT = st.one_of(
     st.text(max_size=12))
 
 
+@functools.cache
+def parser():
+    """One parser for every example (parse_args leaves it unchanged; building it is most of an
+    example's time)."""
+    return build_parser()
+
+
 def parse(argv: list[str]):
     try:
-        return build_parser().parse_args(argv)
+        return parser().parse_args(argv)
     except SystemExit as exc:
         assert exc.code == 2
         return None
