@@ -10,18 +10,25 @@ extra delay at each of its two ends; the tracking error by at most the reference
 speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
 they stay tight, and no run is repeated.
 
-The loop runs under the daemon's own process settings (rtctl.rt_os.loop_thread with the
-`daemon:` defaults): without them, in this process the collector ran full collections of
-the test session's heap (up to ~10 ms each, triggered by the CAN driver's per-frame
-allocations) and helper threads (the DSP's output reader, the virtual DSP in the virtual-CAN
-test) held the interpreter lock for Python's default 5 ms switch interval, so a quiet
-machine saw 15-25 % missed deadlines and the tests skipped. Over slcan, python-can read the
+The loop runs as the shipped service runs the daemon: its process settings
+(rtctl.rt_os.loop_thread with the `daemon:` defaults) and SCHED_FIFO (`daemon.
+sched_fifo_priority`, which configs/rtctl.service grants CAP_SYS_NICE for), and the virtual
+DSP stands in for a board with a processor of its own, so it runs SCHED_FIFO too; where the
+test may not raise priorities it runs without (the margins then take what the load cost).
+Without the process settings, in this process the collector ran collections of the test
+session's heap mid-run (20 in a 1.5 s slcan run, the longest 10 ms quiet and 70 ms loaded,
+triggered by the CAN backend's per-frame allocations), and a helper thread (the DSP's output
+reader, the virtual DSP in the virtual-CAN test) may hold the interpreter lock for Python's
+default 5 ms switch interval; a quiet machine saw 15-25 % missed deadlines and the tests
+skipped. Over slcan, python-can read the
 pty a byte per system call (~0.5 ms a cycle); the CAN driver now reads it in chunks
 (rtctl.drivers.slcan_port)."""
 
 from __future__ import annotations
 
+import os
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -44,6 +51,9 @@ from tests.test_dsp import DspProcess
 RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
 X0, X1, T_STEP, T_MOVE, DURATION = 0.03, 0.05, 0.2, 0.5, 1.5
 FORCE_N = 150.0
+# SCHED_FIFO priorities of the loop's thread and of the virtual DSP's loop (below the loop's:
+# on a real rig the DSP has its own CPU, here it must not preempt the host it serves).
+LOOP_FIFO_PRIORITY, DSP_FIFO_PRIORITY = 50, 49
 # Peak speed of the min-snap move (35/16 x distance / duration).
 V_PEAK_M_S = 35.0 / 16.0 * (X1 - X0) / T_MOVE
 
@@ -85,7 +95,8 @@ def _run(cfg, driver, controller: str, clock) -> dict:
         from rtctl.daemon import DaemonConfig
 
         daemon = DaemonConfig()
-        with rt_os.loop_thread(daemon.rt, daemon.gil_switch_interval_s):
+        rt = replace(daemon.rt, sched_fifo_priority=LOOP_FIFO_PRIORITY)
+        with rt_os.loop_thread(rt, daemon.gil_switch_interval_s):
             res = loop.run(DURATION)
     else:
         res = loop.run(DURATION)
@@ -106,6 +117,14 @@ def _loopback(cfg, controller: str) -> dict:
     return _run(cfg, drv, controller, SimClock())
 
 
+def _dsp_realtime(tid: int) -> None:
+    """The virtual DSP's loop (a process or a thread id) SCHED_FIFO, where this test may."""
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(DSP_FIFO_PRIORITY))
+    except (PermissionError, OSError):
+        pass   # the loop then judges with the jitter that cost
+
+
 def _dsp_args(cfg_path: Path, transport: str) -> list[str]:
     return ["--config", str(cfg_path), "--transport", transport, "--port", "pty", "--x0-mm", str(X0 * 1e3),
             "--force-n", str(FORCE_N), "--watchdog-ms", "500"]
@@ -123,7 +142,7 @@ def _same_results(rt: dict, lb: dict) -> None:
     why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns, {missed:.1%} of the deadlines missed)"
     print(f"transport step: {why}")
     if missed > DaemonConfig().watchdog_max_miss_fraction:
-        pytest.skip(f"the host starved the loop: {missed:.0%} of its deadlines missed {why}")
+        pytest.skip(f"the host starved the loop, its promise cannot be judged {why}")
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
     assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01 + 2 * j), why
@@ -144,6 +163,7 @@ def test_serial_step_matches_loopback(cfg_path, controller):
 
     def once() -> dict:
         with DspProcess(*_dsp_args(cfg_path, "serial")) as dsp:
+            _dsp_realtime(dsp.proc.pid)
             with make_driver("serial", port=dsp.port) as drv:
                 return _run(cfg, drv, controller, MonotonicClock())
     _compare(once, cfg, controller)
@@ -155,6 +175,7 @@ def test_slcan_step_matches_loopback(cfg_path, controller):
 
     def once() -> dict:
         with DspProcess(*_dsp_args(cfg_path, "slcan")) as dsp:
+            _dsp_realtime(dsp.proc.pid)
             with make_driver("can", interface="slcan", channel=dsp.port, bitrate=1000000,
                              bus_sleep_after_open=0) as drv:
                 return _run(cfg, drv, controller, MonotonicClock())
@@ -172,6 +193,7 @@ def test_virtual_can_step_matches_loopback(cfg_path):
         stop = threading.Event()
         th = threading.Thread(target=vdsp.run, args=(core, link, stop), daemon=True)
         th.start()
+        _dsp_realtime(th.native_id)
         try:
             with make_driver("can", interface="virtual", channel="rtctl-step", node_id=1) as drv:
                 return _run(cfg, drv, "smc-sdob", MonotonicClock())
