@@ -6,7 +6,9 @@ to one host period + the link's round trip later than in the lockstep loopback r
 what the jitter measured in the run itself explains: the spread of the feedback's age (host
 slot time minus the DSP's sample time: the DSP's and the link's jitter) plus the host's
 largest wake-up latency (the command's own lateness). A time metric moves by at most that
-extra delay at each of its two ends; the tracking error by at most the reference's peak
+extra delay at each of its two ends (the time to 98 % also by the position offset the
+steady-state bound allows over the response's slope at that crossing: ~70 ms on the PID's
+slow tail, ~3 ms on the SMC's move); the tracking error by at most the reference's peak
 speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
 they stay tight, and no run is repeated.
 
@@ -31,6 +33,7 @@ import threading
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -104,6 +107,10 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
                                             resolution_m=cfg.encoder.resolution_m, final_window_s=0.4))
+    # the response's slope at its 98 % crossing, over +-25 ms (a few encoder counts)
+    t98 = T_STEP + m["time_to_98_s"]
+    y98 = np.interp([t98 - 0.025, t98 + 0.025], t, y)
+    m["slope_98_m_s"] = float(abs(y98[1] - y98[0]) / 0.05)
     m["overruns"] = res.overruns
     m["cycles"] = res.cycles
     lat_max_s = loop.latency.summary_us()["max"] * 1e-6 if clock.realtime else 0.0
@@ -146,7 +153,11 @@ def _same_results(rt: dict, lb: dict) -> None:
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
     assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01 + 2 * j), why
-    assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=0.02 + 2 * j), why
+    # A position offset within the steady-state bound below moves the 98 % crossing by that
+    # offset over the response's slope there: little on a steep move, tens of ms on the PID's tail.
+    offset_m = (0.25 * lb["steady_state_error_mm"] + 0.05) * 1e-3
+    t98_tol = 0.02 + 2 * j + offset_m / max(lb["slope_98_m_s"], 1e-6)
+    assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=t98_tol), why
     assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05, why
     assert rt["max_abs_error_mm"] < (max(2.0 * lb["max_abs_error_mm"], lb["max_abs_error_mm"] + 0.3)
                                      + V_PEAK_M_S * j * 1e3), why
