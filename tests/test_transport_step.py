@@ -8,8 +8,9 @@ slot time minus the DSP's sample time: the DSP's and the link's jitter) plus the
 largest wake-up latency (the command's own lateness). A time metric moves by at most that
 extra delay at each of its two ends (the time to 98 % also by the position offset the
 steady-state bound allows over the response's slope at that crossing: ~70 ms on the PID's
-slow tail, ~3 ms on the SMC's move); the tracking error by at most the reference's peak
-speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
+slow tail, ~3 ms on the SMC's move); the steady-state error, where the response still
+drifts at the end (the PID), by that drift rate times it; the tracking error by at most the
+reference's peak speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
 they stay tight, and no run is repeated.
 
 The loop runs as the shipped service runs the daemon: its process settings
@@ -54,6 +55,7 @@ from tests.test_dsp import DspProcess
 RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
 X0, X1, T_STEP, T_MOVE, DURATION = 0.03, 0.05, 0.2, 0.5, 1.5
 FORCE_N = 150.0
+FINAL_WINDOW_S = 0.4      # the steady state: the mean error over the run's last 0.4 s
 # SCHED_FIFO priorities of the loop's thread and of the virtual DSP's loop (below the loop's:
 # on a real rig the DSP has its own CPU, here it must not preempt the host it serves).
 LOOP_FIFO_PRIORITY, DSP_FIFO_PRIORITY = 50, 49
@@ -106,11 +108,15 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     assert res.fault is None, res.fault
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
-                                            resolution_m=cfg.encoder.resolution_m, final_window_s=0.4))
-    # the response's slope at its 98 % crossing, over +-25 ms (a few encoder counts)
-    t98 = T_STEP + m["time_to_98_s"]
-    y98 = np.interp([t98 - 0.025, t98 + 0.025], t, y)
-    m["slope_98_m_s"] = float(abs(y98[1] - y98[0]) / 0.05)
+                                            resolution_m=cfg.encoder.resolution_m, final_window_s=FINAL_WINDOW_S))
+    # the response's slope at its 98 % crossing, over +-25 ms (a few encoder counts), and over
+    # the final window (the steady state's drift: the PID has not settled at the end)
+    if m["time_to_98_s"] is not None:
+        t98 = T_STEP + m["time_to_98_s"]
+        y98 = np.interp([t98 - 0.025, t98 + 0.025], t, y)
+        m["slope_98_m_s"] = float(abs(y98[1] - y98[0]) / 0.05)
+    tail = t >= t[-1] - FINAL_WINDOW_S
+    m["slope_final_m_s"] = float(abs(np.polyfit(t[tail], y[tail], 1)[0]))
     m["overruns"] = res.overruns
     m["cycles"] = res.cycles
     lat_max_s = loop.latency.summary_us()["max"] * 1e-6 if clock.realtime else 0.0
@@ -158,7 +164,9 @@ def _same_results(rt: dict, lb: dict) -> None:
     offset_m = (0.25 * lb["steady_state_error_mm"] + 0.05) * 1e-3
     t98_tol = 0.02 + 2 * j + offset_m / max(lb["slope_98_m_s"], 1e-6)
     assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=t98_tol), why
-    assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05, why
+    # (an unsettled tail drifts: the extra delay at its two ends moves its mean by the drift rate)
+    drift_mm = lb["slope_final_m_s"] * 2 * j * 1e3
+    assert rt["steady_state_error_mm"] < 1.25 * lb["steady_state_error_mm"] + 0.05 + drift_mm, why
     assert rt["max_abs_error_mm"] < (max(2.0 * lb["max_abs_error_mm"], lb["max_abs_error_mm"] + 0.3)
                                      + V_PEAK_M_S * j * 1e3), why
 
