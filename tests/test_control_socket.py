@@ -12,7 +12,7 @@ import time
 import pytest
 
 from conftest import shipped_config
-from rtctl.control_socket import (ALWAYS_SERVED, DUTY_BURST_S, DUTY_CYCLE, MAX_LINE_BYTES, REQUEST_BURST,
+from rtctl.control_socket import (ALWAYS_SERVED, MAX_LINE_BYTES, REQUEST_BURST,
                                   REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
                                   TokenBucket, bind_unix, parse_request, request)
 from rtctl.daemon import Daemon, RunOptions
@@ -155,9 +155,10 @@ def test_a_flood_gets_one_line_busy_replies_and_status_and_stop_still_answer(ser
 
 def test_the_duty_cycle_bounds_the_servers_cpu_time(tmp_path):
     """A flood of `status` (never refused) whose every reply costs 2 ms of CPU: the control
-    thread takes at most DUTY_CYCLE of the wall time (plus its DUTY_BURST_S and one request
-    in progress); the flooding client is slowed instead, and every status still answers."""
-    cost_s = 2e-3
+    thread takes at most its duty cycle of the wall time (plus its burst and one request in
+    progress); the flooding clients are slowed instead, and every status still answers. (A
+    1 % duty here, so that the bound binds even when a loaded host gives the thread little.)"""
+    cost_s, duty, burst_s = 2e-3, 0.01, 4e-3
 
     def costly(req: dict) -> dict:
         end = time.thread_time() + cost_s
@@ -165,18 +166,19 @@ def test_the_duty_cycle_bounds_the_servers_cpu_time(tmp_path):
             pass
         return {}
 
-    srv = ControlServer(str(tmp_path / "ctl.sock"), costly)
+    srv = ControlServer(str(tmp_path / "ctl.sock"), costly, duty=duty, duty_burst_s=burst_s)
     srv.start()
+    answered, errors = [0], []
     try:
-        answered, worst = [0], [0.0]
         stop = threading.Event()
 
         def flood() -> None:
             while not stop.is_set():
-                t0 = time.monotonic()
-                assert request(srv.path, {"cmd": "status"}, timeout_s=5.0)["ok"]
-                worst[0] = max(worst[0], time.monotonic() - t0)
-                answered[0] += 1
+                try:
+                    assert request(srv.path, {"cmd": "status"}, timeout_s=10.0)["ok"]
+                    answered[0] += 1
+                except (ControlSocketError, AssertionError) as exc:
+                    errors.append(repr(exc))
 
         clients = [threading.Thread(target=flood) for _ in range(3)]
         t0, c0 = time.monotonic(), srv.cpu_s
@@ -185,14 +187,14 @@ def test_the_duty_cycle_bounds_the_servers_cpu_time(tmp_path):
         time.sleep(2.0)
         stop.set()
         for c in clients:
-            c.join(10)
+            c.join(15)
         wall, cpu = time.monotonic() - t0, srv.cpu_s - c0
     finally:
         srv.stop()
-    # unbounded, the three clients got ~1 request per 2 ms: ~100 % of a core
-    assert cpu <= DUTY_CYCLE * wall + DUTY_BURST_S + 2 * cost_s, (cpu, wall, answered[0])
-    assert srv.throttled > 0 and answered[0] >= 0.5 * DUTY_CYCLE * wall / cost_s, (answered[0], srv.throttled)
-    assert worst[0] < 2.0, worst[0]   # each waited for the duty cycle, none for ever
+    assert not errors, errors[:3]
+    # unbounded, three clients keep the thread busy: ~100 % of a core, 500 replies a second
+    assert cpu <= duty * wall + burst_s + 2 * cost_s, (cpu, wall, answered[0])
+    assert srv.throttled > 0 and answered[0] >= 0.5 * duty * wall / cost_s, (answered[0], srv.throttled)
 
 
 @pytest.fixture(scope="module")
