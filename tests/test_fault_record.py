@@ -7,10 +7,9 @@ import math
 
 import pytest
 
-from conftest import shipped_config
+from conftest import build_controller, shipped_config
 from rtctl import fault
 from rtctl.clock import MonotonicClock, SimClock
-from rtctl.controllers import make_controller
 from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback
 from rtctl.drivers.can_driver import CanDriver
 from rtctl.drivers.loopback import LoopbackDriver
@@ -58,7 +57,7 @@ def _loop(driver: Driver, **kw) -> tuple[ControlLoop, Supervisor]:
     cfg = shipped_config()
     sup = kw.pop("supervisor", None) or Supervisor(stop_on_fault=True)
     driver.open()
-    loop = ControlLoop(driver, make_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
+    loop = ControlLoop(driver, build_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
                        period_s=DT, limits=cfg.limits, supervisor=sup, **kw)
     return loop, sup
 
@@ -125,18 +124,18 @@ def test_the_supervisor_owns_the_active_controller():
     cfg = shipped_config()
     loop, sup = _loop(Plant(), supervisor=Supervisor(stop_on_fault=False))
     assert loop.controller is sup.controller and loop.reference is sup.reference
-    new = make_controller("smc-sob", cfg, DT)
+    new = build_controller("smc-sob", cfg, DT)
     sup.request_switch(new)
     loop.run(0.02)
     assert loop.controller is new is sup.controller and loop.ctl_id == sup.controller_id
     with pytest.raises(AttributeError):
-        loop.controller = make_controller("pid", cfg, DT)   # read-only: only the supervisor sets it
+        loop.controller = build_controller("pid", cfg, DT)   # read-only: only the supervisor sets it
 
 
 def test_each_driver_declares_its_capabilities():
     assert SerialDriver.capabilities == DriverCapabilities(heartbeat=True)
     assert CanDriver.capabilities == DriverCapabilities(heartbeat=True)
-    assert LoopbackDriver.capabilities == DriverCapabilities(lockstep=True, truth=True)
+    assert LoopbackDriver.capabilities == DriverCapabilities(lockstep=True, truth=True, disturbance=True)
     assert Driver.capabilities == DriverCapabilities()
 
 
