@@ -11,16 +11,32 @@ from rtctl.hil.dsp_ports import BytePort
 from rtctl.hil.dsp_runner import DspCore
 
 
-class SerialLink:
-    """COBS/CRC frames over a byte port."""
-
-    kind = "serial"
+class _PortLink:
+    """A link over a byte port. A poll keeps the device core and its time for the frame
+    callbacks the decoder makes while it feeds them."""
 
     def __init__(self, port: BytePort, path: str) -> None:
         self.port = port
         self.path = path
         self._core: DspCore | None = None
         self._now = 0.0
+
+    def _read(self, core: DspCore, now_s: float) -> bytes:
+        self._core = core
+        self._now = now_s
+        return self.port.read()
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class SerialLink(_PortLink):
+    """COBS/CRC frames over a byte port."""
+
+    kind = "serial"
+
+    def __init__(self, port: BytePort, path: str) -> None:
+        super().__init__(port, path)
         self._errors_seen = 0
         self._decoder = serial_codec.FrameDecoder(self._frame)
 
@@ -28,9 +44,7 @@ class SerialLink:
         self._core.receive(cmd_id, payload, self._now)
 
     def poll(self, core: DspCore, now_s: float) -> None:
-        self._core = core
-        self._now = now_s
-        data = self.port.read()
+        data = self._read(core, now_s)
         if data:
             d = self._decoder
             d.feed(data)
@@ -42,21 +56,15 @@ class SerialLink:
     def send(self, cmd_id: int, payload: bytes) -> None:
         self.port.write(serial_codec.frame(cmd_id, payload))
 
-    def close(self) -> None:
-        self.port.close()
 
-
-class SlcanLink:
+class SlcanLink(_PortLink):
     """An slcan adapter's device end: CAN frames as ASCII lines over a byte port."""
 
     kind = "slcan"
 
     def __init__(self, port: BytePort, path: str, node_id: int) -> None:
-        self.port = port
-        self.path = path
+        super().__init__(port, path)
         self.node_id = node_id
-        self._core: DspCore | None = None
-        self._now = 0.0
         self.device = slcan_device.SlcanDevice(self._frame)
 
     def _frame(self, arb: int, data: bytes, extended: bool, remote: bool) -> None:
@@ -71,9 +79,7 @@ class SlcanLink:
             self._core.receive(cmd_id, payload, self._now)
 
     def poll(self, core: DspCore, now_s: float) -> None:
-        self._core = core
-        self._now = now_s
-        data = self.port.read()
+        data = self._read(core, now_s)
         if data:
             reply = self.device.feed(data)
             if reply:
@@ -82,9 +88,6 @@ class SlcanLink:
     def send(self, cmd_id: int, payload: bytes) -> None:
         if self.device.is_open:     # a closed adapter forwards nothing
             self.port.write(slcan_device.encode_frame(protocol.can_id(self.node_id, cmd_id), payload))
-
-    def close(self) -> None:
-        self.port.close()
 
 
 class CanLink:
