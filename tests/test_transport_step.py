@@ -6,9 +6,9 @@ to one host period + the link's round trip later than in the lockstep loopback r
 what the jitter measured in the run itself explains: the spread of the feedback's age (host
 slot time minus the DSP's sample time: the DSP's and the link's jitter) plus the host's
 largest wake-up latency (the command's own lateness). A time metric moves by at most that
-extra delay at each of its two ends (the time to 98 % also by the position offset the
-steady-state bound allows over the response's slope at that crossing: ~70 ms on the PID's
-slow tail, ~3 ms on the SMC's move); the steady-state error, where the response still
+extra delay at each of its two ends (the 90 % and 98 % crossings also by the position
+offset the steady-state bound allows over the response's slope at that crossing: ~70 ms at
+98 % on the PID's slow tail, ~3 ms on the SMC's move); the steady-state error, where the response still
 drifts at the end (the PID), by that drift rate times it; the tracking error by at most the
 reference's peak speed times it. On a loaded machine the margins widen by what was measured, on a quiet one
 they stay tight, and no run is repeated.
@@ -23,9 +23,8 @@ session's heap mid-run (20 in a 1.5 s slcan run, the longest 10 ms quiet and 70 
 triggered by the CAN backend's per-frame allocations), and a helper thread (the DSP's output
 reader, the virtual DSP in the virtual-CAN test) may hold the interpreter lock for Python's
 default 5 ms switch interval; a quiet machine saw 15-25 % missed deadlines and the tests
-skipped. Over slcan, python-can read the
-pty a byte per system call (~0.5 ms a cycle); the CAN driver now reads it in chunks
-(rtctl.drivers.slcan_port)."""
+skipped. Over slcan, python-can read the pty a byte per system call (~0.5 ms a cycle); the
+CAN driver now reads it in chunks (rtctl.drivers.can_driver.ChunkedPort)."""
 
 from __future__ import annotations
 
@@ -108,12 +107,13 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     t, y, r, u = (rec.column(c) for c in ("t_s", "y_meas_m", "x_ref_m", "u_a"))
     m = metrics.report(metrics.step_metrics(t, y, r, u, t_step_s=T_STEP, y0_m=X0, target_m=X1,
                                             resolution_m=cfg.encoder.resolution_m, final_window_s=FINAL_WINDOW_S))
-    # the response's slope at its 98 % crossing, over +-25 ms (a few encoder counts), and over
-    # the final window (the steady state's drift: the PID has not settled at the end)
+    # the response's slope at its 90 % and 98 % crossings, over +-25 ms (a few encoder counts),
+    # and over the final window (the steady state's drift: the PID has not settled at the end)
     if m["time_to_98_s"] is not None:
-        t98 = T_STEP + m["time_to_98_s"]
-        y98 = np.interp([t98 - 0.025, t98 + 0.025], t, y)
-        m["slope_98_m_s"] = float(abs(y98[1] - y98[0]) / 0.05)
+        m["slope_98_m_s"] = _slope_at(t, y, T_STEP + m["time_to_98_s"])
+    past_90 = (t >= T_STEP) & ((y - X0) / (X1 - X0) >= 0.9)
+    if past_90.any():
+        m["slope_90_m_s"] = _slope_at(t, y, float(t[np.argmax(past_90)]))
     tail = t >= t[-1] - FINAL_WINDOW_S
     m["slope_final_m_s"] = float(abs(np.polyfit(t[tail], y[tail], 1)[0]))
     m["overruns"] = res.overruns
@@ -121,6 +121,12 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     lat_max_s = loop.latency.summary_us()["max"] * 1e-6 if clock.realtime else 0.0
     m["jitter_s"] = (age.spread_s if clock.realtime else 0.0) + lat_max_s
     return m
+
+
+def _slope_at(t: np.ndarray, y: np.ndarray, t_s: float) -> float:
+    """|dy/dt| (m/s) about `t_s`, over +-25 ms."""
+    y_pair = np.interp([t_s - 0.025, t_s + 0.025], t, y)
+    return float(abs(y_pair[1] - y_pair[0]) / 0.05)
 
 
 def _loopback(cfg, controller: str) -> dict:
@@ -157,10 +163,12 @@ def _same_results(rt: dict, lb: dict) -> None:
         pytest.skip(f"the host starved the loop, its promise cannot be judged {why}")
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
-    assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=0.01 + 2 * j), why
-    # A position offset within the steady-state bound below moves the 98 % crossing by that
-    # offset over the response's slope there: little on a steep move, tens of ms on the PID's tail.
+    # A position offset within the steady-state bound below moves the 90 % and 98 % crossings by
+    # that offset over the response's slope there: little on a steep move, tens of ms on the
+    # PID's slow approach.
     offset_m = (0.25 * lb["steady_state_error_mm"] + 0.05) * 1e-3
+    rise_tol = 0.01 + 2 * j + offset_m / max(lb["slope_90_m_s"], 1e-6)
+    assert rt["rise_time_10_90_s"] == pytest.approx(lb["rise_time_10_90_s"], abs=rise_tol), why
     t98_tol = 0.02 + 2 * j + offset_m / max(lb["slope_98_m_s"], 1e-6)
     assert rt["time_to_98_s"] == pytest.approx(lb["time_to_98_s"], abs=t98_tol), why
     # (an unsettled tail drifts: the extra delay at its two ends moves its mean by the drift rate)
