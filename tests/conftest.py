@@ -75,10 +75,20 @@ def hostile(target: str):
         raise
 
 
+HOSTILE_TIME_S = [0.0, 0]   # seconds spent in the hostile modules' tests (setup, call, teardown); tests
+
+
+def pytest_runtest_logreport(report) -> None:
+    if Path(report.fspath).name.startswith("test_hostile_"):
+        HOSTILE_TIME_S[0] += report.duration
+        HOSTILE_TIME_S[1] += report.when == "call"
+
+
 def _hostile_summary(terminalreporter) -> None:
     if not HOSTILE_COUNTS:
         return
     terminalreporter.section("hostile input: inputs tried per target")
+    terminalreporter.write_line(f"the hostile suite: {HOSTILE_TIME_S[1]} tests, {HOSTILE_TIME_S[0]:.0f} s of this run")
     width = max(len(t) for t in HOSTILE_COUNTS)
     for target, (tried, failed) in sorted(HOSTILE_COUNTS.items()):
         terminalreporter.write_line(f"{target.ljust(width)}  tried {tried:6d}  failures {failed}")
