@@ -180,10 +180,6 @@ def _init_worker(config_path: str, cand: Candidate, scenarios: Sequence[str], sa
     from rtctl.uncertainty import latin_hypercube
     from pathlib import Path
 
-    try:
-        os.nice(10)
-    except OSError:
-        pass
     data = candidate_data(load_config_data(Path(config_path)), cand)
     cfg = parse_config(data, config_path)
     _W["config"] = cfg
@@ -192,6 +188,16 @@ def _init_worker(config_path: str, cand: Candidate, scenarios: Sequence[str], sa
     for name in scenarios:
         sc = load_scenario(name, cfg.plant.stroke_m)
         _W["scenarios"][name] = (sc, latin_hypercube(cfg, sc, samples, seed))
+
+
+def _init_pool_worker(*init: Any) -> None:
+    """A pool worker: `_init_worker` at a lower priority (never the calling process itself,
+    which may be a test session whose real-time tests follow)."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    _init_worker(*init)
 
 
 def _job(args: tuple[str, str, int]) -> RunFigures:
@@ -234,7 +240,7 @@ def evaluate_candidate(config_path: str, cand: Candidate, controllers: Sequence[
         else:
             import multiprocessing as mp
 
-            with mp.get_context("fork").Pool(workers, _init_worker, init) as pool:
+            with mp.get_context("fork").Pool(workers, _init_pool_worker, init) as pool:
                 _collect(pool.imap(_job, jobs, chunksize=2), len(jobs), out, log, progress)
     finally:
         if log is not None:

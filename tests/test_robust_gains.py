@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import warnings
 
 import pytest
@@ -91,8 +92,12 @@ def test_objective_counts_failures_over_a_small_campaign(tmp_path):
     """Four rigs of the default set: the shipped gains fail none; pinning the unscheduled L of
     the old tuning fails some, and the objective charges each failure FAIL_PENALTY."""
     log = tmp_path / "runs.jsonl"
+    niceness = os.nice(0)
     shipped = evaluate_candidate(str(CONFIG_PATH), Candidate(), ["smc-sdob"], ["step-raw"],
                                  samples=4, seed=3, workers=1, log_path=str(log))
+    # in process, the campaign leaves this process's priority alone (only pool workers lower
+    # theirs): the real-time tests that follow in this session run at the priority it started with
+    assert os.nice(0) == niceness
     assert read_log(str(log)) == shipped          # a campaign cut short can be summarised
     old = evaluate_candidate(str(CONFIG_PATH), Candidate(
         gains={"smc-sdob.observer.input_gain_error": 0.0}), ["smc-sdob"], ["step-raw"],
