@@ -23,6 +23,7 @@ rtctl.hil.dsp_faults.
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -35,6 +36,8 @@ from rtctl.hil.dsp_faults import FaultyLink
 from rtctl.hil.dsp_links import CanLink, SerialLink, SlcanLink
 from rtctl.hil.dsp_ports import open_port
 from rtctl.hil.dsp_runner import DspCore, DspSettings, Link, run
+from rtctl import rt_os
+from rtctl.config.daemon import RtSettings
 from rtctl.params import DisturbanceParams
 from rtctl.units import MM, MS
 
@@ -61,7 +64,20 @@ def _parser() -> argparse.ArgumentParser:
                     type=_fault_arg, help="inject a fault, SECONDS after the host first enables the "
                     "valve (repeatable; see FaultyLink)")
     ap.add_argument("--fault-seed", type=int, default=0, help="seed of the injected bit errors")
+    ap.add_argument("--sched-fifo", type=_priority, default=0, metavar="PRIO",
+                    help="run SCHED_FIFO at priority 1-99, as the real DSP's firmware runs unpreempted "
+                         "(needs CAP_SYS_NICE; refused: a warning and on without it; default 0: off)")
     return ap
+
+
+def _priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"a priority 0-99, got {text!r}")
+    return value
 
 
 def _fault_arg(text: str) -> FaultSpec:
@@ -127,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         text = str(exc).strip().splitlines()
         print(f"dsp: error: {text[0] if text else type(exc).__name__}", file=sys.stderr)
         return 2
+    if args.sched_fifo:   # before `run` starts its threads: they inherit the policy
+        logging.basicConfig(stream=sys.stderr, format="dsp: warning: %(message)s")
+        rt_os.apply(RtSettings(sched_fifo_priority=args.sched_fifo, gc_freeze=False))  # warns if refused
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -38,6 +38,13 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
                           timeout=timeout, cwd=cwd or ROOT, env=env)
 
 
+def assert_daemon_ran(proc: subprocess.CompletedProcess) -> None:
+    """A daemon run judged for something other than its timing ended as it should: exit 0, or
+    exit 4 (stopped on a fault, README's exit codes) when the fault was an overrun burst, which
+    a real-time loop on a shared machine may latch and which logs and writes all the same."""
+    assert proc.returncode == 0 or (proc.returncode == 4 and "overrun burst" in proc.stderr), proc.stderr
+
+
 def run_main(*args: str) -> subprocess.CompletedProcess:
     """`rtctl ARGS` in this process (the same code path as `run_cli`, without the start-up
     cost of a new interpreter): exit code, stdout and stderr."""

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from conftest import CONFIGS, SHIPPED_SCENARIOS, run_cli
+from conftest import CONFIGS, SHIPPED_SCENARIOS, assert_daemon_ran, run_cli
 from rtctl.cli import build_parser
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.drivers.faults import FAULT_NAMES
@@ -73,10 +73,8 @@ def test_quiet_and_verbose(tmp_path):
     quiet = run_cli("-q", "run", "--duration", "0.3", "--socket", str(tmp_path / "b"), timeout=60)
     quiet_after = run_cli("run", "-q", "--duration", "0.3", "--socket", str(tmp_path / "c"), timeout=60)
     verbose = run_cli("run", "-v", "--duration", "0.3", "--socket", str(tmp_path / "d"), timeout=60)
-    # The log levels are judged here, not the loop's timing: on a loaded machine the daemon may
-    # stop on an overrun burst (exit 4, README's exit codes), which still logs at every level.
     for proc in (loud, quiet, quiet_after, verbose):
-        assert proc.returncode in (0, 4), proc.stderr
+        assert_daemon_ran(proc)   # the log levels are judged here, not the loop's timing
     assert " INFO " in loud.stderr and " DEBUG " not in loud.stderr
     assert " INFO " not in quiet.stderr and " INFO " not in quiet_after.stderr
     assert " INFO " in verbose.stderr

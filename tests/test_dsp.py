@@ -26,6 +26,12 @@ class DspProcess:
     """`python -m rtctl.hil.dsp ... --port pty` in a subprocess; its event lines in a queue."""
 
     def __init__(self, *args: str) -> None:
+        # SCHED_FIFO, as the real DSP's firmware runs unpreempted: on a shared machine a plain
+        # process is preempted for milliseconds, which a test of the wire must not take for a
+        # fault of the link. 49: below the host loop's 50 (tests' daemon configs), which here
+        # shares the DSP's two CPUs and must not be preempted by the device it serves.
+        if "--sched-fifo" not in args:
+            args = (*args, "--sched-fifo", "49")
         self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()

@@ -7,8 +7,8 @@ time constant within the fits' standard errors (3 sigma of the difference). The 
 delay differs between the two (the link adds up to a period or two) and is not compared.
 Only the daemon's cycles in the running state with regular periods enter the fit (a late
 cycle is left out with its neighbours), so a few overruns do not spoil it; a machine so
-loaded that the virtual DSP misses frames makes this test fail (stale samples are not the
-plant's response), as the other real-time tests do.
+loaded that too few regular stretches remain (the fit's segment count) makes this test
+fail. The daemon and the virtual DSP run SCHED_FIFO where allowed, as on the rig.
 """
 
 from __future__ import annotations
@@ -36,12 +36,13 @@ COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
 
 
 def _config(tmp: Path) -> Path:
-    """serial-dsp.yaml, with the overrun-burst, stale-feedback and heartbeat trips raised: a
-    shared 2-core machine stalls a Python process for tens of ms now and then, which is not
+    """serial-dsp.yaml, the loop SCHED_FIFO (granted to root; else a warning and on), with the
+    overrun-burst, stale-feedback and heartbeat trips raised: a shared 2-core machine stalls a Python process for tens of ms now and then, which is not
     what this test is about (the fit leaves out the stretched periods; the trips have their
     own tests)."""
     path = tmp / "serial.yaml"
     path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
+                                    "daemon": {"sched_fifo_priority": 50},
                                     "safety": {"overrun_trip_periods": 1000, "stale_periods": 200,
                                                "heartbeat_timeout_ms": 5000.0}}))
     return path
@@ -71,11 +72,9 @@ def test_identification_over_serial_matches_loopback(tmp_path):
                 proc.wait()
     header, rows = read_csv(log)
     cycles, overruns = len(rows), rows[-1, header.index("overruns")]
-    assert overruns < 0.05 * (cycles + overruns), (
-        f"the daemon missed {overruns:.0f} of {cycles + overruns:.0f} periods: the machine is too "
-        "loaded for a real-time run (not a failure of the identification)")
+    load = f"(the daemon missed {overruns:.0f} of {cycles + overruns:.0f} periods)"
     serial = run_cli("identify", str(log), "--config", str(cfg_path), "--json", timeout=600)
-    assert serial.returncode == 0, serial.stderr
+    assert serial.returncode == 0, (serial.stderr, load)
 
     lb_log = tmp_path / "loopback.csv"
     run = run_hil(cfg, sc, "pid")
@@ -84,13 +83,13 @@ def test_identification_over_serial_matches_loopback(tmp_path):
     assert loopback.returncode == 0, loopback.stderr
 
     a_all = json.loads(serial.stdout)
-    assert a_all["segments"] >= 150, a_all["segments"]      # >= 15 s of the excitation in the fit
+    assert a_all["segments"] >= 150, (a_all["segments"], load)  # >= 15 s of the excitation in the fit
     a = a_all["parameters"]
     b = json.loads(loopback.stdout)["parameters"]
     report = {k: (a[k]["value"], b[k]["value"], a[k]["se"], b[k]["se"]) for k in COMPARED}
     for k in COMPARED:
         diff = abs(a[k]["value"] - b[k]["value"])
-        assert diff <= 3.0 * np.hypot(a[k]["se"], b[k]["se"]), (k, report)
+        assert diff <= 3.0 * np.hypot(a[k]["se"], b[k]["se"]), (k, report, load)
     # and both are the plant's (the virtual DSP simulates the config's plant)
     assert a["rated_flow_l_min"]["value"] == pytest.approx(cfg.plant.rated_flow_m3_s * 6e4, rel=0.03)
     assert abs(a["valve_null_bias_ma"]["value"] - cfg.plant.valve_null_bias_a * 1e3) < 0.05

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import CONFIGS, run_cli
+from conftest import CONFIGS, assert_daemon_ran, run_cli
 from rtctl import __version__
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.logfile import LOG_MODE, open_log, read_metadata
@@ -42,9 +42,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
     assert hil.returncode == 0, hil.stderr
     run = run_cli("run", "--duration", "1.0", "--socket", str(tmp / "ctl.sock"), "--log", str(tmp / "run.csv"),
                   timeout=60)
-    # the logs are judged here, not the timing: a real-time daemon on a shared machine may latch
-    # an overrun burst and then exits 4 (stopped on a fault) with its log written all the same
-    assert run.returncode == 0 or (run.returncode == 4 and "overrun" in run.stderr), run.stderr
+    assert_daemon_ran(run)   # the logs are judged here, not the timing
     return {"hil": tmp / "hil.csv", "run": tmp / "run.csv"}
 
 
@@ -214,7 +212,7 @@ def test_rotation_keys_are_validated(tmp_path):
 def test_daemon_log_name_takes_the_utc_start_time(tmp_path):
     proc = run_cli("run", "--duration", "0.3", "--socket", str(tmp_path / "s"),
                    "--log", str(tmp_path / "run-%Y%m%dT%H%M%SZ.csv"), timeout=60)
-    assert proc.returncode == 0, proc.stderr
+    assert_daemon_ran(proc)
     (log,) = tmp_path.glob("run-*Z.csv")
     assert len(log.name) == len("run-20260101T000000Z.csv")
     assert read_metadata(log)["start_utc"].replace("-", "").replace(":", "")[:15] == log.name[4:19]

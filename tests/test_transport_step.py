@@ -160,7 +160,9 @@ def _same_results(rt: dict, lb: dict) -> None:
     why = f"(measured jitter {j * 1e3:.1f} ms, {rt['overruns']} overruns, {missed:.1%} of the deadlines missed)"
     print(f"transport step: {why}")
     if missed > DaemonConfig().watchdog_max_miss_fraction:
-        pytest.skip(f"the host starved the loop, its promise cannot be judged {why}")
+        others = sorted(t.name for t in threading.enumerate() if t is not threading.current_thread())
+        pytest.skip(f"the host starved the loop, its promise cannot be judged {why}; "
+                    f"this process's other threads: {others or 'none'}")
     # (the 0-100 % rise time is ill-conditioned at the end of a min-snap move, where one encoder
     # count takes tens of ms: compare the 10-90 % rise and the time to 98 % instead)
     # A position offset within the steady-state bound below moves the 90 % and 98 % crossings by
