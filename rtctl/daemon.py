@@ -273,8 +273,9 @@ class Daemon(ControlRequests):
         except OSError as exc:
             raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
         self.driver.open()
-        self.writer.start()
-        self.house.start()
+        with rt_os.helper_threads(self.cfg.rt):   # SCHED_FIFO below the loop, when it has it
+            self.writer.start()
+            self.house.start()
 
     def _run_loop(self) -> None:
         """The loop in this thread, with the real-time settings applied for its run only."""

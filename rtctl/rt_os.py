@@ -46,12 +46,14 @@ def _libc() -> Any:
     return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
 
 
-def apply(settings: RtSettings, *, osmod: ModuleType | Any = os, libc: Any = None) -> RtState:
-    """Apply the settings to the calling thread / process; never raises."""
+def apply(settings: RtSettings, *, osmod: ModuleType | Any = os, libc: Any = None,
+          label: str = "real-time") -> RtState:
+    """Apply the settings to the calling thread / process; never raises. `label` heads the
+    log lines."""
     st = RtState()
 
     def failed(what: str, exc: BaseException | str) -> None:
-        msg = f"{what}: not applied ({exc}); carrying on without it"
+        msg = f"{label}: {what}: not applied ({exc}); carrying on without it"
         st.failed.append(msg)
         log.warning("%s", msg)
 
@@ -102,7 +104,7 @@ def apply(settings: RtSettings, *, osmod: ModuleType | Any = os, libc: Any = Non
         st._gc = (was_enabled, True)
         st.applied.append("gc frozen and off")
     for msg in st.applied:
-        log.info("real-time: %s", msg)
+        log.info("%s: %s", label, msg)
     return st
 
 
@@ -138,6 +140,33 @@ def restore(st: RtState, *, osmod: ModuleType | Any = os, libc: Any = None) -> N
         except OSError:
             pass
         st._policy = None
+
+
+def helper_priority(settings: RtSettings) -> int:
+    """The SCHED_FIFO priority of the loop's helper threads: one below the loop's (0: off)."""
+    p = settings.sched_fifo_priority
+    return max(1, p - 1) if p else 0
+
+
+@contextlib.contextmanager
+def helper_threads(settings: RtSettings) -> Iterator[None]:
+    """Threads started in the body inherit SCHED_FIFO one below the loop's priority.
+
+    The loop shares the interpreter lock with its helpers (telemetry writer, housekeeping,
+    control socket). A SCHED_OTHER helper preempted by an ordinary process while it holds
+    the lock stalls a SCHED_FIFO loop for a scheduler slice (priority inversion through the
+    lock): beside two CPU-bound processes the loop missed 18 % of its deadlines so. Above
+    ordinary processes, a helper holding the lock runs on and hands it to the loop within the
+    switch interval; below the loop, it never preempts it. Off (no change) when the loop's
+    priority is 0; refused (no CAP_SYS_NICE): a warning, and the helpers run as they were.
+    """
+    prio = helper_priority(settings)
+    st = apply(RtSettings(sched_fifo_priority=prio, gc_freeze=False), label="helper threads") if prio else None
+    try:
+        yield
+    finally:
+        if st is not None:
+            restore(st)
 
 
 @contextlib.contextmanager

@@ -38,6 +38,24 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
                           timeout=timeout, cwd=cwd or ROOT, env=env)
 
 
+def daemon_config(tmp: Path, **safety: object) -> Path:
+    """The shipped config as the service runs it on a rig, for daemon tests about something
+    other than the loop's timing: the loop SCHED_FIFO (`daemon.sched_fifo_priority`; granted
+    to root, else a warning and on), and by default the overrun-burst trip raised to a second,
+    so that a shared host stalling the process (~20 ms now and then, over 100 ms loaded) does
+    not fault the daemon mid-test (the trip has its own tests)."""
+    import yaml
+
+    from rtctl.schema import load_yaml
+
+    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
+    data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
+    data["safety"] = dict(data["safety"], **(safety or {"overrun_trip_periods": 1000}))
+    path = tmp / "daemon.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def assert_daemon_ran(proc: subprocess.CompletedProcess) -> None:
     """A daemon run judged for something other than its timing ended as it should: exit 0, or
     exit 4 (stopped on a fault, README's exit codes) when the fault was an overrun burst, which

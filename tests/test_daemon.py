@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, build_controller, run_cli, shipped_config, wait_daemon_running
+from conftest import CONFIGS, ROOT, build_controller, daemon_config, run_cli, shipped_config, wait_daemon_running
 from rtctl.control_socket import request
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.schema import load_yaml
@@ -46,22 +46,6 @@ def buildable() -> list[str]:
     return out
 
 
-def test_config(tmp_path: Path) -> Path:
-    """The shipped config, with SCHED_FIFO asked for (granted to root; else a warning and on).
-
-    A shared machine stalls a process for ~20 ms now and then, and for over 100 ms when
-    heavily loaded: the overrun-burst trip is raised to a second here so that this run tests
-    switching, not the host (the trip has its own tests).
-    """
-    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
-    data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
-    data["safety"] = dict(data["safety"], overrun_trip_periods=1000)
-    path = tmp_path / "daemon.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-test_config.__test__ = False  # a helper, not a test
 
 
 def ctl(sock: Path, *args: str) -> dict:
@@ -97,7 +81,7 @@ def session(tmp_path_factory):
     env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify.sock"), WATCHDOG_USEC="400000")
     env.pop("WATCHDOG_PID", None)
     with open(err, "w") as ferr:
-        proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(test_config(tmp)),
+        proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp)),
                                  "--socket", str(sock), "--log", str(log)],
                                 cwd=ROOT, env=env, stderr=ferr, stdout=subprocess.DEVNULL)
     out: dict = {"switches": [], "status": []}
@@ -205,7 +189,7 @@ def test_ctl_without_a_daemon_is_one_line_exit_3(tmp_path):
 
 def test_ctl_stop_and_duration(tmp_path):
     sock, log = tmp_path / "c.sock", tmp_path / "r.csv"
-    cfg = str(test_config(tmp_path))   # a run that faults exits 4: the overrun trip raised, as above
+    cfg = str(daemon_config(tmp_path))   # a run that faults exits 4: the overrun trip raised, as above
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", cfg, "--socket", str(sock),
                              "--log", str(log), "--initial-position-mm", "20", "--duration", "30"],
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)

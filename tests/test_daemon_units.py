@@ -178,6 +178,37 @@ def test_default_settings_touch_nothing_but_the_collector():
     assert st.applied == [] and st.failed == []
 
 
+def _policy_of_a_thread_started_in(context) -> tuple[int, int]:
+    seen: list[tuple[int, int]] = []
+
+    def look() -> None:
+        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+
+    with context:
+        th = threading.Thread(target=look)
+        th.start()
+    th.join()
+    return seen[0]
+
+
+def test_helper_threads_inherit_fifo_one_below_the_loop():
+    """The daemon's helpers share the interpreter lock with its SCHED_FIFO loop: they start
+    SCHED_FIFO one below it (rt_os.helper_threads), so an ordinary process cannot preempt one
+    holding the lock; the starting thread's policy is restored after; priority 0 changes nothing."""
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, *before[:1], os.sched_param(before[1]))
+    except PermissionError:
+        pytest.skip("this process may not use SCHED_FIFO (no CAP_SYS_NICE): nothing to inherit")
+    settings = rt_os.RtSettings(sched_fifo_priority=50, gc_freeze=False)
+    assert _policy_of_a_thread_started_in(rt_os.helper_threads(settings)) == (os.SCHED_FIFO, 49)
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    off = rt_os.RtSettings(sched_fifo_priority=0, gc_freeze=False)
+    assert _policy_of_a_thread_started_in(rt_os.helper_threads(off)) == before
+    assert rt_os.helper_priority(rt_os.RtSettings(sched_fifo_priority=1)) == 1
+
+
 CYCLICTEST_OUT = """# /dev/cpu_dma_latency set to 0us
 # Histogram
 000000 000000

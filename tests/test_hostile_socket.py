@@ -33,24 +33,13 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, ROOT, hostile, run_cli, wait_daemon_running
+from conftest import CONFIGS, ROOT, daemon_config, hostile, run_cli, wait_daemon_running
 from rtctl.control_socket import ControlSocketError, request
-from rtctl.schema import load_yaml
 
 HOSTILE = settings(max_examples=100, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 QUIET_S = 1.0          # the baseline window
 REPLY_TIMEOUT_S = 5.0
-
-
-def daemon_config(tmp: Path, **safety) -> Path:
-    """The shipped config; by default the overrun trip is raised so that a stalled shared host
-    does not fault the daemon in the middle of the fuzzing (the trip has its own tests)."""
-    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
-    data["safety"] = dict(data["safety"], **(safety or {"overrun_trip_periods": 1000}))
-    path = tmp / "daemon.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 # `python -m rtctl ARGS` with its address space limited to 2 GB: a daemon that reads a device
