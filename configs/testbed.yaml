@@ -195,6 +195,8 @@ daemon:
   gil_switch_interval_us: 100        # a helper thread holding the interpreter lock yields it to the
                                      # loop within ~100 us (default 5 ms would cost 5 periods)
   sched_fifo_priority: 0             # 1-99 runs the loop thread SCHED_FIFO (needs CAP_SYS_NICE); 0: off
+                                     # its helper threads run one below it: they share the interpreter
+                                     # lock, and one preempted while holding it would stall the loop
   cpu_affinity: []                   # CPUs for the loop thread, e.g. [1] (ideally an isolated one)
   mlockall: false                    # lock the process in RAM (needs CAP_IPC_LOCK or a memlock limit)
   cpu_dma_latency_us: null           # 0 keeps the CPUs out of deep idle states (PM QoS, as cyclictest

@@ -11,6 +11,7 @@ The aggregation and the report are in `rtctl.robustness_report`.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import json
 import os
@@ -116,6 +117,19 @@ def default_workers() -> int:
 Progress = Callable[[int], None]
 
 
+def process_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+    """A pool of `workers` processes, started the fastest safe way."""
+    import multiprocessing
+
+    # fork starts a worker at once with everything imported; with other threads running
+    # (a fork would copy their locks mid-use) each worker starts a clean interpreter instead
+    methods = multiprocessing.get_all_start_methods()
+    method = "fork" if "fork" in methods and threading.active_count() == 1 else (
+        "forkserver" if "forkserver" in methods else "spawn")
+    return concurrent.futures.ProcessPoolExecutor(max_workers=workers,
+                                                  mp_context=multiprocessing.get_context(method))
+
+
 def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | None = None,
               dask_timeout_s: float = 5.0, progress: Progress | None = None) -> list[dict[str, Any]]:
     """Every task's summary, in task order. `progress(k)` is called as the k-th result arrives."""
@@ -128,15 +142,8 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
             if progress:
                 progress(i + 1)
         return results  # type: ignore[return-value]
-    import concurrent.futures as cf
-    import multiprocessing
-
-    # fork starts a worker at once with everything imported; with other threads running
-    # (a fork would copy their locks mid-use) each worker starts a clean interpreter instead
-    methods = multiprocessing.get_all_start_methods()
-    method = "fork" if "fork" in methods and threading.active_count() == 1 else (
-        "forkserver" if "forkserver" in methods else "spawn")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method)) as ex:
+    cf = concurrent.futures
+    with process_pool(workers) as ex:
         futures = {ex.submit(run_task, t): i for i, t in enumerate(tasks)}
         for done, fut in enumerate(cf.as_completed(futures), 1):
             results[futures[fut]] = fut.result()

@@ -19,8 +19,8 @@ import os
 
 import pytest
 
-from conftest import shipped_config
-from rtctl.identification.study import evaluate_model, plant_row, table
+from conftest import CONFIGS, shipped_config
+from rtctl.identification.study import evaluate_model, study_rows, table
 from rtctl.scenario import load_scenario
 from rtctl.uncertainty import apply_variant, latin_hypercube
 
@@ -32,14 +32,16 @@ STEP_MM, TRACKING_MM = 0.02, 1.0
 
 @pytest.fixture(scope="module")
 def rows():
+    """The plants' rows, two at a time on a process pool (~25 s of one core each)."""
     cfg = shipped_config()
     variants = latin_hypercube(cfg, load_scenario("identify", cfg.plant.stroke_m), N_PLANTS, SEED)
+    picked = [v for v in variants if not SUBSET or v.index in SUBSET]
     out = []
-    for v in variants:
-        if SUBSET and v.index not in SUBSET:
-            continue
-        out.append((v, plant_row(cfg, v)))
-        print("\n" + table([out[-1][1]]).splitlines()[-1], flush=True)   # the table, with -s
+    for v, row in zip(picked, study_rows(str(CONFIGS / "testbed.yaml"), N_PLANTS, SEED,
+                                         indices=[v.index for v in picked], workers=2)):
+        assert row["variant"] == v.index
+        out.append((v, row))
+        print("\n" + table([row]).splitlines()[-1], flush=True)   # the table, with -s
     return out
 
 

@@ -6,7 +6,12 @@ arguments and an unreachable scheduler give one line and the README's exit code.
 from __future__ import annotations
 
 import math
+import pickle
+import subprocess
+import sys
 import time
+from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -46,14 +51,18 @@ def serial(short_step):
     return run_campaign(cfg, [load_scenario(str(short_step))], CONTROLLERS, SAMPLES, SEED, workers=1)
 
 
-def test_pool_and_dask_give_the_serial_results_bit_for_bit(serial, short_step):
-    distributed = pytest.importorskip("distributed")
+def test_pool_and_dask_give_the_serial_results_bit_for_bit(serial, short_step, tmp_path):
+    pytest.importorskip("distributed")
     cfg = shipped_config()
     sc = [load_scenario(str(short_step))]
     pooled = run_campaign(cfg, sc, CONTROLLERS, SAMPLES, SEED, workers=2)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        on_dask = run_campaign(cfg, sc, CONTROLLERS, SAMPLES, SEED, dask_address=cluster.scheduler_address)
+    # the LocalCluster in a process of its own: see tests/dask_campaign.py
+    out = tmp_path / "dask.pkl"
+    proc = subprocess.run([sys.executable, str(Path(__file__).with_name("dask_campaign.py")),
+                           str(CONFIGS / "testbed.yaml"), str(short_step), ",".join(CONTROLLERS),
+                           str(SAMPLES), str(SEED), str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    on_dask = SimpleNamespace(**pickle.loads(out.read_bytes()))
     for key, runs in serial.runs.items():
         assert [r["variant"] for r in runs] == list(range(SAMPLES))
         # == on floats: bit-identical, not close
@@ -197,18 +206,17 @@ def test_unreachable_scheduler_gives_one_line_exit_3():
 
 
 def test_unreachable_scheduler_fails_after_the_connect_timeout():
-    """The wait is the given connect timeout (1 s), not distributed's 30 s default: the bound
-    of 10 s leaves room for a loaded machine and is still 3x below the default."""
+    """The wait is the given connect timeout (1 s), not distributed's 30 s default. Run as the
+    user runs it (and so in a process of its own: a Dask client leaves threads behind, see
+    tests/dask_campaign.py); the bound of 20 s leaves room for the interpreter's start-up and
+    imports on a loaded machine and is still below the default alone."""
     pytest.importorskip("distributed")
-    from rtctl.robustness import CampaignError, run_tasks
-
-    cfg = shipped_config()
-    sc = load_scenario("step")
-    tasks = make_tasks(cfg, sc, ["pid"], [select_variant(cfg, sc, "nominal", 1, 0)])
     start = time.perf_counter()
-    with pytest.raises(CampaignError, match="cannot reach the Dask scheduler"):
-        run_tasks(tasks, dask_address="tcp://127.0.0.1:9", dask_timeout_s=1.0)
-    assert time.perf_counter() - start < 10.0
+    p = run_cli("robustness", "--samples", "2", "--scenario", "step", "--controller", "pid",
+                "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "1")
+    elapsed = time.perf_counter() - start
+    assert p.returncode == 3 and "cannot reach the Dask scheduler" in p.stderr, p.stderr
+    assert elapsed < 20.0, elapsed
 
 
 def test_config_without_an_uncertainty_set_is_refused(tmp_path):

@@ -10,13 +10,16 @@ water-flow disturbance) once with the shipped nominal model and once with the id
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
 
 from rtctl.config import Config, default_config_path, load_config
 from rtctl.params import DisturbanceParams
+from rtctl.robustness import process_pool
 from rtctl.identification.fit import FitResult, held_spread, identify
 from rtctl.identification.log import IdentLog
 from rtctl.scenario import load_scenario
@@ -77,9 +80,24 @@ def plant_row(config: Config, variant: Variant, with_true_model: bool = False) -
             "nominal": nominal, "identified": identified, "true": true}
 
 
-def study(config: Config, n: int, seed: int) -> list[dict[str, Any]]:
+def _row(job: tuple[str, int, int, int, bool]) -> dict[str, Any]:
+    """One plant's row, from what pickles (a worker rebuilds the config and the draw)."""
+    config_path, n, seed, index, with_true_model = job
+    config = load_config(config_path)
     excite = load_scenario("identify", config.plant.stroke_m)
-    return [plant_row(config, v) for v in latin_hypercube(config, excite, n, seed)]
+    return plant_row(config, latin_hypercube(config, excite, n, seed)[index], with_true_model)
+
+
+def study_rows(config_path: str, n: int, seed: int, *, indices: Sequence[int] | None = None,
+               workers: int = 1, with_true_model: bool = False) -> Iterator[dict[str, Any]]:
+    """The rows of plants `indices` (default all n) of the draw (n, seed), in order; with
+    `workers` > 1 on a process pool (each plant takes ~20-30 s of one core)."""
+    jobs = [(config_path, n, seed, i, with_true_model) for i in (range(n) if indices is None else indices)]
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_row, jobs)
+        return
+    with process_pool(workers) as pool:
+        yield from pool.map(_row, jobs)
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -103,11 +121,10 @@ def table(rows: list[dict[str, Any]]) -> str:
 def main(argv: list[str]) -> int:
     n = int(argv[0]) if argv else 8
     seed = int(argv[1]) if len(argv) > 1 else 2026
-    config = load_config(default_config_path())
-    excite = load_scenario("identify", config.plant.stroke_m)
     rows = []
-    for v in latin_hypercube(config, excite, n, seed):
-        rows.append(plant_row(config, v, with_true_model=True))
+    for row in study_rows(str(default_config_path()), n, seed, workers=os.cpu_count() or 1,
+                          with_true_model=True):
+        rows.append(row)
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     print(table(rows))
     return 0
