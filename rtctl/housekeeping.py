@@ -88,11 +88,16 @@ class Housekeeping:
         d = self.daemon
         return f"running {d.loop.controller.name} at {d.config.loop.rate_hz:g} Hz"
 
+    def _status_text(self) -> str:
+        fault = self.daemon.supervisor.fault
+        return f"faulted: {fault}" if fault is not None else self._running_text()
+
     def _show_fault(self) -> None:
         fault = self.daemon.supervisor.fault
         if fault != self._shown_fault:
             self._shown_fault = fault
-            self.daemon.notifier.status(f"faulted: {fault}" if fault is not None else self._running_text())
+            if self.ready_sent:   # before READY=1, READY's STATUS says it
+                self.daemon.notifier.status(self._status_text())
 
     def _stop_on_lost_link(self) -> None:
         """The driver failing in every cycle since the last look (whatever fault was latched
@@ -113,7 +118,7 @@ class Housekeeping:
         res = d.loop.result
         cycles, overruns = res.cycles, res.overruns
         if not self.ready_sent and cycles > 0:
-            d.notifier.ready(self._running_text())
+            d.notifier.ready(self._status_text())   # "faulted: ..." when a fault latched first
             self.ready_sent = True
             log.info("running: %s at %g Hz on %s", d.loop.controller.name, d.config.loop.rate_hz,
                      d.driver_name)

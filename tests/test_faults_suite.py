@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -32,8 +33,9 @@ import yaml
 from conftest import CONFIGS, FAULT_TABLE, ROOT, build_controller, run_cli, shipped_config
 from rtctl.drivers.faults import parse_faults
 from rtctl.drivers.serial_driver import SerialDriver
+from rtctl import rt_os
 from rtctl.clock import MonotonicClock
-from rtctl.config import load_config
+from rtctl.config import DaemonConfig, load_config
 from rtctl.loop import ControlLoop
 from rtctl.reference import MinSnapStep
 from rtctl.safety import SafetyMonitor
@@ -295,7 +297,11 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
                            MonotonicClock(), period_s=SP, limits=cfg.limits, supervisor=sup,
                            checks=(gaps, mon), output_limits=mon.limits, timing_check=mon.timing)
         try:
-            loop.run(duration_s)
+            # as the shipped service runs the daemon's loop: its process settings and SCHED_FIFO
+            # (granted to root; else as it was, and the jitter measured below takes the cost)
+            daemon = DaemonConfig()
+            with rt_os.loop_thread(replace(daemon.rt, sched_fifo_priority=50), daemon.gil_switch_interval_s):
+                loop.run(duration_s)
         finally:
             drv.close()
         loop.max_gap_s = gaps.max_gap_s
@@ -418,7 +424,11 @@ def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
     if key == "link":
         assert "Errno 5" in sup.fault and t_detect - t_inject <= 3 * SP + j
     else:
-        assert sup.fault.endswith("watchdog") and t_detect >= float(trip["t_mono"])
+        # t_detect is the detecting cycle's slot (its deadline); it read the feedback after it
+        # woke, up to its wake-up latency later: no earlier than the trip, less that latency
+        assert sup.fault.endswith("watchdog")
+        assert t_detect >= float(trip["t_mono"]) - loop.latency_max_s - log_res_s, (
+            f"detected {ms(float(trip['t_mono']) - t_detect)} before the DSP's trip (jitter {ms(j)})")
     table("serial", name, f"{ms(float(trip['t_mono']) - t_inject)} after onset (DSP watchdog "
           f"{ms(WATCHDOG_S)})", sup.fault)
 

@@ -8,11 +8,10 @@ import shutil
 import socket
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, daemon_config
 from rtctl.config import load_config
 from rtctl.sdnotify import Notifier, status_for_event
 
@@ -108,7 +107,10 @@ def test_daemon_sends_status_on_each_state_change(tmp_path):
     th.start()
     ctl_sock = tmp_path / "ctl.sock"
     env = dict(os.environ, NOTIFY_SOCKET=str(sock_path))
-    proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--duration", "6", "--socket", str(ctl_sock)],
+    # the daemon as the service runs it, SCHED_FIFO (conftest.daemon_config): this test is about
+    # the STATUS= lines, not about a stalled shared host (the overrun trip has its own tests)
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),
+                             "--duration", "6", "--socket", str(ctl_sock)],
                             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 20
@@ -161,5 +163,29 @@ def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
     assert got[0] == ("STATUS=faulted: feedback: stale: seq 7 repeated 5 times; valve at the safe current "
                       "until `rtctl ctl reset`")
     assert got[1] == "STATUS=fallback active: controller smc-sdob raised ValueError; replaced by pid"
+    d.notifier.close()
+    srv.close()
+
+
+def test_a_fault_before_ready_is_what_ready_says(tmp_path):
+    """A fault latched in the first cycles (an overrun burst at start-up): READY=1 carries
+    "faulted: ...", with no STATUS= before it, so `systemctl status` never shows "running"
+    over a latched fault."""
+    from conftest import shipped_config
+    from rtctl.daemon import Daemon, RunOptions
+    from rtctl.fault import TIMING
+
+    path = tmp_path / "n.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(str(path))
+    srv.settimeout(2.0)
+    d = Daemon(shipped_config(), RunOptions(serve=False))
+    d.notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    d.supervisor.latch(TIMING, "overrun: overrun burst: 5 periods missed (limit 5)", 39, 0.039)
+    d.loop.result.cycles = 40
+    d.house._show_fault()
+    d.house._watchdog(0.25)
+    first = srv.recv(4096).decode()
+    assert first == "READY=1\nSTATUS=faulted: overrun: overrun burst: 5 periods missed (limit 5)", first
     d.notifier.close()
     srv.close()
