@@ -41,7 +41,8 @@ class DspProcess:
             raise RuntimeError(f"virtual DSP did not start: {ready!r} {self.proc.stderr.read()!r}")
         self.ready = parse(ready)
         self.port = self.ready["port"]
-        threading.Thread(target=self._pump, daemon=True).start()
+        self._pump_thread = threading.Thread(target=self._pump, daemon=True)
+        self._pump_thread.start()
 
     def _pump(self) -> None:
         for line in self.proc.stdout:
@@ -60,6 +61,16 @@ class DspProcess:
                 continue
             if all(ev.get(k) == v for k, v in match.items()):
                 return ev
+
+    def all_events(self, timeout_s: float = 30.0) -> list[dict[str, str]]:
+        """Stop the DSP and return every event line it printed, to its `exit` line: all of
+        them, however late a loaded host delivers them (the timeout bounds a hang only)."""
+        self.stop()
+        self._pump_thread.join(timeout_s)
+        out = []
+        while not self.lines.empty():
+            out.append(parse(self.lines.get_nowait()))
+        return out
 
     def stop(self) -> None:
         if self.proc.poll() is None:

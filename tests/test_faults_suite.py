@@ -43,7 +43,7 @@ from rtctl.scenario import load_scenario
 from rtctl.schema import load_yaml
 from rtctl.session import run_hil
 from rtctl.supervisor import STATE_NAMES, Supervisor
-from test_dsp import DspProcess, parse
+from test_dsp import DspProcess
 
 CFG = shipped_config()
 SAFETY = CFG.safety
@@ -229,18 +229,6 @@ def serial_cfg(tmp_path_factory) -> Path:
     return _serial_config(tmp / "serial.yaml", stale, 1000)
 
 
-def dsp_events(dsp: DspProcess) -> list[dict[str, str]]:
-    """The DSP's event lines so far: read until none has come for 0.3 s (a loaded host delays them)."""
-    import queue
-
-    out = []
-    while True:
-        try:
-            out.append(parse(dsp.lines.get(timeout=0.3)))
-        except queue.Empty:
-            return out
-
-
 class Gaps:
     """A feedback check that never objects; notes the longest wait for a new sample (loop time)."""
 
@@ -312,7 +300,7 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         res = loop.result
         injected = round(stall[1] / SP) if stall is not None else 0
         loop.missed_share = max(0, res.overruns - injected) / max(1, res.cycles + res.overruns)
-        events = dsp_events(dsp)
+        events = dsp.all_events()   # every line to its exit: a loaded host delays them
     logged = [e for e in iter_events(sup) if e.kind == "fault"]
     return loop, sup, events, logged, drv
 
