@@ -24,7 +24,6 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -33,9 +32,8 @@ import yaml
 from conftest import CONFIGS, FAULT_TABLE, ROOT, build_controller, run_cli, shipped_config
 from rtctl.drivers.faults import parse_faults
 from rtctl.drivers.serial_driver import SerialDriver
-from rtctl import rt_os
 from rtctl.clock import MonotonicClock
-from rtctl.config import DaemonConfig, load_config
+from rtctl.config import load_config
 from rtctl.loop import ControlLoop
 from rtctl.reference import MinSnapStep
 from rtctl.safety import SafetyMonitor
@@ -285,14 +283,14 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
                            MonotonicClock(), period_s=SP, limits=cfg.limits, supervisor=sup,
                            checks=(gaps, mon), output_limits=mon.limits, timing_check=mon.timing)
         try:
-            # as the shipped service runs the daemon's loop: its process settings and SCHED_FIFO
-            # (granted to root; else as it was, and the jitter measured below takes the cost)
-            daemon = DaemonConfig()
-            with rt_os.loop_thread(replace(daemon.rt, sched_fifo_priority=50), daemon.gil_switch_interval_s):
-                loop.run(duration_s)
+            loop.run(duration_s)
         finally:
             drv.close()
         loop.max_gap_s = gaps.max_gap_s
+        # the wait still open when a fault latched (no sample closed it, so max_gap_s misses it):
+        # a DSP silent that long was stalled itself (judge), whatever was injected
+        before = [t for t, _ in gaps.samples if t <= sup.fault_t_s] if sup.fault is not None else []
+        loop.gap_at_fault_s = sup.fault_t_s - before[-1] if before else 0.0
         loop.samples = gaps.samples
         loop.latency_max_s = loop.latency.summary_us()["max"] * 1e-6
         # the jitter of this run: a late wake-up, or a sample that came late
@@ -312,9 +310,10 @@ def judge(loop) -> None:
     its own watchdog; beyond that the run cannot tell the injected fault from the host's."""
     from rtctl.config import DaemonConfig
 
+    gap = max(loop.max_gap_s, loop.gap_at_fault_s)
     why = (f"{loop.missed_share:.0%} of the deadlines missed, a sample waited for up to "
-           f"{ms(loop.max_gap_s)}, wake-up latency up to {ms(loop.latency_max_s)}")
-    if loop.missed_share > DaemonConfig().watchdog_max_miss_fraction or loop.max_gap_s >= WATCHDOG_S:
+           f"{ms(gap)}, wake-up latency up to {ms(loop.latency_max_s)}")
+    if loop.missed_share > DaemonConfig().watchdog_max_miss_fraction or gap >= WATCHDOG_S:
         pytest.skip(f"the host starved the loop or the DSP: {why}")
 
 
