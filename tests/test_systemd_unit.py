@@ -144,10 +144,10 @@ def test_notifier_sends_status(tmp_path):
     srv.close()
 
 
-def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
+def _daemon_notifying(tmp_path):
+    """An unstarted daemon (shipped config) whose notifier sends to a socket read here."""
     from conftest import shipped_config
     from rtctl.daemon import Daemon, RunOptions
-    from rtctl.supervisor import Event
 
     path = tmp_path / "n.sock"
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -155,6 +155,13 @@ def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
     srv.settimeout(2.0)
     d = Daemon(shipped_config(), RunOptions(serve=False))
     d.notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    return d, srv
+
+
+def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
+    from rtctl.supervisor import Event
+
+    d, srv = _daemon_notifying(tmp_path)
     d.house.ready_sent = True
     d.supervisor.events.put(Event(1.0, 1000, "fault", "feedback: stale: seq 7 repeated 5 times"))
     d.supervisor.events.put(Event(2.0, 2000, "fallback", "controller smc-sdob raised ValueError; replaced by pid"))
@@ -171,16 +178,9 @@ def test_a_fault_before_ready_is_what_ready_says(tmp_path):
     """A fault latched in the first cycles (an overrun burst at start-up): READY=1 carries
     "faulted: ...", with no STATUS= before it, so `systemctl status` never shows "running"
     over a latched fault."""
-    from conftest import shipped_config
-    from rtctl.daemon import Daemon, RunOptions
     from rtctl.fault import TIMING
 
-    path = tmp_path / "n.sock"
-    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    srv.bind(str(path))
-    srv.settimeout(2.0)
-    d = Daemon(shipped_config(), RunOptions(serve=False))
-    d.notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    d, srv = _daemon_notifying(tmp_path)
     d.supervisor.latch(TIMING, "overrun: overrun burst: 5 periods missed (limit 5)", 39, 0.039)
     d.loop.result.cycles = 40
     d.house._show_fault()
