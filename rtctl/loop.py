@@ -234,7 +234,8 @@ class ControlLoop:
             feedback_judged(cycle, t, cause)
             if cause is not None and sup.ends_run:
                 return t
-            if sup.pending:
+            answered = sup.pending
+            if answered:
                 if self._commit_requests(cycle, t, y):
                     return t
                 reference = sup.reference
@@ -254,6 +255,8 @@ class ControlLoop:
             compute = now() - wake
             record_compute(compute)
             record(t, y, u_cmd, u, state, active, latency, compute)
+            if answered:
+                sup.deliver()   # the requesters wake with the command out, the loop about to sleep
             cycle += 1
             result.cycles = cycle
             wake = wait(cycle - 1, t)

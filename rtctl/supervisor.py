@@ -77,11 +77,6 @@ class Request:
         self.error: str | None = None
         self.cycle = -1
 
-    def finish(self, cycle: int, error: str | None = None) -> None:
-        self.cycle = cycle
-        self.error = error
-        self.done.set()
-
     def wait(self, timeout_s: float) -> bool:
         return self.done.wait(timeout_s)
 
@@ -134,6 +129,10 @@ class Supervisor:
         self._switch: Request | None = None
         self._reference: Request | None = None
         self._lock = threading.Lock()  # serialises requesters; the loop never takes it
+        # Committed requests whose requesters are still asleep: woken by `deliver` once the
+        # cycle's command is out (a requester woken mid-cycle takes the interpreter lock at the
+        # loop's next system call, the command write, and holds the loop up until it lets go).
+        self._answered: list[Request] = []
 
     @property
     def fault(self) -> str | None:
@@ -226,6 +225,19 @@ class Supervisor:
         """The loop has ended (the valve goes safe): stopping, unless a fault is latched."""
         if self.state != FAULT:
             self.state = STOPPING
+        self.deliver()
+
+    def deliver(self) -> None:
+        """Wake the requesters of the requests committed or refused so far (the loop calls this
+        after its command is written)."""
+        answered, self._answered = self._answered, []
+        for req in answered:
+            req.done.set()
+
+    def _answer(self, req: Request, cycle: int, error: str | None = None) -> None:
+        req.cycle = cycle
+        req.error = error
+        self._answered.append(req)
 
     def latch(self, code: str, cause: str, cycle: int, t_s: float) -> None:
         """Latch a fault (the loop then sends the safe current). A second fault keeps the first."""
@@ -258,17 +270,17 @@ class Supervisor:
             req = getattr(self, slot)
             if req is not None:
                 setattr(self, slot, None)
-                req.finish(cycle, "the loop is stopping")
+                self._answer(req, cycle, "the loop is stopping")
 
     def _commit_reset(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
         req = self._reset
         self._reset = None
         if self.state != FAULT:
-            req.finish(cycle, f"not in fault (state {STATE_NAMES[self.state]})")
+            self._answer(req, cycle, f"not in fault (state {STATE_NAMES[self.state]})")
         elif not math.isfinite(y_m):
-            req.finish(cycle, "no valid position feedback: the fault stays latched")
+            self._answer(req, cycle, "no valid position feedback: the fault stays latched")
         elif self.healthy_cycles < self.reset_healthy_cycles:
-            req.finish(cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
+            self._answer(req, cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
                               f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
                               "the fault stays latched")
         else:
@@ -278,7 +290,7 @@ class Supervisor:
             self.state = CONFIGURED
             self._arm = True
             self.events.put(Event(t_s, cycle, "reset", "fault cleared by request"))
-            req.finish(cycle)
+            self._answer(req, cycle)
 
     def _commit_reference(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
         req = self._reference
@@ -291,9 +303,9 @@ class Supervisor:
             if req.on_commit is not None:
                 req.on_commit(t_s, loop)
             self.events.put(Event(t_s, cycle, "reference", req.payload.label))
-            req.finish(cycle)
+            self._answer(req, cycle)
         else:
-            req.finish(cycle, "no valid position to start the reference from")
+            self._answer(req, cycle, "no valid position to start the reference from")
 
     def _commit_switch(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
         req = self._switch
@@ -310,7 +322,7 @@ class Supervisor:
         if self.runaway is not None:
             self.runaway.restart()
         self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
-        req.finish(cycle)
+        self._answer(req, cycle)
 
     def _commit_arm(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
         self._arm = False

@@ -126,10 +126,12 @@ def test_status_reports_the_active_controller(session):
 def test_no_current_jump_and_no_overrun_at_a_switch(session):
     """The switch is committed in cycle k (row k: one row per cycle). The design promises that
     the switch costs the cycle no more than an ordinary one: the new controller is built by
-    the requester, the loop only seeds it. So the switch cycle's compute (wake-up to command
-    written) may exceed half a period only by the host's jitter measured in this run (the
-    spread of every cycle's compute, p99.9 minus median: a shared host descheduling the
-    loop mid-cycle shows there as well). The switch's work ends with the command write, so
+    the requester, the loop only seeds it, and wakes the requester only once the command is
+    out (woken at the commit, it took the interpreter lock at the command write: the switch
+    cycle computed 950 us in one CI run, 190-530 us here beside a 145 us median). So the
+    switch cycle's compute (wake-up to command written) may exceed half a period only by the
+    host's jitter measured in this run (the spread of every cycle's compute, p99.9 minus
+    median: a shared host descheduling the loop mid-cycle shows there as well). The switch's work ends with the command write, so
     a deadline missed after a switch cycle whose compute was within that bound is the host's
     (the earlier form, "missed only if it woke half a period late", fails whenever the host
     deschedules the loop after the write)."""

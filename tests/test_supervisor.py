@@ -229,6 +229,29 @@ def test_switches_in_order_between_read_and_update_bumplessly():
     assert abs(r["y_meas_m"][-2] - 0.04) < 5e-4  # still holding the set-point
 
 
+def test_a_requester_wakes_only_after_the_command_of_its_cycle_is_written():
+    """A requester woken mid-cycle takes the interpreter lock at the loop's next system call
+    (the command write on a real link) and holds the cycle up: the loop answers a committed
+    request only once the cycle's command is out, a refused one likewise."""
+    check = At({})
+    loop, sup, drv, ring = _loop(checks=(check,), target_m=0.04)
+    reqs = []
+    check.actions = {100: lambda: reqs.append(sup.request_switch(build_controller("pid", shipped_config(), DT))),
+                     200: lambda: reqs.append(sup.request_reset(ReferenceProgram(None, 0.05)))}  # refused
+    woken_at_write: list[bool] = []
+    write = drv.write
+
+    def spy_write(current_a, enable):
+        if reqs and len(woken_at_write) < 2 and round(loop.t_s / DT) in (100, 200):
+            woken_at_write.append(reqs[-1].done.is_set())
+        write(current_a, enable)
+    drv.write = spy_write
+    loop.run(0.3)
+    assert woken_at_write == [False, False]
+    assert [r.cycle for r in reqs] == [100, 200] and all(r.done.is_set() for r in reqs)
+    assert reqs[0].error is None and reqs[1].error.startswith("not in fault")
+
+
 @pytest.mark.parametrize("how", ["raise", "nan"])
 def test_failing_controller_is_replaced_by_the_fallback(how):
     fallback = build_controller("pid", shipped_config(), DT)
