@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         link.close()
     _print_event(f"event=exit rx_ok={core.rx_ok} rx_errors={core.rx_errors} "
-                 f"watchdog_trips={core.watchdog_trips} overruns={core.overruns}")
+                 f"watchdog_trips={core.watchdog_trips} overruns={core.overruns} plant_periods={core.plant_steps}")
     return code
 
 

@@ -137,6 +137,42 @@ def test_metadata_lines_and_column_order_do_not_matter(logs, tmp_path):
     assert json.loads(proc.stdout)["parameters"]["rated_flow_l_min"]["value"] == pytest.approx(6.7, rel=0.02)
 
 
+def test_skipped_periods_and_late_reads_do_not_break_the_fit(logs, tmp_path):
+    """A daemon that overruns skips the missed periods (no rows for them) while the device
+    holds the last current; a late wake-up reads a position that may be the device's next
+    sample. `read_log` puts the skipped periods back with the current held and no position,
+    and leaves late reads out of the comparison only, so such a log keeps its segments and
+    fits as the complete one (shipped plant: 6.7 L/min, no bias, 2 ms)."""
+    from rtctl.identification.fit import SEGMENT_S, cut_segments, identify
+    from rtctl.identification.log import read_log
+
+    rng = np.random.default_rng(7)
+    def overrun(h, r):
+        n = len(r)
+        latency = np.zeros(n)
+        late = rng.choice(n, n // 50, replace=False)       # 2 % of the reads 0.3-0.9 period late
+        latency[late] = rng.uniform(0.3e-3, 0.9e-3, len(late))
+        keep = np.ones(n, dtype=bool)
+        for k in rng.choice(n - 4, n // 25, replace=False):  # 4 % of the cycles overrun by 1-3 periods
+            keep[k + 1:k + 1 + rng.integers(1, 4)] = False
+        keep[-1] = True
+        return h + ["latency_s"], np.column_stack([r, latency])[keep]
+    cfg = shipped_config()
+    full = read_log(logs["run"], cfg.loop.period_s)
+    path = _rewrite(logs["run"], tmp_path / "overruns.csv", overrun)
+    log = read_log(path, cfg.loop.period_s)
+    assert len(log.t_s) == len(full.t_s) and np.allclose(np.diff(log.t_s), cfg.loop.period_s)
+    held = ~np.isfinite(log.y_m)
+    assert 0.05 < held.mean() < 0.2 and not log.compared[held].any() and log.valid[held].all()
+    n_full = cut_segments(full, SEGMENT_S, cfg.plant.stroke_m).count
+    assert cut_segments(log, SEGMENT_S, cfg.plant.stroke_m).count >= 0.9 * n_full
+    fit = identify(log, cfg.model, resolution_m=cfg.encoder.resolution_m)
+    v = fit.values
+    assert v["rated_flow_l_min"] == pytest.approx(6.7, rel=0.01), v
+    assert abs(v["valve_null_bias_ma"]) < 0.05 and v["spool_time_constant_ms"] == pytest.approx(2.0, rel=0.1), v
+    assert fit.samples < fit.segments * round(SEGMENT_S / cfg.loop.period_s)   # the held rows are not compared
+
+
 @pytest.mark.parametrize("case, needle", [
     ("short", "too short"),
     ("flat", "no excitation"),

@@ -5,10 +5,11 @@ The daemon (`rtctl run`, serial driver) drives the virtual DSP's plant; `rtctl c
 identified from a lockstep loopback run must give the same flow gain, null bias and spool
 time constant within the fits' standard errors (3 sigma of the difference). The transport
 delay differs between the two (the link adds up to a period or two) and is not compared.
-Only the daemon's cycles in the running state with regular periods enter the fit (a late
-cycle is left out with its neighbours), so a few overruns do not spoil it; a machine so
-loaded that too few regular stretches remain (the fit's segment count) makes this test
-fail. The daemon and the virtual DSP run SCHED_FIFO where allowed, as on the rig.
+Only the daemon's cycles in the running state enter the fit; the periods an overrun
+skipped are put back with the current held, and late reads are not compared, so the
+daemon's overruns do not spoil it. The virtual DSP's own late wake-ups do (see
+DSP_LATE_SHARE_MAX): a host that starves it is reported as a skip with the figures. The
+daemon and the virtual DSP run SCHED_FIFO where allowed, as on the rig.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ from tests.test_daemon import ctl, wait_up
 from tests.test_dsp import DspProcess
 
 COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
+# A virtual DSP that wakes late integrates the plant over the missed periods with the newest
+# current (a real DSP is not starved so); the host's log cannot show it, and the fit takes it
+# for the plant. Measured here: late wake-ups in 10 % and 18 % of its periods moved the flow
+# gain by -2.4 % and +3.0 % (an error about proportional to the share), so above 2 % the
+# test's 3 % bound judges the host rather than the identification.
+DSP_LATE_SHARE_MAX = 0.02
 
 
 def _config(tmp: Path) -> Path:
@@ -70,9 +77,14 @@ def test_identification_over_serial_matches_loopback(tmp_path):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+        dsp_exit = next(e for e in reversed(dsp.all_events()) if e.get("event") == "exit")
     header, rows = read_csv(log)
     cycles, overruns = len(rows), rows[-1, header.index("overruns")]
-    load = f"(the daemon missed {overruns:.0f} of {cycles + overruns:.0f} periods)"
+    load = (f"(the daemon missed {overruns:.0f} of {cycles + overruns:.0f} periods; the virtual DSP woke late "
+            f"{dsp_exit['overruns']} times in {dsp_exit['plant_periods']} periods)")
+    late_share = int(dsp_exit["overruns"]) / max(int(dsp_exit["plant_periods"]), 1)
+    if late_share > DSP_LATE_SHARE_MAX:
+        pytest.skip(f"the host starved the virtual DSP, the run is not a rig's: {load}")
     serial = run_cli("identify", str(log), "--config", str(cfg_path), "--json", timeout=600)
     assert serial.returncode == 0, (serial.stderr, load)
 

@@ -46,6 +46,7 @@ VALIDATION_SEGMENT_S = 0.5      # validation simulations: longer, from the measu
 MAX_DELAY = 3                   # periods of transport delay the fit allows
 MIN_DELAY = -0.9                # (see identify: no bound at the physical 0)
 STOP_MARGIN_M = 2e-3            # segments that come this close to an end stop are not used
+MIN_COMPARED_SHARE = 0.8        # a segment compares at least this share of its rows' positions
 FIT_SUBSTEPS_MIN = 4            # RK4 sub-steps per period in the fit (tests/test_identify_simulate.py)
 IDENTIFIABLE_REL_SE = 0.1
 METHOD = "trf"       # a parameter is called identifiable when its relative SE is below this
@@ -154,18 +155,29 @@ class Segments:
         return len(self.starts)
 
 
+def _held(y: np.ndarray) -> np.ndarray:
+    """`y` with each NaN replaced by the last finite value before it."""
+    idx = np.where(np.isfinite(y), np.arange(len(y)), 0)
+    return y[np.maximum.accumulate(idx)]
+
+
 def cut_segments(log: IdentLog, seconds: float, stroke_m: float, pad: int = MAX_DELAY) -> Segments:
-    """Consecutive, non-overlapping segments of valid cycles away from the end stops."""
+    """Consecutive, non-overlapping segments of valid cycles away from the end stops, their
+    first pad + 1 positions measured (the start) and most of the rest."""
     length = max(10, int(round(seconds / log.period_s)))
     span = length + pad + 1
-    ok = log.valid & (log.y_m > STOP_MARGIN_M) & (log.y_m < stroke_m - STOP_MARGIN_M)
+    y = _held(log.y_m)   # a row without a position (a skipped period) is where the last one was
+    ok = log.valid & (y > STOP_MARGIN_M) & (y < stroke_m - STOP_MARGIN_M)
     starts = []
     a = 0
     n = len(ok)
     # bad[k] = number of unusable rows before k: a window is clean when the count does not grow
     bad = np.concatenate(([0], np.cumsum(~ok)))
+    unseen = np.concatenate(([0], np.cumsum(~log.compared)))
+    most = (1.0 - MIN_COMPARED_SHARE) * length
     while a + span <= n:
-        if bad[a + span] - bad[a] == 0:
+        if (bad[a + span] - bad[a] == 0 and unseen[a + pad + 1] - unseen[a] == 0
+                and unseen[a + span] - unseen[a + pad + 1] <= most):
             starts.append(a)
             a += length   # the compared rows follow on; the next pad overlaps this segment's end
         else:
@@ -230,7 +242,10 @@ class _Problem:
         self.log, self.seg, self.prior, self.params = log, seg, prior, params
         self.scale = 1.0 / resolution_m         # residuals in encoder counts
         rows = seg.starts[:, None] + seg.pad + np.arange(seg.length)[None, :]
-        self.y = log.y_m[rows]                  # (S, length)
+        self.w = log.compared[rows].astype(float)          # (S, length): 1 where compared
+        self.weighted = not bool(self.w.all())
+        self.compared = int(self.w.sum())
+        self.y = np.where(self.w > 0.0, log.y_m[rows], 0.0)
         self.x0 = log.y_m[seg.starts]
         self.evaluations = 0
         self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
@@ -246,8 +261,12 @@ class _Problem:
                                  self.x0, self.log.period_s, substeps)
 
     def _project(self, e: np.ndarray) -> np.ndarray:
-        """Remove each segment's mean along the last axis (the unknown offset)."""
-        return e - e.mean(axis=-1, keepdims=True)
+        """Remove each segment's mean along the last axis (the unknown offset); rows not
+        compared weigh nothing."""
+        if not self.weighted:
+            return e - e.mean(axis=-1, keepdims=True)
+        w = self.w
+        return w * (e - (w * e).sum(axis=-1, keepdims=True) / w.sum(axis=-1, keepdims=True))
 
     def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key = theta.tobytes()
@@ -302,10 +321,15 @@ def _covariances(J: np.ndarray, r: np.ndarray, seg: Segments, dof: int) -> tuple
     return classical, clustered
 
 
-def _fit_percent(y: np.ndarray, yhat: np.ndarray) -> float:
-    """NRMSE fit % of a prediction, against each segment's own mean as the naive predictor."""
-    ref = y - y.mean(axis=-1, keepdims=True)
-    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / np.linalg.norm(ref)))
+def _fit_percent(y: np.ndarray, yhat: np.ndarray, w: np.ndarray | None = None) -> float:
+    """NRMSE fit % of a prediction, against each segment's own mean as the naive predictor
+    (over the rows where `w`, when given)."""
+    if w is None:
+        ref = y - y.mean(axis=-1, keepdims=True)
+        return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / np.linalg.norm(ref)))
+    y0 = np.where(w, y, 0.0)
+    ref = np.where(w, y0 - y0.sum(axis=-1, keepdims=True) / w.sum(axis=-1, keepdims=True), 0.0)
+    return float(100.0 * (1.0 - np.linalg.norm(np.where(w, y0 - yhat, 0.0)) / np.linalg.norm(ref)))
 
 
 def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: float,
@@ -323,9 +347,11 @@ def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: flo
     rows = seg.starts[:, None] + seg.pad + np.arange(seg.length)[None, :]
     y = log.y_m[rows]
     err = pred[0] - y
-    return {"log": log.source, "fit_percent": _fit_percent(y, pred[0]), "segments": seg.count,
-            "segment_s": VALIDATION_SEGMENT_S, "rms_error_um": float(np.sqrt(np.mean(err ** 2)) * 1e6),
-            "max_error_um": float(np.max(np.abs(err)) * 1e6),
+    w = log.compared[rows]
+    fit = _fit_percent(y, pred[0]) if w.all() else _fit_percent(y, pred[0], w)
+    return {"log": log.source, "fit_percent": fit, "segments": seg.count,
+            "segment_s": VALIDATION_SEGMENT_S, "rms_error_um": float(np.sqrt(np.mean(err[w] ** 2)) * 1e6),
+            "max_error_um": float(np.max(np.abs(err[w])) * 1e6),
             "trace": {"t_s": log.t_s[rows].ravel(), "error_m": err.ravel()}}
 
 
@@ -341,8 +367,8 @@ def _identifiability(problem: _Problem, theta: np.ndarray, J: np.ndarray, r: np.
     cands = [prior] + [_ACCESS[k][1](prior, 1.01 * _ACCESS[k][0](prior)) for k in keys]
     sims = problem.simulate(cands)
     pred, _ = _predict(sims, float(theta[-1]), problem.seg.pad, problem.seg.length)
-    rms_res = float(np.sqrt(np.mean(r ** 2))) / problem.scale
-    dof = r.size - J.shape[1] - problem.seg.count
+    rms_res = float(np.sqrt(r @ r / problem.compared)) / problem.scale
+    dof = problem.compared - J.shape[1] - problem.seg.count
     s2 = float(r @ r) / max(dof, 1)
     jtj_inv = _normal_inverse(J)
     held_var = np.zeros(J.shape[1])
@@ -352,7 +378,7 @@ def _identifiability(problem: _Problem, theta: np.ndarray, J: np.ndarray, r: np.
         col = problem._project(pred[i + 1] - pred[0]).ravel() * problem.scale / (0.01 * value)
         cov = s2 * _normal_inverse(np.column_stack([J, col]))
         rel = math.sqrt(max(cov[-1, -1], 0.0)) / value
-        effect = 0.5 * value * float(np.sqrt(np.mean(col ** 2))) / problem.scale
+        effect = 0.5 * value * float(np.sqrt(col @ col / problem.compared)) / problem.scale
         shift = -(jtj_inv @ (J.T @ col))          # fitted values per unit of k
         held_var += (shift * spread.get(k, 0.0)) ** 2
         identifiable = rel < IDENTIFIABLE_REL_SE and effect > rms_res
@@ -395,7 +421,7 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     theta = sol.x
     r, J = problem.evaluate(theta)
     names = [p.key for p in params] + [DELAY_KEY]
-    dof = r.size - len(theta) - seg.count
+    dof = problem.compared - len(theta) - seg.count
     classical, clustered = _covariances(J, r, seg, dof)
     se_iid = np.sqrt(np.maximum(np.diag(classical), 0.0))
     se_cl = np.sqrt(np.maximum(np.diag(clustered), 0.0))
@@ -407,13 +433,16 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     values = {n: float(v) for n, v in zip(names, theta)}
     prior_values = {p.key: _ACCESS[p.key][0](prior) for p in params}
     pred0 = (r / problem.scale).reshape(seg.count, seg.length)
-    yhat = problem.y - problem.y.mean(axis=-1, keepdims=True) + pred0
+    y_c = problem._project(problem.y)
+    if problem.weighted:
+        fit_percent = float(100.0 * (1.0 - np.linalg.norm(pred0) / np.linalg.norm(y_c)))
+    else:
+        fit_percent = _fit_percent(y_c, y_c + pred0)
     result = FitResult(
         source=log.source, values=values, se=dict(zip(names, map(float, se))),
         se_iid=dict(zip(names, map(float, se_iid))), correlation=corr.round(4).tolist(), names=names,
-        prior=prior_values, params=identified, residual_rms_m=float(np.sqrt(np.mean(r ** 2))) / problem.scale,
-        segments=seg.count, samples=int(r.size),
-        fit_percent=_fit_percent(problem.y - problem.y.mean(axis=-1, keepdims=True), yhat),
+        prior=prior_values, params=identified, residual_rms_m=float(np.sqrt(r @ r / problem.compared)) / problem.scale,
+        segments=seg.count, samples=problem.compared, fit_percent=fit_percent,
         residual_trace={"t_s": log.t_s[seg.starts[:, None] + seg.pad + np.arange(seg.length)].ravel(),
                         "residual_m": r / problem.scale})
     result.not_identified, held = _identifiability(problem, theta, J, r, spread or {})

@@ -20,6 +20,14 @@ from rtctl.units import MA, MM
 TIME, POSITION, CURRENT = "t_s", "y_meas_m", "u_a"
 STATE = "state_id"           # daemon logs only: the supervisor's state per cycle
 REQUIRED = (TIME, POSITION, CURRENT)
+LATENCY = "latency_s"        # daemon logs only: the cycle's wake-up latency (its read was that late)
+
+# A daemon that overran skipped its missed periods; the device held the last current through
+# them, so a fit runs on through a gap of up to this many periods (longer: the log breaks).
+MAX_HELD_PERIODS = 20
+# A position read later than this share of a period after the cycle's deadline may be the
+# device's next sample: it is not compared (its current is still used).
+LATE_READ_SHARE = 0.25
 
 
 class LogError(ValueError):
@@ -29,7 +37,9 @@ class LogError(ValueError):
 @dataclass(frozen=True)
 class IdentLog:
     """The samples a fit uses (SI), one per loop period: y[k] read at the start of cycle k,
-    u[k] applied over the period that follows; `valid[k]` marks usable cycles."""
+    u[k] applied over the period that follows. `valid[k]`: the current over period k is
+    known (a simulation may run through it); `measured[k]`: y[k] is a sample read on time,
+    to compare with the simulation (None: wherever valid)."""
 
     source: str
     period_s: float
@@ -37,6 +47,12 @@ class IdentLog:
     y_m: np.ndarray
     u_a: np.ndarray
     valid: np.ndarray
+    measured: np.ndarray | None = None
+
+    @property
+    def compared(self) -> np.ndarray:
+        """The rows whose position a fit compares."""
+        return self.valid if self.measured is None else self.valid & self.measured
 
     @property
     def duration_s(self) -> float:
@@ -108,11 +124,38 @@ def read_log(path: str | Path, period_s: float, *, running_state: int | None = N
     valid = np.isfinite(y) & np.isfinite(u)
     if running_state is not None and STATE in cols:
         valid &= cols[STATE] == running_state
-    # A cycle whose period was stretched (an overrun) breaks the uniform sampling the model assumes.
-    regular = np.abs(dt - period_s) <= 0.05 * period_s
-    valid[1:] &= regular
-    valid[:-1] &= regular
-    return IdentLog(str(p), period_s, t, y, u, valid)
+    measured = np.ones(len(t), dtype=bool)
+    if LATENCY in header:
+        latency = data[:, header.index(LATENCY)]
+        measured = ~(latency > LATE_READ_SHARE * period_s)   # NaN (no timing) counts as on time
+    t, y, u, valid, measured = _on_the_period_grid(t, y, u, valid, measured, period_s)
+    return IdentLog(str(p), period_s, t, y, u, valid, measured)
+
+
+def _on_the_period_grid(t: np.ndarray, y: np.ndarray, u: np.ndarray, valid: np.ndarray,
+                        measured: np.ndarray, period_s: float) -> tuple[np.ndarray, ...]:
+    """One row per period: the periods a daemon skipped (an overrun) are put back, with the
+    current it had written held and no position; a row off the period grid, or a gap longer
+    than MAX_HELD_PERIODS, breaks the log (that row and its neighbours are not valid)."""
+    slots = np.round((t - t[0]) / period_s)
+    off_grid = np.abs((t - t[0]) - slots * period_s) > 0.05 * period_s
+    gap = np.diff(slots).astype(np.int64)          # >= 1: t strictly increasing, on the grid
+    broken = off_grid.copy()
+    broken[1:] |= off_grid[:-1] | (gap > MAX_HELD_PERIODS + 1)
+    valid = valid & ~broken
+    valid[:-1] &= ~off_grid[1:]
+    fill = np.clip(gap - 1, 0, MAX_HELD_PERIODS)    # rows put back after each row
+    fill = np.append(fill, 0)
+    if not fill.any():
+        return t, y, u, valid, measured & valid
+    src = np.repeat(np.arange(len(t)), fill + 1)        # each inserted row copies the row before
+    first = np.concatenate(([0], np.cumsum(fill + 1)[:-1]))
+    inserted = np.ones(len(src), dtype=bool)
+    inserted[first] = False
+    offset = np.arange(len(src)) - first[src]        # periods after its source row
+    t_g = t[src] + offset * period_s
+    y_g = np.where(inserted, np.nan, y[src])
+    return t_g, y_g, u[src], valid[src], measured[src] & valid[src] & ~inserted
 
 
 def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: float,
@@ -123,7 +166,7 @@ def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: flo
     if n * log.period_s < min_duration_s:
         raise LogError(f"{log.source}: too short: {n * log.period_s:.3g} s of usable cycles, "
                        f"need at least {min_duration_s:g} s")
-    u, y = log.u_a[v], log.y_m[v]
+    u, y = log.u_a[v], log.y_m[log.compared]
     saturated = np.abs(u) >= 0.99 * current_limit_a
     if float(saturated.mean()) > 0.5:
         raise LogError(f"{log.source}: current saturated at the limit in {100 * saturated.mean():.0f} % "
