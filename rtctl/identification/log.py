@@ -135,16 +135,17 @@ def read_log(path: str | Path, period_s: float, *, running_state: int | None = N
 def _on_the_period_grid(t: np.ndarray, y: np.ndarray, u: np.ndarray, valid: np.ndarray,
                         measured: np.ndarray, period_s: float) -> tuple[np.ndarray, ...]:
     """One row per period: the periods a daemon skipped (an overrun) are put back, with the
-    current it had written held and no position; a row off the period grid, or a gap longer
-    than MAX_HELD_PERIODS, breaks the log (that row and its neighbours are not valid)."""
+    current it had written held and no position; a row off the period grid, or after a gap
+    longer than MAX_HELD_PERIODS (nothing is put back there), breaks the log (that row and
+    its neighbours are not valid)."""
     slots = np.round((t - t[0]) / period_s)
     off_grid = np.abs((t - t[0]) - slots * period_s) > 0.05 * period_s
-    gap = np.diff(slots).astype(np.int64)          # >= 1: t strictly increasing, on the grid
+    gap = np.clip(np.nan_to_num(np.diff(slots)), 0, MAX_HELD_PERIODS + 2).astype(np.int64)   # periods to the next row
     broken = off_grid.copy()
-    broken[1:] |= off_grid[:-1] | (gap > MAX_HELD_PERIODS + 1)
+    broken[1:] |= off_grid[:-1] | (gap < 1) | (gap > MAX_HELD_PERIODS + 1)
     valid = valid & ~broken
     valid[:-1] &= ~off_grid[1:]
-    fill = np.clip(gap - 1, 0, MAX_HELD_PERIODS)    # rows put back after each row
+    fill = np.where(gap <= MAX_HELD_PERIODS + 1, np.maximum(gap - 1, 0), 0)   # rows put back after each
     fill = np.append(fill, 0)
     if not fill.any():
         return t, y, u, valid, measured & valid
