@@ -147,8 +147,6 @@ def _on_the_period_grid(t: np.ndarray, y: np.ndarray, u: np.ndarray, valid: np.n
     valid[:-1] &= ~off_grid[1:]
     fill = np.where(gap <= MAX_HELD_PERIODS + 1, np.maximum(gap - 1, 0), 0)   # rows put back after each
     fill = np.append(fill, 0)
-    if not fill.any():
-        return t, y, u, valid, measured & valid
     src = np.repeat(np.arange(len(t)), fill + 1)        # each inserted row copies the row before
     first = np.concatenate(([0], np.cumsum(fill + 1)[:-1]))
     inserted = np.ones(len(src), dtype=bool)
