@@ -76,7 +76,8 @@ class Sink(Protocol):
 
     def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
                u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
-               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0) -> None: ...
+               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0,
+               t_device_s: float = math.nan) -> None: ...
 
 
 class LoopResult:
@@ -366,7 +367,8 @@ class ControlLoop:
         sink = self.sink
         if sink is not None:
             sink.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a, sup.controller_id, state,
-                        self.result.overruns, latency_s, compute_s, terms, sup.runaway_code)
+                        self.result.overruns, latency_s, compute_s, terms, sup.runaway_code,
+                        self._t_device_s)
 
     def _wait(self, cycle: int, t_s: float) -> float | None:
         """Count the periods cycle `cycle` overran (skipped, not caught up), run the timing

@@ -10,7 +10,9 @@ small batches while the loop sleeps (`SlackGate`) and writes
   daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
   `overruns` (cumulative), `latency_s`, `compute_s`, `runaway_id` (while the fallback runs
   in place of a controller that ran away: the index of the cause in
-  rtctl.runaway.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), then the terms of every
+  rtctl.runaway.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), `t_device_s` (the
+  device's time of the sample the cycle read: it stands still when a read found no new
+  frame, and jumps when the device fell behind or frames were lost), then the terms of every
   controller (NaN where that controller was not the one running), after `#` metadata lines
   (rtctl.logfile: `pandas.read_csv(path, comment="#")`). With `rotate_bytes` the log goes on
   in `NAME.001.csv`, `NAME.002.csv`, ... once a part reaches that size, each part with its
@@ -42,7 +44,7 @@ from rtctl.telemetry import BASE_COLUMNS, csv_header, csv_scales, engineering_na
 log = logging.getLogger("rtctl.telemetry")
 
 DAEMON_COLUMNS: tuple[str, ...] = ("ctl_id", "state_id", "overruns", "latency_s", "compute_s",
-                                   "runaway_id")
+                                   "runaway_id", "t_device_s")
 FIXED_COLUMNS: tuple[str, ...] = BASE_COLUMNS + DAEMON_COLUMNS
 N_FIXED = len(FIXED_COLUMNS)
 _CTL_ID = len(BASE_COLUMNS)  # index of ctl_id in a record
@@ -74,7 +76,8 @@ class TelemetryRing:
 
     def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
                u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
-               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0) -> None:
+               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0,
+               t_device_s: float = math.nan) -> None:
         """Copy one cycle in; drop (and count) it when the ring is full. Allocates nothing."""
         w = self.written
         if w - self.read >= self.capacity:
@@ -96,6 +99,7 @@ class TelemetryRing:
         b[o + 11] = latency_s
         b[o + 12] = compute_s
         b[o + 13] = runaway
+        b[o + 14] = t_device_s
         i = o + N_FIXED
         end = o + self.width
         for v in terms:

@@ -32,10 +32,14 @@ def test_pid_step_json_log_and_plot(tmp_path):
     assert header[:8] == ["t_s", "x_ref_mm", "v_ref_mm_s", "y_meas_mm", "x_true_mm", "force_n",
                           "u_cmd_ma", "u_ma"]
     # the daemon's log columns (issue 12: one column set for `hil` and `run`), every controller's terms
-    assert header[8:14] == ["ctl_id", "state_id", "overruns", "latency_s", "compute_s", "runaway_id"]
-    assert header[14:17] == ["pid_p", "pid_i", "pid_d"] and "d_hat_mm_s3" in header
+    assert header[8:15] == ["ctl_id", "state_id", "overruns", "latency_s", "compute_s", "runaway_id",
+                            "t_device_s"]
+    assert header[15:18] == ["pid_p", "pid_i", "pid_d"] and "d_hat_mm_s3" in header
     assert rows.shape == (3001, len(header))   # every cycle, then the final safe command
     assert np.allclose(np.diff(rows[:, 0]), 1e-3)
+    # the loopback device samples once a cycle: its time advances a period a row (the final
+    # safe command's row has none)
+    assert np.allclose(np.diff(rows[:-1, 14]), 1e-3)
     # the reference ends at the target; the measured position follows within the steady-state error
     assert abs(rows[-1, 1] - 56.25) < 1e-9
     assert abs(rows[-200:, 3].mean() - 56.25) < 5.0

@@ -173,6 +173,45 @@ def test_skipped_periods_and_late_reads_do_not_break_the_fit(logs, tmp_path):
     assert fit.samples < fit.segments * round(SEGMENT_S / cfg.loop.period_s)   # the held rows are not compared
 
 
+STALLS = [(2.07, 10), (3.16, 30), (4.29, 5), (5.33, 30), (6.28, 10), (7.31, 30), (8.46, 30),
+          (9.47, 10), (10.47, 10), (11.71, 30), (12.72, 5), (13.60, 5), (14.69, 5), (15.90, 20),
+          (16.84, 30), (17.96, 30), (18.92, 30), (20.14, 10), (21.16, 5), (21.96, 30)]   # (s, ms)
+
+
+def test_a_device_that_falls_behind_does_not_bias_the_fit(tmp_path):
+    """A device that stalls sends no feedback and does not apply the commands that reach it
+    meanwhile, while the host goes on logging them. Its own time of each sample in the log
+    (`t_device_s`) shows every stall: the reads without a new sample are not compared, and a
+    run of more than one of them breaks the log there. So 20 stalls of 5-30 ms in the 24 s
+    identify run (`rtctl hil --inject dsp-stall@...`, the stale-feedback trip raised so the
+    run goes on) fit as the clean log does (6.7012 L/min, fit 99.1 %). Read without the
+    device time, the same log gave 6.80 L/min (+1.5 %) at a fit of 91 %."""
+    from rtctl.identification.log import read_log
+
+    cfg_path = tmp_path / "stalls.yaml"
+    cfg_path.write_text(f"extends: {CONFIGS / 'testbed.yaml'}\nsafety:\n  stale_periods: 100\n")
+    log_path = tmp_path / "stalls.csv"
+    inject = [a for at_s, ms in STALLS for a in ("--inject", f"dsp-stall@{at_s}:{ms / 1e3}")]
+    hil = run_cli("hil", "--config", str(cfg_path), "--scenario", "identify", "--controller", "pid",
+                  *inject, "--log", str(log_path), "--json")
+    assert hil.returncode == 0, hil.stderr
+    assert json.loads(hil.stdout)["fault"] is None
+    header, rows = read_csv(log_path)
+    t_device = rows[:, header.index("t_device_s")]
+    stale = np.concatenate(([False], np.diff(t_device) == 0.0))
+    assert stale.sum() >= sum(ms for _, ms in STALLS) - len(STALLS)   # every stall shows
+
+    cfg = load_config(cfg_path)
+    log = read_log(log_path, cfg.loop.period_s)
+    assert not log.compared[:len(stale)][stale].any()     # no period was skipped: rows map 1:1
+    proc = run_cli("identify", str(log_path), "--config", str(cfg_path), "--json", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    flow = out["parameters"]["rated_flow_l_min"]["value"]
+    assert flow == pytest.approx(6.7, rel=0.005), out["parameters"]
+    assert out["fit_percent"] > 98.0 and out["segments"] >= 200, (out["fit_percent"], out["segments"])
+
+
 @pytest.mark.parametrize("case, needle", [
     ("short", "too short"),
     ("flat", "no excitation"),

@@ -7,9 +7,10 @@ time constant within the fits' standard errors (3 sigma of the difference). The 
 delay differs between the two (the link adds up to a period or two) and is not compared.
 Only the daemon's cycles in the running state enter the fit; the periods an overrun
 skipped are put back with the current held, and late reads are not compared, so the
-daemon's overruns do not spoil it. The virtual DSP's own late wake-ups do (see
-DSP_LATE_SHARE_MAX): a host that starves it is reported as a skip with the figures. The
-daemon and the virtual DSP run SCHED_FIFO where allowed, as on the rig.
+daemon's overruns do not spoil it. Nor do the virtual DSP's stalls: the log's device time
+shows them, and a stall of more than one read breaks the log there. Its short late wake-ups
+still do (see DSP_LATE_SHARE_MAX): a host that starves it is reported as a skip with the
+figures. The daemon and the virtual DSP run SCHED_FIFO where allowed, as on the rig.
 """
 
 from __future__ import annotations
@@ -35,17 +36,19 @@ from tests.test_dsp import DspProcess
 
 COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
 # A virtual DSP that wakes late integrates the plant over the missed periods with the newest
-# current (a real DSP is not starved so); the host's log cannot show it, and the fit takes it
-# for the plant. Measured here: late wake-ups in 10 % and 18 % of its periods moved the flow
-# gain by -2.4 % and +3.0 % (an error about proportional to the share), so above 2 % the
-# test's 3 % bound judges the host rather than the identification.
+# current (a real DSP is not starved so). A stall of several periods shows in the log's device
+# time and breaks the log there; a wake-up one period late shows as one read without a new
+# sample, which is not compared, but the command it applied a period early is not seen, and
+# the fit takes it for the plant. Measured here: late wake-ups in 10 % and 18 % of its periods
+# moved the flow gain by -2.4 % and +3.0 % (an error about proportional to the share), so
+# above 2 % the test's 3 % bound judges the host rather than the identification.
 DSP_LATE_SHARE_MAX = 0.02
 
 
 def _config(tmp: Path) -> Path:
     """serial-dsp.yaml, the loop SCHED_FIFO (granted to root; else a warning and on), with the
-    overrun-burst, stale-feedback and heartbeat trips raised: a shared 2-core machine stalls a Python process for tens of ms now and then, which is not
-    what this test is about (the fit leaves out the stretched periods; the trips have their
+    overrun-burst, stale-feedback and heartbeat trips raised: a shared 2-core machine stalls a
+    Python process for tens of ms now and then, which is not what this test is about (the fit leaves out the stretched periods; the trips have their
     own tests)."""
     path = tmp / "serial.yaml"
     path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
@@ -103,6 +106,7 @@ def test_identification_over_serial_matches_loopback(tmp_path):
         diff = abs(a[k]["value"] - b[k]["value"])
         assert diff <= 3.0 * np.hypot(a[k]["se"], b[k]["se"]), (k, report, load)
     # and both are the plant's (the virtual DSP simulates the config's plant)
-    assert a["rated_flow_l_min"]["value"] == pytest.approx(cfg.plant.rated_flow_m3_s * 6e4, rel=0.03)
-    assert abs(a["valve_null_bias_ma"]["value"] - cfg.plant.valve_null_bias_a * 1e3) < 0.05
-    assert a["delay_samples"]["value"] >= b["delay_samples"]["value"] - 0.1
+    why = (report, f"fit {a_all['fit_percent']:.1f} %", load)
+    assert a["rated_flow_l_min"]["value"] == pytest.approx(cfg.plant.rated_flow_m3_s * 6e4, rel=0.03), why
+    assert abs(a["valve_null_bias_ma"]["value"] - cfg.plant.valve_null_bias_a * 1e3) < 0.05, why
+    assert a["delay_samples"]["value"] >= b["delay_samples"]["value"] - 0.1, why

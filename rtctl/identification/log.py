@@ -21,6 +21,7 @@ TIME, POSITION, CURRENT = "t_s", "y_meas_m", "u_a"
 STATE = "state_id"           # daemon logs only: the supervisor's state per cycle
 REQUIRED = (TIME, POSITION, CURRENT)
 LATENCY = "latency_s"        # daemon logs only: the cycle's wake-up latency (its read was that late)
+DEVICE_TIME = "t_device_s"   # daemon logs only: the device's time of the sample the cycle read
 
 # A daemon that overran skipped its missed periods; the device held the last current through
 # them, so a fit runs on through a gap of up to this many periods (longer: the log breaks).
@@ -28,6 +29,11 @@ MAX_HELD_PERIODS = 20
 # A position read later than this share of a period after the cycle's deadline may be the
 # device's next sample: it is not compared (its current is still used).
 LATE_READ_SHARE = 0.25
+# A read that found no new sample (the device time did not advance) is not compared. After
+# more reads than this in a row without one, the device fell behind or the link lost frames,
+# and whether the device applied each command of that stretch in its period is not known:
+# those rows and the first sample after them break the log.
+MAX_STALE_READS = 1
 
 
 class LogError(ValueError):
@@ -38,8 +44,8 @@ class LogError(ValueError):
 class IdentLog:
     """The samples a fit uses (SI), one per loop period: y[k] read at the start of cycle k,
     u[k] applied over the period that follows. `valid[k]`: the current over period k is
-    known (a simulation may run through it); `measured[k]`: y[k] is a sample read on time,
-    to compare with the simulation (None: wherever valid)."""
+    known (a simulation may run through it); `measured[k]`: y[k] is a new sample read on
+    time, to compare with the simulation (None: wherever valid)."""
 
     source: str
     period_s: float
@@ -128,8 +134,30 @@ def read_log(path: str | Path, period_s: float, *, running_state: int | None = N
     if LATENCY in header:
         latency = data[:, header.index(LATENCY)]
         measured = ~(latency > LATE_READ_SHARE * period_s)   # NaN (no timing) counts as on time
+    if DEVICE_TIME in header:
+        fresh, outage = _fresh_samples(data[:, header.index(DEVICE_TIME)])
+        measured &= fresh
+        valid &= ~outage
     t, y, u, valid, measured = _on_the_period_grid(t, y, u, valid, measured, period_s)
     return IdentLog(str(p), period_s, t, y, u, valid, measured)
+
+
+def _fresh_samples(t_device: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(fresh, outage) per row: fresh, the row read a sample newer than the row before (no
+    device time: counted as fresh); outage, the row is in or ends a stretch of more than
+    MAX_STALE_READS reads without a new sample."""
+    prev = np.concatenate(([np.nan], t_device[:-1]))
+    fresh = ~(t_device <= prev)          # NaN on either side compares False: fresh
+    idx = np.arange(len(t_device))
+    last_fresh = np.maximum.accumulate(np.where(fresh, idx, -1))
+    run = idx - last_fresh                # stale reads in a row up to and including this one
+    too_long = run > MAX_STALE_READS
+    # back-fill: every row of a long stretch, and the fresh row that ends it
+    ends = np.flatnonzero(fresh[1:] & ~fresh[:-1]) + 1      # first fresh row after stale ones
+    outage = too_long.copy()
+    for e in ends[run[ends - 1] > MAX_STALE_READS]:
+        outage[e - run[e - 1]:e + 1] = True
+    return fresh, outage
 
 
 def _on_the_period_grid(t: np.ndarray, y: np.ndarray, u: np.ndarray, valid: np.ndarray,
