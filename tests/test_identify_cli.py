@@ -212,6 +212,28 @@ def test_a_device_that_falls_behind_does_not_bias_the_fit(tmp_path):
     assert out["fit_percent"] > 98.0 and out["segments"] >= 200, (out["fit_percent"], out["segments"])
 
 
+def test_reads_without_a_new_sample_are_not_compared_and_longer_runs_break_the_log(tmp_path):
+    """Row by row: a read whose device time did not advance is not compared; a run of more
+    than MAX_STALE_READS of them, and the fresh read that ends it, is not valid (the device
+    fell behind: which command it applied when is unknown), also where the log ends in one.
+    A row with no device time (NaN) counts as fresh."""
+    from rtctl.identification.log import MAX_STALE_READS, read_log
+
+    assert MAX_STALE_READS == 1
+    ticks = [0, 1, 1, 2, 3, 3, 3, 4, 5, None, 6, 7, 8, 8, 8]     # device time, in periods
+    stale = [0, 0, 1, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+    broken = [0, 0, 0, 0, 0, 1, 1, 1, 0, 0, 0, 0, 0, 1, 1]        # two runs of 2 stale reads
+    path = tmp_path / "device_time.csv"
+    lines = ["t_s,y_meas_mm,u_ma,t_device_s"]
+    for k, tick in enumerate(ticks):
+        t_dev = "nan" if tick is None else f"{tick * 1e-3:.3f}"
+        lines.append(f"{k * 1e-3:.3f},{30.0 + k * 0.1:.3f},{1.0:.3f},{t_dev}")
+    path.write_text("\n".join(lines) + "\n")
+    log = read_log(path, 1e-3)
+    assert log.valid.tolist() == [not b for b in broken]
+    assert log.compared.tolist() == [not (s or b) for s, b in zip(stale, broken)]
+
+
 @pytest.mark.parametrize("case, needle", [
     ("short", "too short"),
     ("flat", "no excitation"),

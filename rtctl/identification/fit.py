@@ -321,12 +321,12 @@ def _covariances(J: np.ndarray, r: np.ndarray, seg: Segments, dof: int) -> tuple
     return classical, clustered
 
 
-def _fit_percent(y: np.ndarray, yhat: np.ndarray, w: np.ndarray) -> float:
-    """NRMSE fit % of a prediction over the rows where `w`, against each segment's own mean
-    as the naive predictor."""
+def _fit_percent(error: np.ndarray, y: np.ndarray, w: np.ndarray) -> float:
+    """NRMSE fit % of a prediction's `error` over the rows where `w`, against each
+    segment's own mean of `y` as the naive predictor."""
     y0 = np.where(w, y, 0.0)
     ref = np.where(w, y0 - y0.sum(axis=-1, keepdims=True) / w.sum(axis=-1, keepdims=True), 0.0)
-    return float(100.0 * (1.0 - np.linalg.norm(np.where(w, y0 - yhat, 0.0)) / np.linalg.norm(ref)))
+    return float(100.0 * (1.0 - np.linalg.norm(np.where(w, error, 0.0)) / np.linalg.norm(ref)))
 
 
 def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: float,
@@ -345,7 +345,7 @@ def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: flo
     y = log.y_m[rows]
     err = pred[0] - y
     w = log.compared[rows]
-    return {"log": log.source, "fit_percent": _fit_percent(y, pred[0], w), "segments": seg.count,
+    return {"log": log.source, "fit_percent": _fit_percent(err, y, w), "segments": seg.count,
             "segment_s": VALIDATION_SEGMENT_S, "rms_error_um": float(np.sqrt(np.mean(err[w] ** 2)) * 1e6),
             "max_error_um": float(np.max(np.abs(err[w])) * 1e6),
             "trace": {"t_s": log.t_s[rows].ravel(), "error_m": err.ravel()}}
@@ -428,9 +428,9 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     identified = problem.candidate(theta)
     values = {n: float(v) for n, v in zip(names, theta)}
     prior_values = {p.key: _ACCESS[p.key][0](prior) for p in params}
-    pred0 = (r / problem.scale).reshape(seg.count, seg.length)
-    # pred0 is the projected residual: the fit % against each segment's mean, compared rows only
-    fit_percent = float(100.0 * (1.0 - np.linalg.norm(pred0) / np.linalg.norm(problem._project(problem.y))))
+    # r is the error less each segment's own offset (left free by the fit), in counts
+    error = (r / problem.scale).reshape(seg.count, seg.length)
+    fit_percent = _fit_percent(error, problem.y, problem.w > 0.0)
     result = FitResult(
         source=log.source, values=values, se=dict(zip(names, map(float, se))),
         se_iid=dict(zip(names, map(float, se_iid))), correlation=corr.round(4).tolist(), names=names,

@@ -148,15 +148,13 @@ def _fresh_samples(t_device: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     MAX_STALE_READS reads without a new sample."""
     prev = np.concatenate(([np.nan], t_device[:-1]))
     fresh = ~(t_device <= prev)          # NaN on either side compares False: fresh
-    idx = np.arange(len(t_device))
-    last_fresh = np.maximum.accumulate(np.where(fresh, idx, -1))
-    run = idx - last_fresh                # stale reads in a row up to and including this one
-    too_long = run > MAX_STALE_READS
-    # back-fill: every row of a long stretch, and the fresh row that ends it
-    ends = np.flatnonzero(fresh[1:] & ~fresh[:-1]) + 1      # first fresh row after stale ones
-    outage = too_long.copy()
-    for e in ends[run[ends - 1] > MAX_STALE_READS]:
-        outage[e - run[e - 1]:e + 1] = True
+    stale = ~fresh
+    starts = stale & np.concatenate(([True], fresh[:-1]))
+    stretch = np.where(stale, np.cumsum(starts), 0)      # 1, 2, ... per stale stretch; 0 fresh
+    length = np.bincount(stretch)
+    long_stale = stale & (length[stretch] > MAX_STALE_READS)
+    outage = long_stale.copy()
+    outage[1:] |= long_stale[:-1]          # and the fresh row that ends it
     return fresh, outage
 
 
