@@ -13,7 +13,7 @@ import sys
 import time
 from typing import Any
 
-from rtctl.text import first_line
+from rtctl.core.text import first_line
 
 # section -> (module, function); each function returns a JSON-able dict.
 SECTIONS: dict[str, tuple[str, str]] = {

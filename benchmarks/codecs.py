@@ -16,7 +16,7 @@ that reaches the CRC check).
 CAN: a received classic frame has passed the bus CRC, so damage here means frames that
 are not ours or not valid: random ids and data, wrong DLC, flipped data bits, extended,
 remote and FD frames. The oracle is cantools reading the shipped DBC (lengths, signal
-ranges, value tables, unused bits), independent of `rtctl.drivers.protocol`; a frame is
+ranges, value tables, unused bits), independent of `rtctl.drivers.wire.protocol`; a frame is
 accepted wrong when `can_codec.decode` accepts what the DBC rejects or the values differ.
 """
 
@@ -30,9 +30,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from rtctl.drivers import can_codec, protocol, serial_codec
+from rtctl.drivers.wire import can_codec, protocol, serial_codec
 from rtctl.drivers.base import ProtocolError
-from rtctl.text import first_line
+from rtctl.core.text import first_line
 
 _F32 = struct.Struct("<f")
 _U32 = struct.Struct("<I")

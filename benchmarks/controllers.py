@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from rtctl.reference import RefSample, Sine
-from rtctl.text import first_line
+from rtctl.core.text import first_line
 
 __all__ = ["bench_controllers", "main"]
 
@@ -47,7 +47,7 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
 
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
-    from rtctl.runaway import RunawayMonitor
+    from rtctl.runtime.runaway import RunawayMonitor
 
     cfg = load_config(config_path or default_config_path())
     dt = 1.0 / cfg.loop.rate_hz

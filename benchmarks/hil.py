@@ -11,11 +11,11 @@ import statistics
 import time
 from typing import Any
 
-from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.config import Config, default_config_path, load_config
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
 
 
 def _plant_alone(config: Config, duration_s: float, x0_m: float) -> float:

@@ -16,11 +16,11 @@ from typing import Any
 import numpy as np
 
 from rtctl.config import Config, default_config_path, load_config
-from rtctl.hil.plant import Plant
-from rtctl.identification.fit import SEGMENT_S, _parameters, _Problem, cut_segments, held_spread, identify
-from rtctl.identification.study import run_log
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
+from rtctl.hil.plant.hydraulics import Plant
+from rtctl.studies.identification.fit import SEGMENT_S, _parameters, _Problem, cut_segments, held_spread, identify
+from rtctl.studies.identification.study import run_log
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
 
 TARGET_FIT_S = 30.0
 

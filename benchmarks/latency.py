@@ -25,15 +25,16 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from typing import Any
 
 import numpy as np
 
-from rtctl.clock import percentile_from_counts
-from rtctl.text import first_line
+from rtctl.runtime.clock import percentile_from_counts
+from rtctl.core.text import first_line
 
 _QUANTILES = (("p50", 0.5), ("p99", 0.99), ("p99.9", 0.999))
-HIST_MAX_US = 20000  # histogram range of both (rtctl.clock.TimingHistogram's default 20 ms)
+HIST_MAX_US = 20000  # histogram range of both (rtctl.runtime.clock.TimingHistogram's default 20 ms)
 
 
 class Hist:
@@ -64,7 +65,7 @@ class Hist:
 
 
 def _from_timing(h: Any) -> Hist:
-    """A rtctl.clock.TimingHistogram (1 us bins) as a Hist."""
+    """A rtctl.runtime.clock.TimingHistogram (1 us bins) as a Hist."""
     return Hist(h.counts(), h.max_s * 1e6 if h.count else math.nan)
 
 
@@ -124,19 +125,22 @@ def run_cyclictest(cmd: list[str], seconds: float) -> Hist:
 
 def run_rtctl(seconds: float, priority: int, cpu: int | None, spin_us: float | None,
               config_path: str | None, controller: str) -> dict[str, Any]:
-    """One daemon run on the loopback plant (no socket, log to the null device)."""
-    from rtctl import rt_os
+    """One daemon run on the loopback plant (no socket; the log to a temporary file, as a run
+    writes it: the daemon refuses a log that is not a regular file)."""
+    from rtctl.runtime import rt_os
     from rtctl.config import default_config_path, load_config
-    from rtctl.daemon import Daemon, RunOptions
+    from rtctl.daemon.service import Daemon, RunOptions
 
     config = load_config(config_path or default_config_path())
     # As cyclictest by default: mlockall and /dev/cpu_dma_latency held at 0.
     rt = rt_os.RtSettings(sched_fifo_priority=priority, cpu_affinity=(cpu,) if cpu is not None else (),
                           mlockall=True, cpu_dma_latency_us=0, gc_freeze=True)
-    options = RunOptions(driver="loopback", controller=controller, log_path=os.devnull, duration_s=seconds,
-                         serve=False, rt=rt, spin_s=spin_us * 1e-6 if spin_us is not None else None)
-    daemon = Daemon(config, options)
-    daemon.run()
+    with tempfile.TemporaryDirectory() as tmp:
+        options = RunOptions(driver="loopback", controller=controller, log_path=os.path.join(tmp, "latency.csv"),
+                             duration_s=seconds, serve=False, rt=rt,
+                             spin_s=spin_us * 1e-6 if spin_us is not None else None)
+        daemon = Daemon(config, options)
+        daemon.run()
     loop = daemon.loop
     st = daemon.rt_state
     return {"cycles": loop.result.cycles, "deadline_misses": loop.result.overruns,
@@ -245,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import logging
 
-    from rtctl.control_socket import encode
+    from rtctl.daemon.control_socket import encode
 
     logging.basicConfig(stream=sys.stderr, level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     res = bench_latency(args.seconds, priority=args.priority, cpu=args.cpu, spin_us=args.spin_us,

@@ -17,9 +17,9 @@ from typing import Any
 
 from rtctl.config import Config, default_config_path, load_config
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.robustness import default_workers, run_campaign
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
+from rtctl.studies.robustness import default_workers, run_campaign
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
 
 TARGET_WALL_S = 60.0   # the target on 2 cores
 

@@ -24,7 +24,7 @@ import tty
 from collections.abc import Callable
 from pathlib import Path
 
-from rtctl.units import MS
+from rtctl.core.units import MS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -84,7 +84,7 @@ class _Dsp:
 
 
 def bench_serial(n: int, rng: random.Random) -> list[float]:
-    from rtctl.drivers.serial_driver import SerialDriver
+    from rtctl.drivers.backends.serial_driver import SerialDriver
 
     dsp = _Dsp("serial")
     try:
@@ -95,7 +95,7 @@ def bench_serial(n: int, rng: random.Random) -> list[float]:
 
 
 def bench_slcan(n: int, rng: random.Random) -> list[float]:
-    from rtctl.drivers.can_driver import CanDriver
+    from rtctl.drivers.backends.can_driver import CanDriver
 
     dsp = _Dsp("slcan")
     try:
@@ -106,8 +106,8 @@ def bench_slcan(n: int, rng: random.Random) -> list[float]:
 
 
 def bench_can_virtual(n: int, rng: random.Random) -> list[float]:
-    from rtctl.drivers.can_driver import CanDriver
-    from rtctl.hil import dsp as vdsp
+    from rtctl.drivers.backends.can_driver import CanDriver
+    from rtctl.hil.dsp import cli as vdsp
 
     link = vdsp.CanLink("virtual", "bench-protocol", None, 1)
     core = vdsp.make_core(link.send)

@@ -1,4 +1,4 @@
 """Shipped data, installed as `rtctl.configs`: configs, scenarios/, the DBC, the systemd unit.
 
-Not code: rtctl reads these files with importlib.resources (rtctl.resources.configs_dir).
+Not code: rtctl reads these files with importlib.resources (rtctl.core.resources.configs_dir).
 """

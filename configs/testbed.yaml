@@ -100,16 +100,16 @@ controllers:
   pid:
     # Paper gains, applied to normalised signals: error as a fraction of full
     # stroke, output as a fraction of rated current (docs/model.md 3.1), but for ki, lowered over
-    # the uncertainty set (python -m rtctl.tuning_robust). The command subtracts the model's
+    # the uncertainty set (python -m rtctl.studies.tuning_robust). The command subtracts the model's
     # valve_null_bias_ma (so do the SMCs).
     kp: 2.0                          # paper; checked over the set
     ki: 0.3                          # 1/s; tuned over the set: the paper's 0.5 overshoots the tracking's 2.5 mm turn into the 1.5 mm soft zone (x1.4 disturbance, -0.33 mA bias: min 1.4996 mm; 0.3: 2.19 mm); the step's error at 3 s grows
     kd: 0.1                          # s; paper; checked over the set
     derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement; checked over the set
   smc-sob:
-    # Surface, c3, beta, phi: tuned by `python -m rtctl.tuning` (one change at a time) on the
+    # Surface, c3, beta, phi: tuned by `python -m rtctl.studies.tuning` (one change at a time) on the
     # documented plant at 1 kHz, then checked over the uncertainty set; the observer's schedule
-    # (input_gain_error, gain_hold_ms) tuned over the set (`python -m rtctl.tuning_robust`).
+    # (input_gain_error, gain_hold_ms) tuned over the set (`python -m rtctl.studies.tuning_robust`).
     surface: hydraulic               # c1 = a2, c2 = a3: s ~ a2 x position error, the ~450 Hz hydraulic mode left in place (placing the poles at 100 rad/s instead goes unstable)
     c3_1_s: 100.0                    # position-loop bandwidth, 5x below the spool's 1/tau_v = 500 rad/s; 50..200 all meet the targets, 200 doubles sum|du|
     beta_m_s3: 1.1e4                 # ~ sup|d| (Eq. 16): 31.4 m/s^3 per N of F_d x (150 + 80 + 3 x 40 N)
@@ -125,8 +125,8 @@ controllers:
       substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
       model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (docs/model.md 2 leaves it out): without it smc-sob fails at L = 3e4
   smc-sdob:
-    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.tuning` on the
-    # documented plant, the observer's schedule over the uncertainty set by rtctl.tuning_robust).
+    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.studies.tuning` on the
+    # documented plant, the observer's schedule over the uncertainty set by rtctl.studies.tuning_robust).
     surface: hydraulic               # as smc-sob
     c3_1_s: 100.0                    # as smc-sob, so that the two differ by the DOB only
     beta_m_s3: 3000.0                # ~ sup|d - d^|: the turbulence above kd and the 0.3 Hz swing's lag
@@ -144,7 +144,7 @@ controllers:
     dob:
       bandwidth_rad_s: 30.0          # kd: follows the 0.3 Hz swing with a 4 deg lag; the coupled pair stays stable up to kd ~ 100 and diverges at 300 (tuning.coupled_observer_check)
 
-# Limits on the command and plausibility checks on the feedback (rtctl/safety.py). A failed
+# Limits on the command and plausibility checks on the feedback (rtctl/runtime/safety.py). A failed
 # check latches a fault: the valve goes to limits.safe_current_ma at once and stays there
 # until `rtctl ctl reset`. Figures are for the 1 kHz loop and the plant above.
 safety:
@@ -172,7 +172,7 @@ safety:
                                      # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
-  # --- runaway supervision (rtctl.runaway.RunawayMonitor): a trip hands over to
+  # --- runaway supervision (rtctl.runtime.runaway.RunawayMonitor): a trip hands over to
   # daemon.fallback_controller; a runaway of the fallback (or none configured) latches ---
   runaway_error_floor_mm: 5.0        # |r - y| allowed = floor + factor x |r - r_lagged|; floor: the PID holds within 0.5 mm of a 550 N load, < 2 mm left 3 s after a step
   runaway_error_lag_ms: 250.0        # r_lagged: the reference through the PID's position-loop time constant (~0.24 s at the paper's gains)
@@ -181,7 +181,7 @@ safety:
   runaway_innovation_mm: 3.0         # SMC |y - x1^|: <= 0.1 mm nominal, S/D-Ob with 0.02 mm encoder noise up to 1.4 mm (1.06 mm held for 5 ms); a diverging observer passes 30 mm before |r - y| reaches 2 mm
   runaway_innovation_ms: 5.0         # 5 samples in a row: single noisy readings do not trip; in the runaways measured it grows from 3 mm to 15-80 mm in that time
 
-# The controller daemon (`rtctl run`, rtctl/daemon.py). It arms at start and holds the
+# The controller daemon (`rtctl run`, rtctl/daemon/service.py). It arms at start and holds the
 # measured position until `rtctl ctl reference ...`; only armed/running send a current
 # other than limits.safe_current_ma. The loopback plant starts at rest with no disturbance.
 daemon:
@@ -206,7 +206,7 @@ daemon:
   request_timeout_s: 2.0             # how long a control request waits for the loop to take it
   reset_healthy_ms: 100.0            # `ctl reset` is refused until the feedback passed every check this long (the DSP's watchdog window)
 
-# Telemetry (rtctl/telemetry_writer.py): every cycle goes into a preallocated ring that a
+# Telemetry (rtctl/telemetry/writer.py): every cycle goes into a preallocated ring that a
 # writer thread empties; a full ring drops records and counts them (status, log).
 telemetry:
   log_path: null                     # CSV log of every cycle (`rtctl run --log` overrides); null: none

@@ -11,9 +11,9 @@ from rtctl.drivers.base import Driver, DriverInitError
 
 # name -> (module, class). Only the chosen backend's module (and its dependency) is imported.
 BACKENDS: dict[str, tuple[str, str]] = {
-    "loopback": ("rtctl.drivers.loopback", "LoopbackDriver"),
-    "serial": ("rtctl.drivers.serial_driver", "SerialDriver"),
-    "can": ("rtctl.drivers.can_driver", "CanDriver"),
+    "loopback": ("rtctl.drivers.backends.loopback", "LoopbackDriver"),
+    "serial": ("rtctl.drivers.backends.serial_driver", "SerialDriver"),
+    "can": ("rtctl.drivers.backends.can_driver", "CanDriver"),
 }
 DRIVER_NAMES: tuple[str, ...] = tuple(BACKENDS)
 

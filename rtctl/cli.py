@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 from rtctl import __version__
 from rtctl.commands.common import error
-from rtctl.exit_codes import EXIT_CONFIG, EXIT_INTERNAL, EXIT_LINK, EXIT_OK
-from rtctl.text import first_line
+from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_INTERNAL, EXIT_LINK, EXIT_OK
+from rtctl.core.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
 COMMANDS: tuple[str, ...] = ("hil", "compare", "robustness", "identify", "run", "ctl", "check_config", "list",
@@ -76,7 +76,7 @@ def setup_logging(verbose: bool, quiet: bool) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from rtctl.drivers.base import DriverError
-    from rtctl.schema import ConfigError
+    from rtctl.core.schema import ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -46,7 +46,7 @@ def daemon_config(tmp: Path, **safety: object) -> Path:
     not fault the daemon mid-test (the trip has its own tests)."""
     import yaml
 
-    from rtctl.schema import load_yaml
+    from rtctl.core.schema import load_yaml
 
     data = dict(load_yaml(CONFIGS / "testbed.yaml"))
     data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
@@ -135,7 +135,7 @@ def pytest_terminal_summary(terminalreporter):
 
 def write_recorder_csv(path, columns, rows) -> None:
     """A HIL recorder's rows as a CSV log in the log's engineering units (header, then rows)."""
-    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
+    from rtctl.telemetry.records import csv_header, csv_scales, write_csv_rows
 
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(csv_header(columns) + "\n")
@@ -146,7 +146,7 @@ def wait_daemon_running(sock, proc, timeout_s: float = 20.0, why=lambda: "the da
     """Poll `status` on `sock` until the daemon `proc` reports running; its status then."""
     import time
 
-    from rtctl.control_socket import ControlSocketError, request
+    from rtctl.daemon.control_socket import ControlSocketError, request
 
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

@@ -17,8 +17,8 @@ def main(argv: list[str]) -> int:
     import distributed
 
     from rtctl.config import load_config
-    from rtctl.robustness import run_campaign
-    from rtctl.scenario import load_scenario
+    from rtctl.studies.robustness import run_campaign
+    from rtctl.reference.scenario import load_scenario
 
     config, scenario, controllers, samples, seed, out = argv
     cfg = load_config(config)

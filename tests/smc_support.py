@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from rtctl.params import HydraulicParams
+from rtctl.core.params import HydraulicParams
 
 RESOLUTION_M = 1e-5   # encoder count of configs/testbed.yaml (0.01 mm)
 

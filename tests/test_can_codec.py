@@ -6,7 +6,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rtctl.drivers import can_codec, protocol, slcan_device
+from rtctl.drivers.wire import can_codec, protocol
+
+from rtctl.drivers.backends import slcan_device
 from rtctl.drivers.base import ProtocolError
 from tests.test_protocol import physical, raw_values
 

@@ -9,12 +9,12 @@ import time
 import can
 import pytest
 
-from rtctl.drivers import can_codec, protocol
+from rtctl.drivers.wire import can_codec, protocol
 from rtctl.drivers.base import DriverInitError
-from rtctl.drivers.protocol import FAULT_WATCHDOG
-from rtctl.drivers.can_driver import CanDriver
+from rtctl.drivers.wire.protocol import FAULT_WATCHDOG
+from rtctl.drivers.backends.can_driver import CanDriver
 from rtctl.drivers.registry import make_driver
-from rtctl.hil import dsp as vdsp
+from rtctl.hil.dsp import cli as vdsp
 from tests.test_dsp import DspProcess, spin, spin_until
 
 NODE = 5

@@ -12,7 +12,7 @@ import pytest
 from conftest import CONFIGS, SHIPPED_SCENARIOS, assert_daemon_ran, run_cli
 from rtctl.cli import build_parser
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.drivers.faults import FAULT_NAMES
+from rtctl.hil.plant.faults import FAULT_NAMES
 from rtctl.drivers.registry import DRIVER_NAMES
 
 

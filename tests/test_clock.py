@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.clock import (MonotonicClock, SimClock, TimingHistogram, percentile_from_counts,
+from rtctl.runtime.clock import (MonotonicClock, SimClock, TimingHistogram, percentile_from_counts,
                          percentiles_from_counts)
 
 
@@ -122,7 +122,7 @@ class FakeLoop:
 def test_slack_gate_waits_for_the_loops_sleep():
     import time
 
-    from rtctl.loop import SlackGate
+    from rtctl.runtime.loop import SlackGate
 
     assert SlackGate(FakeLoop(SimClock())).wait(1.0) is None           # simulated time: never waits
     loop = FakeLoop(MonotonicClock(spin_s=200e-6))

@@ -10,7 +10,7 @@ import yaml
 
 from conftest import CONFIGS, run_cli
 from rtctl.config import load_config, parse_config
-from rtctl.schema import ConfigError, load_yaml
+from rtctl.core.schema import ConfigError, load_yaml
 
 
 def base() -> dict:
@@ -99,7 +99,7 @@ def test_check_config_ok():
 
 
 def test_scenario_errors(tmp_path):
-    from rtctl.scenario import load_scenario
+    from rtctl.reference.scenario import load_scenario
 
     s = load_scenario("step", 0.075)
     assert s.step is not None and math.isclose(s.step.target_m - s.step.y0_m, 0.0375)

@@ -20,10 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import CONFIGS, build_controller, run_cli
-from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.config import load_config
-from rtctl.scenario import load_scenario, make_reference
-from rtctl.schema import ConfigError, load_yaml
+from rtctl.reference.scenario import load_scenario, make_reference
+from rtctl.core.schema import ConfigError, load_yaml
 
 CONFIG_FILES = ("testbed.yaml", "serial-dsp.yaml", "can-dsp.yaml")
 SCENARIO_FILES = tuple(sorted(p.name for p in (CONFIGS / "scenarios").glob("*.yaml")))

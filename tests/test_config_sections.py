@@ -14,7 +14,7 @@ import yaml
 
 from conftest import CONFIGS, ROOT, run_main, shipped_config
 from rtctl.config import SECTIONS, Config, parse_config
-from rtctl.schema import ConfigError, load_yaml
+from rtctl.core.schema import ConfigError, load_yaml
 
 SECTION_NAMES = [s.name for s in SECTIONS]
 
@@ -84,7 +84,7 @@ def test_every_parsed_object_is_frozen():
 def test_sections_read_once_are_what_the_runtime_uses():
     """The daemon's, the safety monitor's and the telemetry writer's settings are the
     config's typed sections themselves, not a second reading of the file."""
-    from rtctl.safety import SafetyMonitor
+    from rtctl.runtime.safety import SafetyMonitor
 
     cfg = shipped_config()
     assert SafetyMonitor(cfg, cfg.loop.period_s).cfg is cfg.safety
@@ -119,8 +119,8 @@ def _modules_after(statement: str) -> set[str]:
 def test_the_config_imports_nothing_above_it():
     """Loading a config (even a CAN one) imports no simulator, scenario, sampling or runtime module."""
     loaded = _modules_after("from rtctl.config import load_config; load_config('can-dsp')")
-    above = {"rtctl.hil", "rtctl.scenario", "rtctl.uncertainty", "rtctl.safety", "rtctl.rt_os",
-             "rtctl.loop", "rtctl.supervisor", "rtctl.session", "rtctl.daemon", "rtctl.telemetry_writer"}
+    above = {"rtctl.hil", "rtctl.reference.scenario", "rtctl.studies.uncertainty", "rtctl.runtime.safety", "rtctl.runtime.rt_os",
+             "rtctl.runtime.loop", "rtctl.runtime.supervisor", "rtctl.studies.hil_run", "rtctl.daemon.service", "rtctl.telemetry.writer"}
     assert not {m for m in loaded if m in above or m.startswith("rtctl.hil.")}
 
 
@@ -139,6 +139,6 @@ def test_the_controllers_do_not_import_the_config():
 
 def test_the_sampling_side_applies_every_parameter_the_set_may_name():
     from rtctl.config import UNCERTAIN_PARAMETERS
-    from rtctl.uncertainty import PARAMETERS
+    from rtctl.studies.uncertainty import PARAMETERS
 
     assert tuple(PARAMETERS) == tuple(UNCERTAIN_PARAMETERS)

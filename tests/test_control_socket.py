@@ -12,10 +12,10 @@ import time
 import pytest
 
 from conftest import shipped_config
-from rtctl.control_socket import (ALWAYS_SERVED, MAX_LINE_BYTES, REQUEST_BURST,
+from rtctl.daemon.control_socket import (ALWAYS_SERVED, MAX_LINE_BYTES, REQUEST_BURST,
                                   REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
                                   TokenBucket, bind_unix, parse_request, request)
-from rtctl.daemon import Daemon, RunOptions
+from rtctl.daemon.service import Daemon, RunOptions
 
 
 class Echo:

@@ -22,11 +22,11 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT, build_controller, daemon_config, run_cli, shipped_config, wait_daemon_running
-from rtctl.control_socket import request
+from rtctl.daemon.control_socket import request
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.schema import load_yaml
-from rtctl.supervisor import ARMED, RUNNING, STOPPING
-from rtctl.telemetry import read_csv
+from rtctl.core.schema import load_yaml
+from rtctl.runtime.supervisor import ARMED, RUNNING, STOPPING
+from rtctl.telemetry.records import read_csv
 
 SETPOINT_MM = 40.0
 # At a switch the valve current may not jump by more than 0.5 mA (2.5 % of the 20 mA rating);

@@ -11,13 +11,13 @@ import time
 import pytest
 
 from conftest import CONFIGS, shipped_config
-from rtctl import rt_os
+from rtctl.runtime import rt_os
 from benchmarks.latency import parse_cyclictest
 from rtctl.config import parse_config
-from rtctl.daemon import Daemon, RunOptions
-from rtctl.housekeeping import loop_healthy
-from rtctl.schema import ConfigError, load_yaml
-from rtctl.sdnotify import Notifier
+from rtctl.daemon.service import Daemon, RunOptions
+from rtctl.daemon.housekeeping import loop_healthy
+from rtctl.core.schema import ConfigError, load_yaml
+from rtctl.runtime.sdnotify import Notifier
 
 
 def _with_daemon(**daemon) -> object:

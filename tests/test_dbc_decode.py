@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, build_controller
-from rtctl.clock import MonotonicClock
+from rtctl.runtime.clock import MonotonicClock
 from rtctl.config import load_config
-from rtctl.drivers import can_codec, protocol
+from rtctl.drivers.wire import can_codec, protocol
 from rtctl.drivers.registry import make_driver
-from rtctl.hil import dsp as vdsp
-from rtctl.loop import ControlLoop
+from rtctl.hil.dsp import cli as vdsp
+from rtctl.runtime.loop import ControlLoop
 from rtctl.reference import MinSnapStep
-from rtctl.telemetry import ArrayRecorder
+from rtctl.telemetry.records import ArrayRecorder
 
 CHANNEL = "vcan0"   # a virtual bus named like the socketcan interface the docs use
 DURATION_S = 0.6

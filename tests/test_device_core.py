@@ -1,4 +1,4 @@
-"""The one device core (rtctl.hil.device): its rules on a fake clock, and the same fault
+"""The one device core (rtctl.hil.plant.device): its rules on a fake clock, and the same fault
 script through the loopback driver (lockstep) and the virtual DSP process (a pty, wall clock)."""
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from dataclasses import dataclass
 import pytest
 
 from conftest import ROOT, shipped_config
-from rtctl.drivers import faults as F
-from rtctl.drivers import protocol, serial_codec
-from rtctl.drivers.loopback import LoopbackDriver
-from rtctl.drivers.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
+from rtctl.hil.plant import faults as F
+from rtctl.drivers.wire import protocol, serial_codec
+from rtctl.drivers.backends.loopback import LoopbackDriver
+from rtctl.drivers.wire.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
                                     STATE_ENABLED, STATE_IDLE, STATE_NAMES, STATE_SAFE_FAULT)
-from rtctl.hil.device import INVALID_COUNTS, NEW_FRAME, NO_FRAME, REPEATED_FRAME, DeviceCore
+from rtctl.hil.plant.device import INVALID_COUNTS, NEW_FRAME, NO_FRAME, REPEATED_FRAME, DeviceCore
 from test_dsp import DspProcess, parse
 
 CFG = shipped_config()
@@ -142,7 +142,7 @@ def test_the_loopback_has_the_devices_rules():
 
 
 def test_a_serial_or_can_run_imports_nothing_of_the_simulator():
-    code = ("import sys, rtctl.daemon, rtctl.drivers.registry as r; r.driver_class('serial'); "
+    code = ("import sys, rtctl.daemon.service, rtctl.drivers.registry as r; r.driver_class('serial'); "
             "r.driver_class('can'); print(sorted(m for m in sys.modules if m.startswith('rtctl.hil')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr

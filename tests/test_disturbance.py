@@ -1,4 +1,4 @@
-"""Disturbance generator (hil/disturbance.py)."""
+"""Disturbance generator (hil/plant/disturbance.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.hil.disturbance import Disturbance
-from rtctl.params import DisturbanceParams
+from rtctl.hil.plant.disturbance import Disturbance
+from rtctl.core.params import DisturbanceParams
 
 DT = 1e-3
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.dob import ChenDOB
-from rtctl.model import third_order_model
-from rtctl.observers import ObserverGains, SlidingModeObserver
-from rtctl.tuning import coupled_observer_check, exact_zoh
+from rtctl.controllers.dob import ChenDOB
+from rtctl.controllers.model import third_order_model
+from rtctl.controllers.observers import ObserverGains, SlidingModeObserver
+from rtctl.studies.tuning import coupled_observer_check, exact_zoh
 from smc_support import make_params, quantise
 
 DT = 1e-3

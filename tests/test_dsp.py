@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.drivers import protocol, serial_codec
-from rtctl.drivers.protocol import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
-from rtctl.hil.dsp_runner import DspCore, DspSettings
+from rtctl.drivers.wire import protocol, serial_codec
+from rtctl.drivers.wire.protocol import FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_WATCHDOG
+from rtctl.hil.dsp.runner import DspCore, DspSettings
 
 ROOT = Path(__file__).resolve().parent.parent
 WATCHDOG_S = 0.1
@@ -32,7 +32,7 @@ class DspProcess:
         # shares the DSP's two CPUs and must not be preempted by the device it serves.
         if "--sched-fifo" not in args:
             args = (*args, "--sched-fifo", "49")
-        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp.cli", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         ready = self.proc.stdout.readline()
@@ -253,7 +253,7 @@ def test_bad_port_gives_one_line_error():
 
 CONTROLLER = textwrap.dedent("""
     import sys, time
-    from rtctl.drivers.serial_driver import SerialDriver
+    from rtctl.drivers.backends.serial_driver import SerialDriver
     d = SerialDriver(sys.argv[1])
     d.open()
     print("running", flush=True)
@@ -292,7 +292,7 @@ def test_sigkill_of_the_controller_puts_the_dsp_in_its_safe_state():
         assert t_trip - t_kill <= WATCHDOG_S + 0.1
 
         # A new controller that only sends enable=1 does not re-energise the valve ...
-        from rtctl.drivers.serial_driver import SerialDriver
+        from rtctl.drivers.backends.serial_driver import SerialDriver
         with SerialDriver(dsp.port) as d:
             assert spin_until(d, lambda: d.device_state >= 0, 0.002)      # a heartbeat arrived
             spin(d, 150, 0.002)

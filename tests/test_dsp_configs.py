@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rtctl.drivers import protocol
+from rtctl.drivers.wire import protocol
 from rtctl.drivers.registry import make_driver
 from rtctl.config import load_config
 from tests.conftest import CONFIGS

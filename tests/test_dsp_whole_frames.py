@@ -12,8 +12,8 @@ import os
 import re
 import tty
 
-from rtctl.drivers import slcan_device
-from rtctl.hil.dsp_ports import FdPort as _FdPort
+from rtctl.drivers.backends import slcan_device
+from rtctl.hil.dsp.ports import FdPort as _FdPort
 
 FRAME = re.compile(rb"t[0-9A-F]{3}([0-8])([0-9A-F]*)")
 

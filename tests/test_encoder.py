@@ -1,4 +1,4 @@
-"""Encoder model (hil/encoder.py)."""
+"""Encoder model (hil/plant/encoder.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import random
 import numpy as np
 import pytest
 
-from rtctl.hil.encoder import Encoder
-from rtctl.params import EncoderParams
+from rtctl.hil.plant.encoder import Encoder
+from rtctl.core.params import EncoderParams
 
 RES = 1e-5   # 0.01 mm, configs/testbed.yaml
 

@@ -1,4 +1,4 @@
-"""One Fault record (rtctl/fault.py) kept by the supervisor, which owns the loop's state and
+"""One Fault record (rtctl/core/fault.py) kept by the supervisor, which owns the loop's state and
 controller; declared driver capabilities instead of probes."""
 
 from __future__ import annotations
@@ -8,15 +8,15 @@ import math
 import pytest
 
 from conftest import build_controller, shipped_config
-from rtctl import fault
-from rtctl.clock import MonotonicClock, SimClock
+from rtctl.core import fault
+from rtctl.runtime.clock import MonotonicClock, SimClock
 from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback
-from rtctl.drivers.can_driver import CanDriver
-from rtctl.drivers.loopback import LoopbackDriver
-from rtctl.drivers.serial_driver import SerialDriver
-from rtctl.loop import ControlLoop
-from rtctl.safety import SafetyMonitor
-from rtctl.supervisor import FAULT, ReferenceProgram, Supervisor
+from rtctl.drivers.backends.can_driver import CanDriver
+from rtctl.drivers.backends.loopback import LoopbackDriver
+from rtctl.drivers.backends.serial_driver import SerialDriver
+from rtctl.runtime.loop import ControlLoop
+from rtctl.runtime.safety import SafetyMonitor
+from rtctl.runtime.supervisor import FAULT, ReferenceProgram, Supervisor
 
 DT = 1e-3
 X0 = 0.03

@@ -8,7 +8,7 @@ committed only after `reset_healthy_cycles` of them (the daemon sets it from
 from __future__ import annotations
 
 from conftest import shipped_config
-from rtctl.supervisor import ARMED, FAULT, RUNNING, ReferenceProgram
+from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING, ReferenceProgram
 from tests.test_supervisor import DT, _loop, _rows
 
 HEALTHY = 50

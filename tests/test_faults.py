@@ -1,4 +1,4 @@
-"""Fault specs and schedules (rtctl.drivers.faults), and each fault as the loopback driver injects it."""
+"""Fault specs and schedules (rtctl.hil.plant.faults), and each fault as the loopback driver injects it."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import pytest
 
 from conftest import shipped_config
-from rtctl.drivers import faults as F
+from rtctl.hil.plant import faults as F
 from rtctl.drivers.base import DriverIOError
-from rtctl.drivers.protocol import FAULT_WATCHDOG
-from rtctl.drivers.loopback import ENABLED, IDLE, SAFE_FAULT, LoopbackDriver
+from rtctl.drivers.wire.protocol import FAULT_WATCHDOG
+from rtctl.drivers.backends.loopback import ENABLED, IDLE, SAFE_FAULT, LoopbackDriver
 
 DT = 1e-3
 U = 0.004      # 4 mA: the piston moves ~32 mm/s

@@ -8,7 +8,7 @@ import sys
 
 from conftest import ROOT
 from benchmarks import codecs as bench_codecs
-from rtctl.drivers import protocol, serial_codec
+from rtctl.drivers.wire import protocol, serial_codec
 
 N = 4000
 

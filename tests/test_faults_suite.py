@@ -30,17 +30,17 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, FAULT_TABLE, ROOT, build_controller, run_cli, shipped_config
-from rtctl.drivers.faults import parse_faults
-from rtctl.drivers.serial_driver import SerialDriver
-from rtctl.clock import MonotonicClock
+from rtctl.hil.plant.faults import parse_faults
+from rtctl.drivers.backends.serial_driver import SerialDriver
+from rtctl.runtime.clock import MonotonicClock
 from rtctl.config import load_config
-from rtctl.loop import ControlLoop
+from rtctl.runtime.loop import ControlLoop
 from rtctl.reference import MinSnapStep
-from rtctl.safety import SafetyMonitor
-from rtctl.scenario import load_scenario
-from rtctl.schema import load_yaml
-from rtctl.session import run_hil
-from rtctl.supervisor import STATE_NAMES, Supervisor
+from rtctl.runtime.safety import SafetyMonitor
+from rtctl.reference.scenario import load_scenario
+from rtctl.core.schema import load_yaml
+from rtctl.studies.hil_run import run_hil
+from rtctl.runtime.supervisor import STATE_NAMES, Supervisor
 from test_dsp import DspProcess
 
 CFG = shipped_config()
@@ -347,7 +347,7 @@ HOST_SIDE = [("rx-drop@0.3", "stale", "rx-drop (DSP->host)"), ("stale@0.3", "sta
 def jump_detectable(loop, t_inject_mono: float) -> tuple[bool, float]:
     """Whether the 5 mm jump exceeds what the rated flow allows over the device time between
     the sample before it and the first sample that carries it (the check's own rule)."""
-    from rtctl.drivers.faults import JUMP_M
+    from rtctl.hil.plant.faults import JUMP_M
 
     cfg = shipped_config()
     after = [dt for t, dt in loop.samples if loop.t0_s + t >= t_inject_mono]
@@ -540,5 +540,5 @@ def test_serial_daemon_latch_status_and_reset(serial_cfg, tmp_path):
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=20)
     err = proc.stderr.read()
-    assert "WARNING rtctl.daemon: fault at t=" in err and st["fault"] in err
+    assert "WARNING rtctl.daemon.service: fault at t=" in err and st["fault"] in err
     table("serial", "latch + ctl reset (daemon)", "stays safe until `rtctl ctl reset`", st["fault"])

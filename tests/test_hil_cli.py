@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from conftest import run_cli
-from rtctl.telemetry import read_csv
+from rtctl.telemetry.records import read_csv
 
 FLOOR_S = 0.0375 / 0.158  # 37.5 mm at the rated no-load speed
 

@@ -71,8 +71,8 @@ def parse(argv: list[str]):
                                                  "inject-duration", "--timeout"]))
 def test_fuzz_numeric_arguments(capsys, value, which):
     from rtctl.config import LOOP_RATE_HZ_RANGE
-    from rtctl.drivers.faults import MAX_FAULT_TIME_S
-    from rtctl.scenario import MAX_TIME_S
+    from rtctl.hil.plant.faults import MAX_FAULT_TIME_S
+    from rtctl.reference.scenario import MAX_TIME_S
 
     with hostile(f"cli: {which}"):
         if which == "inject-start":

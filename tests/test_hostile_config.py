@@ -6,7 +6,7 @@ The regression tests reproduce issue 11's rows 1 (a scenario that is a device), 
 11 (bad `driver:` options). The fuzz tests walk every plant, limit, loop, encoder and
 scenario key with extreme values: each case must either be a ConfigError of one line naming
 that key, or a HIL run of the accepted values that finishes (its sub-step count bounded by
-rtctl.params.MAX_SUBSTEPS_PER_PERIOD, so its wall time is bounded too).
+rtctl.core.params.MAX_SUBSTEPS_PER_PERIOD, so its wall time is bounded too).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from hypothesis import strategies as st
 
 from conftest import CONFIGS, hostile, run_cli, run_main
 from rtctl.config import parse_config
-from rtctl.hil.plant import Plant
-from rtctl.scenario import load_scenario
-from rtctl.schema import ConfigError, load_yaml
-from rtctl.session import run_hil
+from rtctl.hil.plant.hydraulics import Plant
+from rtctl.reference.scenario import load_scenario
+from rtctl.core.schema import ConfigError, load_yaml
+from rtctl.studies.hil_run import run_hil
 
 HOSTILE = settings(max_examples=150, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -85,7 +85,7 @@ def test_check_config_refuses_impossible_values(tmp_path, section, key, value):
 
 
 def test_current_limit_bound_is_the_protocols_current_range():
-    from rtctl.drivers.protocol import COMMAND
+    from rtctl.drivers.wire.protocol import COMMAND
 
     data = shipped_data()
     top = COMMAND.field("current").maximum * 1e3
@@ -111,7 +111,7 @@ def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tm
 
 
 def test_plant_refuses_more_substeps_than_its_bound(testbed_config):
-    from rtctl.params import MAX_SUBSTEPS_PER_PERIOD
+    from rtctl.core.params import MAX_SUBSTEPS_PER_PERIOD
 
     p = testbed_config.plant
     Plant(p, period_s=1e-3)  # the test bed: ~13 sub-steps per ms
@@ -144,8 +144,8 @@ def test_scenario_that_is_a_device_or_a_fifo_is_refused_without_reading(tmp_path
         proc = subprocess.run(
             [sys.executable, "-c", "import resource, sys\n"
              "resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))\n"
-             "from rtctl.scenario import load_scenario\n"
-             "from rtctl.schema import ConfigError\n"
+             "from rtctl.reference.scenario import load_scenario\n"
+             "from rtctl.core.schema import ConfigError\n"
              "try:\n    load_scenario(sys.argv[1], 0.075)\nexcept ConfigError as e:\n    print(e)",
              path], capture_output=True, text=True, timeout=30)
         assert proc.returncode == 0 and "not a regular file" in proc.stdout, proc.stderr[-300:]

@@ -6,7 +6,7 @@ that never finish a line and a burst of 50 clients at once. Every reply must be 
 holding a JSON object with a boolean "ok"; `status` and `stop` must always answer; and the
 loop must keep its rate: the share of missed deadlines while it is attacked may exceed the
 share measured in a quiet window of the same run by no more than what the host's jitter in
-that window explains (the helpers are gated into the loop's sleep, rtctl.loop.SlackGate, so
+that window explains (the helpers are gated into the loop's sleep, rtctl.runtime.loop.SlackGate, so
 the requests themselves must not cost deadlines).
 
 Regression tests of issue 11: rows 1 (a scenario that is a device or a FIFO), 3 (a second
@@ -34,7 +34,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import CONFIGS, ROOT, daemon_config, hostile, run_cli, wait_daemon_running
-from rtctl.control_socket import ControlSocketError, request
+from rtctl.daemon.control_socket import ControlSocketError, request
 
 HOSTILE = settings(max_examples=100, derandomize=True, database=None, deadline=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -169,7 +169,7 @@ def test_fuzz_requests_while_the_loop_runs(daemon, payload):
 def test_the_loop_kept_its_rate_through_the_fuzz(daemon):
     """Quiet window vs an attacked window of the same length in the same run: one client
     sending requests as fast as it can. The server's request rate and duty cycle are bounded
-    (rtctl.control_socket.REQUEST_RATE_HZ, DUTY_CYCLE), so the flood slows its client and
+    (rtctl.daemon.control_socket.REQUEST_RATE_HZ, DUTY_CYCLE), so the flood slows its client and
     gets "busy" replies instead of costing the loop its deadlines."""
     a = daemon.status()
     time.sleep(QUIET_S)
@@ -359,7 +359,7 @@ def test_a_request_queued_during_start_up_waits_for_the_first_cycles(tmp_path):
     """The request is sent the moment the socket exists, before the loop runs. The daemon takes
     the socket first (its instance lock) but serves it only from cycle START_CYCLES on, so the
     request's work (loading a scenario) never competes with the loop's first cycles."""
-    from rtctl.housekeeping import START_CYCLES
+    from rtctl.daemon.housekeeping import START_CYCLES
 
     sock, log = tmp_path / "s.sock", tmp_path / "r.csv"
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),
@@ -388,7 +388,7 @@ def test_huge_and_deep_json_is_a_malformed_request_not_an_internal_error():
     """Row 10 at the parser: a 5000-digit integer and 20000-deep nesting are malformed requests
     (Python's json raised ValueError / RecursionError there, which came out as internal errors
     with a traceback in the daemon's log)."""
-    from rtctl.control_socket import reply_to
+    from rtctl.daemon.control_socket import reply_to
 
     for line in (b'{"cmd":"reference","position_mm":' + b"9" * 5000 + b"}", b"[" * 20000 + b"]" * 20000):
         with hostile("control socket: parser, huge and deep"):

@@ -12,10 +12,10 @@ import yaml
 from conftest import CONFIGS, run_cli, shipped_config, write_recorder_csv
 from rtctl.config import load_config
 from rtctl.reference import MultiSine, RefSample
-from rtctl.scenario import load_scenario
-from rtctl.schema import ConfigError
-from rtctl.session import run_hil
-from rtctl.telemetry import read_csv
+from rtctl.reference.scenario import load_scenario
+from rtctl.core.schema import ConfigError
+from rtctl.studies.hil_run import run_hil
+from rtctl.telemetry.records import read_csv
 
 
 @pytest.fixture(scope="module")
@@ -143,8 +143,8 @@ def test_skipped_periods_and_late_reads_do_not_break_the_fit(logs, tmp_path):
     sample. `read_log` puts the skipped periods back with the current held and no position,
     and leaves late reads out of the comparison only, so such a log keeps its segments and
     fits as the complete one (shipped plant: 6.7 L/min, no bias, 2 ms)."""
-    from rtctl.identification.fit import SEGMENT_S, cut_segments, identify
-    from rtctl.identification.log import read_log
+    from rtctl.studies.identification.fit import SEGMENT_S, cut_segments, identify
+    from rtctl.studies.identification.log import read_log
 
     rng = np.random.default_rng(7)
     def overrun(h, r):
@@ -186,7 +186,7 @@ def test_a_device_that_falls_behind_does_not_bias_the_fit(tmp_path):
     identify run (`rtctl hil --inject dsp-stall@...`, the stale-feedback trip raised so the
     run goes on) fit as the clean log does (6.7012 L/min, fit 99.1 %). Read without the
     device time, the same log gave 6.80 L/min (+1.5 %) at a fit of 91 %."""
-    from rtctl.identification.log import read_log
+    from rtctl.studies.identification.log import read_log
 
     cfg_path = tmp_path / "stalls.yaml"
     cfg_path.write_text(f"extends: {CONFIGS / 'testbed.yaml'}\nsafety:\n  stale_periods: 100\n")
@@ -217,7 +217,7 @@ def test_reads_without_a_new_sample_are_not_compared_and_longer_runs_break_the_l
     than MAX_STALE_READS of them, and the fresh read that ends it, is not valid (the device
     fell behind: which command it applied when is unknown), also where the log ends in one.
     A row with no device time (NaN) counts as fresh."""
-    from rtctl.identification.log import MAX_STALE_READS, read_log
+    from rtctl.studies.identification.log import MAX_STALE_READS, read_log
 
     assert MAX_STALE_READS == 1
     ticks = [0, 1, 1, 2, 3, 3, 3, 4, 5, None, 6, 7, 8, 8, 8]     # device time, in periods

@@ -9,7 +9,7 @@ each plant (with its water-flow disturbance) with the identified model: step ste
 S/D-Ob misses them even with the plant itself as its model (then the identified model must
 still beat the nominal one), or one that needs the hydraulic mode the log cannot show (bulk
 modulus and mass, held at nominal: the identified model with the plant's own must meet them).
-`python -m rtctl.identification.study 8 2026` prints the per-plant table.
+`python -m rtctl.studies.identification.study 8 2026` prints the per-plant table.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ import os
 import pytest
 
 from conftest import CONFIGS, shipped_config
-from rtctl.identification.study import evaluate_model, study_rows, table
-from rtctl.scenario import load_scenario
-from rtctl.uncertainty import apply_variant, latin_hypercube
+from rtctl.studies.identification.study import evaluate_model, study_rows, table
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.uncertainty import apply_variant, latin_hypercube
 
 N_PLANTS, SEED = 8, 2026
 # RTCTL_IDENTIFY_PLANTS=0,4 runs a subset (a quicker look while developing); the suite runs all

@@ -3,7 +3,9 @@
 The daemon (`rtctl run`, serial driver) drives the virtual DSP's plant; `rtctl ctl reference
 --scenario identify` plays the excitation; `rtctl identify` fits that log. The same plant
 identified from a lockstep loopback run must give the same flow gain, null bias and spool
-time constant within the fits' standard errors (3 sigma of the difference). The transport
+time constant within what identification promises (IDENTIFICATION_TOLERANCE: the README's
+targets, which cover model error: a fit's standard error covers the noise only, and the serial
+log's link timing is a model error the lockstep log does not have). The transport
 delay differs between the two (the link adds up to a period or two) and is not compared.
 Only the daemon's cycles in the running state enter the fit; the periods an overrun
 skipped are put back with the current held, and late reads are not compared, so the
@@ -22,19 +24,23 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT, run_cli, write_recorder_csv
 from rtctl.config import load_config
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
-from rtctl.telemetry import read_csv
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
+from rtctl.telemetry.records import read_csv
 from tests.test_daemon import ctl, wait_up
 from tests.test_dsp import DspProcess
 
-COMPARED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms")
+# What identification promises (README, "How well it does"), as (kind, bound): the flow gain
+# within 3 %, the null bias within 0.05 mA, the spool time constant within 20 % (it trades
+# against a period of delay, and the link adds one).
+IDENTIFICATION_TOLERANCE = {"rated_flow_l_min": ("rel", 0.03), "valve_null_bias_ma": ("abs", 0.05),
+                            "spool_time_constant_ms": ("rel", 0.20)}
+COMPARED = tuple(IDENTIFICATION_TOLERANCE)
 # A virtual DSP that wakes late integrates the plant over the missed periods with the newest
 # current (a real DSP is not starved so). A stall of several periods shows in the log's device
 # time and breaks the log there; a wake-up one period late shows as one read without a new
@@ -102,9 +108,10 @@ def test_identification_over_serial_matches_loopback(tmp_path):
     a = a_all["parameters"]
     b = json.loads(loopback.stdout)["parameters"]
     report = {k: (a[k]["value"], b[k]["value"], a[k]["se"], b[k]["se"]) for k in COMPARED}
-    for k in COMPARED:
+    for k, (kind, bound) in IDENTIFICATION_TOLERANCE.items():
         diff = abs(a[k]["value"] - b[k]["value"])
-        assert diff <= 3.0 * np.hypot(a[k]["se"], b[k]["se"]), (k, report, load)
+        allowed = bound * abs(b[k]["value"]) if kind == "rel" else bound
+        assert diff <= allowed, (k, report, f"fit {a_all['fit_percent']:.1f} %", load)
     # and both are the plant's (the virtual DSP simulates the config's plant)
     why = (report, f"fit {a_all['fit_percent']:.1f} %", load)
     assert a["rated_flow_l_min"]["value"] == pytest.approx(cfg.plant.rated_flow_m3_s * 6e4, rel=0.03), why

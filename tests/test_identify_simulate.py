@@ -1,4 +1,4 @@
-"""The identification's vectorised plant (rtctl/identification/simulate.py) against `Plant.step`."""
+"""The identification's vectorised plant (rtctl/studies/identification/simulate.py) against `Plant.step`."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from conftest import shipped_config
-from rtctl.hil.plant import Plant
-from rtctl.identification.fit import fit_substeps
-from rtctl.identification.simulate import plant_substeps, simulate_segments, spool_positions
+from rtctl.hil.plant.hydraulics import Plant
+from rtctl.studies.identification.fit import fit_substeps
+from rtctl.studies.identification.simulate import plant_substeps, simulate_segments, spool_positions
 
 PERIOD = 1e-3
 

@@ -16,11 +16,11 @@ import pytest
 from conftest import CONFIGS, assert_daemon_ran, run_cli
 from rtctl import __version__
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.logfile import LOG_MODE, open_log, read_metadata
+from rtctl.telemetry.logfile import LOG_MODE, open_log, read_metadata
 from rtctl.reference import RefSample
-from rtctl.schema import ConfigError
-from rtctl.supervisor import STATE_NAMES
-from rtctl.telemetry_writer import TelemetryWriter, log_ring
+from rtctl.core.schema import ConfigError
+from rtctl.runtime.supervisor import STATE_NAMES
+from rtctl.telemetry.writer import TelemetryWriter, log_ring
 
 READ = {"comment": "#"}   # the one documented pandas argument
 
@@ -147,7 +147,7 @@ def test_a_symlinked_log_is_refused(tmp_path, command):
 
 def test_open_log_refuses_a_symlink_created_after_the_check(tmp_path, monkeypatch):
     """O_NOFOLLOW: even a link that appears between the check and the open is not followed."""
-    import rtctl.logfile as lf
+    import rtctl.telemetry.logfile as lf
 
     target, link = tmp_path / "t", tmp_path / "l.csv"
     target.write_text("keep\n")

@@ -7,11 +7,11 @@ import math
 import numpy as np
 
 from conftest import build_controller, shipped_config
-from rtctl.drivers.loopback import LoopbackDriver
-from rtctl.clock import SimClock
-from rtctl.loop import ControlLoop
+from rtctl.drivers.backends.loopback import LoopbackDriver
+from rtctl.runtime.clock import SimClock
+from rtctl.runtime.loop import ControlLoop
 from rtctl.reference import MinSnapStep
-from rtctl.telemetry import ArrayRecorder
+from rtctl.telemetry.records import ArrayRecorder
 
 DT = 1e-3
 
@@ -76,9 +76,9 @@ def test_non_finite_feedback_faults_to_safe_current():
 
 
 def _step_with(fault: str, controller: str = "smc-sdob") -> dict:
-    from rtctl.drivers.faults import parse_fault
-    from rtctl.scenario import load_scenario
-    from rtctl.session import run_hil
+    from rtctl.hil.plant.faults import parse_fault
+    from rtctl.reference.scenario import load_scenario
+    from rtctl.studies.hil_run import run_hil
 
     cfg = shipped_config()
     run = run_hil(cfg, load_scenario("step", cfg.plant.stroke_m), controller, faults=[parse_fault(fault)])

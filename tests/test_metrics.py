@@ -9,7 +9,7 @@ import control
 import numpy as np
 import pytest
 
-from rtctl.metrics import StepMetrics, TrackingMetrics, report, step_metrics, tracking_metrics
+from rtctl.studies.metrics import StepMetrics, TrackingMetrics, report, step_metrics, tracking_metrics
 
 
 def _first_order(tau: float, t_end: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -208,7 +208,7 @@ def test_steady_state_error_averages_the_final_window():
 def test_a_limit_cycle_shows_in_the_final_window_but_not_in_the_steady_state_error():
     """A symmetric +-2.7 mm cycle about the target averages to ~0 (the old SSE) but its RMS,
     peak-to-peak and the settled flag tell."""
-    from rtctl.metrics import final_window_metrics
+    from rtctl.studies.metrics import final_window_metrics
 
     dt = 1e-3
     t = np.arange(0.0, 3.0 + dt / 2, dt)
@@ -228,7 +228,7 @@ def test_a_limit_cycle_shows_in_the_final_window_but_not_in_the_steady_state_err
 
 
 def test_settled_band_is_counts_plus_a_fraction_of_the_step():
-    from rtctl.metrics import SETTLE_COUNTS, SETTLE_FRACTION, final_window_metrics, settle_band_m
+    from rtctl.studies.metrics import SETTLE_COUNTS, SETTLE_FRACTION, final_window_metrics, settle_band_m
 
     res, step = 1e-5, 0.0375
     band = settle_band_m(res, step)
@@ -250,7 +250,7 @@ def test_settled_band_is_counts_plus_a_fraction_of_the_step():
 
 
 def test_reference_rise_time_uses_the_controllers_rule():
-    from rtctl.metrics import final_window_metrics
+    from rtctl.studies.metrics import final_window_metrics
 
     t = np.arange(0.0, 2.0005, 1e-3)
     r = np.minimum(t / 0.5, 1.0)             # a ramp reaching the target at 0.5 s

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.linalg import logm
 
-from rtctl.hil.plant import Plant
-from rtctl.model import disturbance_m_s3, third_order_model
+from rtctl.hil.plant.hydraulics import Plant
+from rtctl.controllers.model import disturbance_m_s3, third_order_model
 from smc_support import make_params
 
 

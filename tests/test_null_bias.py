@@ -11,8 +11,8 @@ from rtctl.config import load_config
 from rtctl.controllers.pid import PID
 from rtctl.controllers.smc import make_smc
 from rtctl.reference import RefSample
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
 from smc_support import make_params
 from test_smc import CONFIG_PATH, DT, LIMIT, _section
 
@@ -71,6 +71,6 @@ def test_a_known_bias_needs_no_integral_action(name):
     if name == "pid":
         expected = BIAS_A / cfg.model.rated_current_a
     else:
-        from rtctl.model import third_order_model
+        from rtctl.controllers.model import third_order_model
         expected = -third_order_model(cfg.model).k_u * BIAS_A
     assert out[True] - out[False] == pytest.approx(expected, rel=0.15)

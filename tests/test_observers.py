@@ -8,15 +8,15 @@ import warnings
 import numpy as np
 import pytest
 
-from rtctl.hil.disturbance import Disturbance
-from rtctl.hil.encoder import Encoder
-from rtctl.params import DisturbanceParams, EncoderParams
-from rtctl.hil.plant import Plant
-from rtctl.model import third_order_model
-from rtctl.observers import (LEVANT_COEFFS, ObserverGains, SlidingModeObserver, check_gains,
+from rtctl.hil.plant.disturbance import Disturbance
+from rtctl.hil.plant.encoder import Encoder
+from rtctl.core.params import DisturbanceParams, EncoderParams
+from rtctl.hil.plant.hydraulics import Plant
+from rtctl.controllers.model import third_order_model
+from rtctl.controllers.observers import (LEVANT_COEFFS, ObserverGains, SlidingModeObserver, check_gains,
                              eq22_bound, warn_gains)
-from rtctl.schema import ConfigError
-from rtctl.tuning import exact_zoh
+from rtctl.core.schema import ConfigError
+from rtctl.studies.tuning import exact_zoh
 from smc_support import RESOLUTION_M, make_params
 
 DT = 1e-3

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import simple_pid
 
-from rtctl.params import HydraulicParams
+from rtctl.core.params import HydraulicParams
 from rtctl.controllers.pid import PID, PIDGains, parse_pid_gains
-from rtctl.schema import ConfigError, Reader
+from rtctl.core.schema import ConfigError, Reader
 from rtctl.reference import RefSample
 
 STROKE_M = 0.075

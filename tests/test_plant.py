@@ -1,4 +1,4 @@
-"""Plant simulator (hil/plant.py) against docs/model.md section 1."""
+"""Plant simulator (hil/plant/hydraulics.py) against docs/model.md section 1."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import math
 import pytest
 
 from conftest import shipped_config
-from rtctl.params import HydraulicParams
-from rtctl.hil.plant import Plant
+from rtctl.core.params import HydraulicParams
+from rtctl.hil.plant.hydraulics import Plant
 
 DT = 1e-3
 
@@ -51,7 +51,7 @@ def _profile_current(t: float) -> float:
 
 
 def _reference_rhs(t, y, i_a, f_n):
-    """docs/model.md section 1, written independently of hil/plant.py (4 states, spool integrated)."""
+    """docs/model.md section 1, written independently of hil/plant/hydraulics.py (4 states, spool integrated)."""
     xv, pl, x, v = y
     a = REAL.supply_pressure_pa - (math.copysign(1.0, xv) * pl if xv != 0.0 else 0.0)
     q = REAL.discharge_coeff * REAL.area_gradient_m * xv * math.sqrt(max(a, 0.0) / REAL.density_kg_m3)

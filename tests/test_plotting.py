@@ -8,9 +8,9 @@ import pytest
 
 from conftest import shipped_config
 from rtctl import __version__
-from rtctl.compare import run_compare, write_outputs
-from rtctl.plotting import COLORS, LABELS, REFERENCE_STYLE, build_figure
-from rtctl.scenario import load_scenario
+from rtctl.studies.compare import run_compare, write_outputs
+from rtctl.studies.plotting import COLORS, LABELS, REFERENCE_STYLE, build_figure
+from rtctl.reference.scenario import load_scenario
 
 matplotlib.use("Agg")
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rtctl.drivers import can_codec, protocol
+from rtctl.drivers.wire import can_codec, protocol
 from rtctl.drivers.base import ProtocolError
 
 FAST = settings(max_examples=150, derandomize=True, database=None,

@@ -258,7 +258,7 @@ def test_csv_profile_binary_file(tmp_path):
 
 def test_raw_step_jumps_with_zero_derivatives_and_the_step_raw_scenario_uses_it():
     from rtctl.reference import RawStep
-    from rtctl.scenario import load_scenario, make_reference
+    from rtctl.reference.scenario import load_scenario, make_reference
 
     ref, out = RawStep(0.01875, 0.05625, 0.2), RefSample()
     ref.sample(0.2 - 1e-9, out)

@@ -1,6 +1,6 @@
 """The shipped SMC gains over the uncertainty set: the observer's gains scheduled on the current
 (observers.py, `input_gain_error`) keep it on its sliding mode when the valve's flow gain differs
-from the model's; `rtctl.tuning_robust` judges a candidate on many rigs."""
+from the model's; `rtctl.studies.tuning_robust` judges a candidate on many rigs."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import warnings
 import pytest
 
 from rtctl.config import load_config
-from rtctl.model import third_order_model
-from rtctl.observers import LEVANT_COEFFS, ObserverGains, SlidingModeObserver
-from rtctl.scenario import load_scenario
-from rtctl.schema import ConfigError
-from rtctl.tuning_robust import (Candidate, evaluate_candidate, objective, read_log, run_figures,
+from rtctl.controllers.model import third_order_model
+from rtctl.controllers.observers import LEVANT_COEFFS, ObserverGains, SlidingModeObserver
+from rtctl.reference.scenario import load_scenario
+from rtctl.core.schema import ConfigError
+from rtctl.studies.tuning_robust import (Candidate, evaluate_candidate, objective, read_log, run_figures,
                                  summarise)
 from smc_support import make_params
 from test_smc import CONFIG_PATH

@@ -1,4 +1,4 @@
-"""`rtctl robustness` (rtctl/robustness.py, rtctl/robustness_report.py): one small campaign run
+"""`rtctl robustness` (rtctl/studies/robustness.py, rtctl/studies/robustness_report.py): one small campaign run
 in this process, on a local pool and on a Dask LocalCluster gives bit-identical results; a
 sample reruns alone exactly; the report, figures and a sample's config are written; bad
 arguments and an unreachable scheduler give one line and the README's exit code."""
@@ -17,10 +17,10 @@ import pytest
 
 from conftest import CONFIGS, run_cli, shipped_config
 from rtctl.config import load_config
-from rtctl.robustness import make_tasks, run_campaign, run_task, select_variant, write_variant
-from rtctl.robustness_report import COUNTS, aggregate, fmt, percentile, text_table
-from rtctl.scenario import load_scenario
-from rtctl.uncertainty import apply_variant
+from rtctl.studies.robustness import make_tasks, run_campaign, run_task, select_variant, write_variant
+from rtctl.studies.robustness_report import COUNTS, aggregate, fmt, percentile, text_table
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.uncertainty import apply_variant
 
 SAMPLES, SEED = 16, 5
 CONTROLLERS = ("pid", "smc-sdob")
@@ -222,7 +222,7 @@ def test_unreachable_scheduler_fails_after_the_connect_timeout():
 def test_config_without_an_uncertainty_set_is_refused(tmp_path):
     import yaml
 
-    from rtctl.schema import load_yaml
+    from rtctl.core.schema import load_yaml
 
     data = dict(load_yaml(CONFIGS / "testbed.yaml"))
     del data["uncertainty"]
@@ -235,7 +235,7 @@ def test_config_without_an_uncertainty_set_is_refused(tmp_path):
 def test_headline_table_for_the_readme(serial):
     import copy
 
-    from rtctl.robustness_report import headline_table
+    from rtctl.studies.robustness_report import headline_table
 
     agg = copy.deepcopy(aggregate(serial))
     for e in agg["results"]:

@@ -118,7 +118,7 @@ def test_serial_run_imports_no_simulator(tmp_path):
         proc, modules = rtctl_run(tmp_path, "--config", str(relaxed_config(tmp_path, "serial-dsp.yaml")),
                                   "--port", dsp.port)
         assert_ran_against_the_dsp(proc, dsp, tmp_path / "run.csv")
-    assert "rtctl.drivers.serial_driver" in modules
+    assert "rtctl.drivers.backends.serial_driver" in modules
     assert_no_simulated_world(proc, modules)
 
 
@@ -129,7 +129,7 @@ def test_can_run_imports_no_simulator(tmp_path):
                     "--watchdog-ms", str(DSP_WATCHDOG_MS)) as dsp:
         proc, modules = rtctl_run(tmp_path, "--config", str(cfg), "--port", dsp.port)
         assert_ran_against_the_dsp(proc, dsp, tmp_path / "run.csv")
-    assert "rtctl.drivers.can_driver" in modules and "can" in modules
+    assert "rtctl.drivers.backends.can_driver" in modules and "can" in modules
     assert_no_simulated_world(proc, modules)
 
 
@@ -138,7 +138,7 @@ def test_loopback_run_imports_the_simulator(tmp_path):
     proc, modules = rtctl_run(tmp_path, "--config", str(relaxed_config(tmp_path, "testbed.yaml")),
                               "--driver", "loopback")
     assert proc.returncode == 0, daemon_log(proc.stderr)[-3000:]
-    assert "rtctl.hil.plant" in modules and "rtctl.drivers.loopback" in modules
-    assert "rtctl.hil.plant" in import_chains(proc.stderr)   # importtime saw it as well
-    with pytest.raises(AssertionError, match="rtctl.hil.plant"):
+    assert "rtctl.hil.plant.hydraulics" in modules and "rtctl.drivers.backends.loopback" in modules
+    assert "rtctl.hil.plant.hydraulics" in import_chains(proc.stderr)   # importtime saw it as well
+    with pytest.raises(AssertionError, match="rtctl.hil.plant.hydraulics"):
         assert_no_simulated_world(proc, modules)

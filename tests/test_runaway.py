@@ -1,4 +1,4 @@
-"""Runaway supervision (rtctl.runaway.RunawayMonitor in the supervisor): the bounds, the hand-over
+"""Runaway supervision (rtctl.runtime.runaway.RunawayMonitor in the supervisor): the bounds, the hand-over
 to the fallback controller, the latch when the fallback runs away too, and the done-when runs:
 a deliberately wrong model (the model's valve flow gain 2x the plant's) trips the SMCs before
 the position error reaches 5 mm and PID then holds the nozzle off the soft limits, in HIL and
@@ -24,11 +24,11 @@ from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
-from rtctl.runaway import RunawayMonitor
-from rtctl.schema import ConfigError, load_yaml
-from rtctl.scenario import load_scenario
-from rtctl.session import run_hil
-from rtctl.telemetry import read_csv
+from rtctl.runtime.runaway import RunawayMonitor
+from rtctl.core.schema import ConfigError, load_yaml
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.hil_run import run_hil
+from rtctl.telemetry.records import read_csv
 
 DT = 1e-3
 # The done-when bound: the runaway must be caught before |r - y| exceeds this.
@@ -162,7 +162,7 @@ class Stuck(Controller):
 
 def _hil_with(monkeypatch, ctl_factory, fallback: str | None, scenario: str = "disturbance-step"):
     """run_hil of "smc-sob" built as `ctl_factory()`, with `fallback` as daemon.fallback_controller."""
-    import rtctl.session as session
+    import rtctl.studies.hil_run as session
 
     cfg = parse_config(config_data(daemon={"fallback_controller": fallback or "none"}), "t.yaml")
     real = session.make_controller
@@ -219,7 +219,7 @@ def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     """smc-sob runs away (innovation) and PID takes over, then PID runs away as well (a stuck
     valve, say): the fault latches on PID's tracking error and the valve goes safe; the first
     runaway stays the SMC's."""
-    import rtctl.session as session
+    import rtctl.studies.hil_run as session
 
     cfg = parse_config(config_data(), "t.yaml")
     real = session.make_controller
@@ -328,7 +328,7 @@ def test_wrong_model_trips_in_the_daemon_and_pid_holds(tmp_path, controller):
     The overrun-burst trip is off (its largest value, as tests/test_daemon.py raises it): a
     loaded shared machine stalls a process for 100+ ms now and then, and this test is about
     the runaway (the overrun trip has its own tests)."""
-    from rtctl.control_socket import request
+    from rtctl.daemon.control_socket import request
 
     data = wrong_model(2.0)
     data["safety"]["overrun_trip_periods"] = 100_000

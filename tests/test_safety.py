@@ -1,4 +1,4 @@
-"""Output limits and input checks (rtctl.safety) and their config section."""
+"""Output limits and input checks (rtctl.runtime.safety) and their config section."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 
 from conftest import CONFIGS, shipped_config
 from rtctl.drivers.base import Feedback
-from rtctl.drivers.protocol import FAULT_END_STOP, FAULT_SENSOR, FAULT_WATCHDOG
-from rtctl.drivers.loopback import LoopbackDriver
-from rtctl import safety as S
+from rtctl.drivers.wire.protocol import FAULT_END_STOP, FAULT_SENSOR, FAULT_WATCHDOG
+from rtctl.drivers.backends.loopback import LoopbackDriver
+from rtctl.runtime import safety as S
 from rtctl.config import parse_config
-from rtctl.schema import ConfigError, load_yaml
+from rtctl.core.schema import ConfigError, load_yaml
 
 DT = 1e-3
 
@@ -247,8 +247,8 @@ def test_overrun_burst(sc):
 
 
 def test_every_code_has_a_name_and_a_cause():
-    # The codes the checks return are rtctl.fault's (one spelling, the name), each with a cause text.
-    from rtctl import fault
+    # The codes the checks return are rtctl.core.fault's (one spelling, the name), each with a cause text.
+    from rtctl.core import fault
 
     codes = [v for k, v in vars(S).items() if k.isupper() and isinstance(v, str)]
     assert len(codes) == len(set(codes)) and set(codes) == set(S.CAUSES)

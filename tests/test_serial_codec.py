@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rtctl.drivers import cobs, protocol, serial_codec
+from rtctl.drivers.wire import cobs, protocol, serial_codec
 from rtctl.drivers.base import ProtocolError
 from tests.test_protocol import physical, raw_values
 

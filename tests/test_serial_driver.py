@@ -8,10 +8,10 @@ import tty
 
 import pytest
 
-from rtctl.drivers import can_codec, protocol, serial_codec
+from rtctl.drivers.wire import can_codec, protocol, serial_codec
 from rtctl.drivers.base import DriverInitError, DriverIOError
 from rtctl.drivers.registry import make_driver
-from rtctl.drivers.serial_driver import SerialDriver
+from rtctl.drivers.backends.serial_driver import SerialDriver
 from tests.test_dsp import DspProcess, spin, spin_until
 
 

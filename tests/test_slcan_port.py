@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rtctl.drivers.can_driver import ChunkedPort
+from rtctl.drivers.backends.can_driver import ChunkedPort
 
 
 class FakePort:

@@ -12,11 +12,11 @@ import pytest
 from conftest import build_controller
 from rtctl.config import load_config
 from rtctl.controllers.smc import SmcSDOb, SmcSOb, make_smc, parse_smc_config
-from rtctl.model import third_order_model
+from rtctl.controllers.model import third_order_model
 from rtctl.reference import RefSample
-from rtctl.scenario import load_scenario
-from rtctl.schema import ConfigError
-from rtctl.tuning import run_case
+from rtctl.reference.scenario import load_scenario
+from rtctl.core.schema import ConfigError
+from rtctl.studies.tuning import run_case
 from smc_support import make_params
 
 CONFIG_PATH = Path(__file__).resolve().parent.parent / "configs" / "testbed.yaml"

@@ -9,15 +9,15 @@ import pytest
 
 from conftest import build_controller, shipped_config
 from rtctl.drivers.base import Driver, DriverStatus, Feedback
-from rtctl.drivers.loopback import LoopbackDriver
-from rtctl.clock import SimClock
+from rtctl.drivers.backends.loopback import LoopbackDriver
+from rtctl.runtime.clock import SimClock
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
-from rtctl.loop import ControlLoop, finite_position
+from rtctl.runtime.loop import ControlLoop, finite_position
 from rtctl.reference import RefSample
-from rtctl.supervisor import (ARMED, FAULT, RUNNING, STOPPING, ReferenceProgram, Supervisor,
+from rtctl.runtime.supervisor import (ARMED, FAULT, RUNNING, STOPPING, ReferenceProgram, Supervisor,
                               controller_id)
-from rtctl.telemetry_writer import TelemetryRing
+from rtctl.telemetry.writer import TelemetryRing
 
 DT = 1e-3
 X0 = 0.03

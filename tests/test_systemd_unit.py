@@ -13,7 +13,7 @@ import pytest
 
 from conftest import CONFIGS, ROOT, daemon_config
 from rtctl.config import load_config
-from rtctl.sdnotify import Notifier, status_for_event
+from rtctl.runtime.sdnotify import Notifier, status_for_event
 
 UNIT = CONFIGS / "rtctl.service"
 ANALYZE = shutil.which("systemd-analyze")
@@ -147,7 +147,7 @@ def test_notifier_sends_status(tmp_path):
 def _daemon_notifying(tmp_path):
     """An unstarted daemon (shipped config) whose notifier sends to a socket read here."""
     from conftest import shipped_config
-    from rtctl.daemon import Daemon, RunOptions
+    from rtctl.daemon.service import Daemon, RunOptions
 
     path = tmp_path / "n.sock"
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -159,7 +159,7 @@ def _daemon_notifying(tmp_path):
 
 
 def test_daemon_forwards_fault_and_fallback_events_as_status(tmp_path):
-    from rtctl.supervisor import Event
+    from rtctl.runtime.supervisor import Event
 
     d, srv = _daemon_notifying(tmp_path)
     d.house.ready_sent = True
@@ -178,7 +178,7 @@ def test_a_fault_before_ready_is_what_ready_says(tmp_path):
     """A fault latched in the first cycles (an overrun burst at start-up): READY=1 carries
     "faulted: ...", with no STATUS= before it, so `systemctl status` never shows "running"
     over a latched fault."""
-    from rtctl.fault import TIMING
+    from rtctl.core.fault import TIMING
 
     d, srv = _daemon_notifying(tmp_path)
     d.supervisor.latch(TIMING, "overrun: overrun burst: 5 periods missed (limit 5)", 39, 0.039)

@@ -12,9 +12,9 @@ import pytest
 from conftest import build_controller
 from rtctl.reference import RefSample
 from rtctl.config.telemetry import parse_telemetry
-from rtctl.schema import ConfigError, Reader
-from rtctl.telemetry import read_csv
-from rtctl.telemetry_writer import FIXED_COLUMNS, TelemetryRing, TelemetryWriter
+from rtctl.core.schema import ConfigError, Reader
+from rtctl.telemetry.records import read_csv
+from rtctl.telemetry.writer import FIXED_COLUMNS, TelemetryRing, TelemetryWriter
 
 TERMS = {0: ("pid_p", "pid_i", "pid_d"), 1: ("smc_s", "obs_e"), 2: ("smc_s", "dob_d_hat")}
 
@@ -136,10 +136,10 @@ def test_telemetry_section_defaults_and_one_line_errors():
 def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     """2 s of the 1 kHz loop on the loopback plant into a ring of 0.3 s: nothing may be dropped."""
     from conftest import shipped_config
-    from rtctl.drivers.loopback import LoopbackDriver
-    from rtctl.clock import MonotonicClock
-    from rtctl.loop import ControlLoop, SlackGate
-    from rtctl.supervisor import ReferenceProgram
+    from rtctl.drivers.backends.loopback import LoopbackDriver
+    from rtctl.runtime.clock import MonotonicClock
+    from rtctl.runtime.loop import ControlLoop, SlackGate
+    from rtctl.runtime.supervisor import ReferenceProgram
 
     cfg = shipped_config()
     dt = cfg.loop.period_s

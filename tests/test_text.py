@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 
-from rtctl.text import exception_line, first_line, format_figure, json_ready
+from rtctl.core.text import exception_line, first_line, format_figure, json_ready
 
 
 def test_first_line_strips_and_falls_back():

@@ -14,7 +14,7 @@ reference's peak speed times it. On a loaded machine the margins widen by what w
 they stay tight, and no run is repeated.
 
 The loop runs as the shipped service runs the daemon: its process settings
-(rtctl.rt_os.loop_thread with the `daemon:` defaults) and SCHED_FIFO (`daemon.
+(rtctl.runtime.rt_os.loop_thread with the `daemon:` defaults) and SCHED_FIFO (`daemon.
 sched_fifo_priority`, which configs/rtctl.service grants CAP_SYS_NICE for), and the virtual
 DSP stands in for a board with a processor of its own, so it runs SCHED_FIFO too; where the
 test may not raise priorities it runs without (the margins then take what the load cost).
@@ -24,7 +24,7 @@ triggered by the CAN backend's per-frame allocations), and a helper thread (the 
 reader, the virtual DSP in the virtual-CAN test) may hold the interpreter lock for Python's
 default 5 ms switch interval; a quiet machine saw 15-25 % missed deadlines and the tests
 skipped. Over slcan, python-can read the pty a byte per system call (~0.5 ms a cycle); the
-CAN driver now reads it in chunks (rtctl.drivers.can_driver.ChunkedPort)."""
+CAN driver now reads it in chunks (rtctl.drivers.backends.can_driver.ChunkedPort)."""
 
 from __future__ import annotations
 
@@ -38,16 +38,17 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, build_controller
-from rtctl.drivers.loopback import LoopbackDriver
+from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.drivers.registry import make_driver
-from rtctl.hil import dsp as vdsp
-from rtctl.params import DisturbanceParams
-from rtctl import metrics, rt_os
-from rtctl.clock import MonotonicClock, SimClock
+from rtctl.hil.dsp import cli as vdsp
+from rtctl.core.params import DisturbanceParams
+from rtctl.studies import metrics
+from rtctl.runtime import rt_os
+from rtctl.runtime.clock import MonotonicClock, SimClock
 from rtctl.config import load_config
-from rtctl.loop import ControlLoop, finite_position
+from rtctl.runtime.loop import ControlLoop, finite_position
 from rtctl.reference import MinSnapStep
-from rtctl.telemetry import ArrayRecorder
+from rtctl.telemetry.records import ArrayRecorder
 from tests.test_dsp import DspProcess
 
 RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
@@ -95,7 +96,7 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,
                        limits=cfg.limits, recorder=rec, checks=(age, finite_position))
     if clock.realtime:
-        from rtctl.daemon import DaemonConfig
+        from rtctl.daemon.service import DaemonConfig
 
         daemon = DaemonConfig()
         rt = replace(daemon.rt, sched_fifo_priority=LOOP_FIFO_PRIORITY)

@@ -1,4 +1,4 @@
-"""The uncertainty set (rtctl/uncertainty.py): parsing, Latin-hypercube samples, variants."""
+"""The uncertainty set (rtctl/studies/uncertainty.py): parsing, Latin-hypercube samples, variants."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import yaml
 
 from conftest import CONFIGS, run_cli, shipped_config
 from rtctl.config import parse_config
-from rtctl.schema import ConfigError, load_yaml
-from rtctl.scenario import load_scenario
-from rtctl.uncertainty import PARAMETERS, apply_variant, latin_hypercube, nominal_variant
+from rtctl.core.schema import ConfigError, load_yaml
+from rtctl.reference.scenario import load_scenario
+from rtctl.studies.uncertainty import PARAMETERS, apply_variant, latin_hypercube, nominal_variant
 
 REQUIRED = ("rated_flow_l_min", "valve_null_bias_ma", "spool_time_constant_ms", "bulk_modulus_pa",
             "mass_kg", "damping_n_s_per_m", "spring_n_per_m", "leakage_m5_per_n_s",
@@ -101,7 +101,7 @@ def test_check_config_rejects_a_bad_set(tmp_path):
 def test_every_parameter_applies():
     """Each parameter's nominal value read back through its own `put` is unchanged."""
     cfg, sc = shipped_config(), load_scenario("step")
-    from rtctl.uncertainty import World
+    from rtctl.studies.uncertainty import World
     w = World(cfg.plant, cfg.encoder, sc.disturbance)
     for name, p in PARAMETERS.items():
         nominal = p.get(w)

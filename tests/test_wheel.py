@@ -79,7 +79,7 @@ def test_wheel_holds_the_data_and_no_generic_top_level_package(wheel):
     assert tops == {"rtctl", f"{wheel.name.split('-')[0]}-{wheel.name.split('-')[1]}.dist-info"}, tops
     for data in ("configs/testbed.yaml", "configs/serial-dsp.yaml", "configs/can-dsp.yaml", "configs/rtctl.dbc",
                  "configs/rtctl.service", "configs/scenarios/step.yaml", "configs/scenarios/tracking.yaml",
-                 "configs/scenarios/disturbance-step.yaml", "drivers/can_codec.py", "hil/dsp.py"):
+                 "configs/scenarios/disturbance-step.yaml", "drivers/wire/can_codec.py", "hil/dsp/cli.py"):
         assert f"rtctl/{data}" in names, data
     shipped = sorted(p.name for p in (ROOT / "configs" / "scenarios").glob("*.yaml"))
     assert sorted(n.rsplit("/", 1)[1] for n in names if n.startswith("rtctl/configs/scenarios/")) == shipped

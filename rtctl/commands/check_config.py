@@ -17,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from rtctl.config import check_config, load_config
-    from rtctl.scenario import load_scenario
+    from rtctl.reference.scenario import load_scenario
 
     config = load_config(args.file)   # every section of rtctl.config.SECTIONS
     check_config(config)              # and what a run builds from them

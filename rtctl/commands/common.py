@@ -7,7 +7,7 @@ import math
 import sys
 
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.text import first_line
+from rtctl.core.text import first_line
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -66,7 +66,7 @@ def whole_number(lo: int, hi: int | None = None):
 
 def duration_float(text: str) -> float:
     """argparse type of `hil --duration`: seconds, at most a scenario's longest duration_s."""
-    from rtctl.scenario import MAX_TIME_S
+    from rtctl.reference.scenario import MAX_TIME_S
 
     return bounded_float(0.0, MAX_TIME_S)(text)
 

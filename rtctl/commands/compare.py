@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from rtctl.commands.common import add_config_arg, add_rate_arg, load
-from rtctl.text import dump_json
+from rtctl.core.text import dump_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,15 +22,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.exit_codes import EXIT_FAULT
-    from rtctl.compare import as_json, run_compare, table, write_outputs
-    from rtctl.scenario import load_scenario
+    from rtctl.core.exit_codes import EXIT_FAULT
+    from rtctl.studies.compare import as_json, run_compare, table, write_outputs
+    from rtctl.reference.scenario import load_scenario
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
     if args.out:   # before the runs: a figure that cannot be drawn or written costs no run
-        from rtctl.logfile import check_output_dir
-        from rtctl.plotting import require_matplotlib
+        from rtctl.telemetry.logfile import check_output_dir
+        from rtctl.studies.plotting import require_matplotlib
         require_matplotlib("--out")
         check_output_dir(args.out, "--out")
     runs = run_compare(config, scenario, rate_hz=args.rate_hz)

@@ -34,7 +34,7 @@ def request_of(args: argparse.Namespace) -> dict:
         return {"cmd": "switch", "controller": args.controller}
     if cmd == "reference":
         if (args.position_mm is None) == (args.scenario is None):
-            from rtctl.control_socket import RequestError
+            from rtctl.daemon.control_socket import RequestError
             raise RequestError("reference: give a set-point in mm or --scenario NAME (not both)")
         if args.scenario is not None:
             return {"cmd": "reference", "scenario": args.scenario}
@@ -51,10 +51,10 @@ def socket_path(args: argparse.Namespace) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.exit_codes import EXIT_CONFIG, EXIT_LINK
+    from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_LINK
     from rtctl.commands.common import error
-    from rtctl.text import dump_json
-    from rtctl.control_socket import ControlSocketError, RequestError, request
+    from rtctl.core.text import dump_json
+    from rtctl.daemon.control_socket import ControlSocketError, RequestError, request
 
     try:
         req = request_of(args)

@@ -6,7 +6,7 @@ import argparse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from rtctl.drivers import protocol
+    from rtctl.drivers.wire import protocol
 
     p = sub.add_parser("dbc", help="write the DBC file of a CAN node (for cantools, SavvyCAN, ...)",
                        description="Write the DBC of the CAN messages for one node: frame ids "
@@ -20,9 +20,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.drivers import can_codec
+    from rtctl.drivers.wire import can_codec
     from rtctl.drivers.base import ProtocolError
-    from rtctl.schema import ConfigError
+    from rtctl.core.schema import ConfigError
 
     try:
         text = can_codec.dbc_text(args.node_id)
@@ -31,7 +31,7 @@ def main(args: argparse.Namespace) -> int:
     if args.out is None:
         print(text, end="")
         return 0
-    from rtctl.logfile import open_log
+    from rtctl.telemetry.logfile import open_log
 
     f = open_log(args.out, overwrite=args.overwrite, what="--out")
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from rtctl.commands.common import add_config_arg, add_controller_arg, add_rate_arg, duration_float, load
-from rtctl.text import dump_json, format_figure
+from rtctl.core.text import dump_json, format_figure
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -33,8 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def fault_spec(text: str):
-    """argparse type of --inject: a rtctl.drivers.faults.FaultSpec (usage error, exit 2, if bad)."""
-    from rtctl.drivers.faults import parse_fault
+    """argparse type of --inject: a rtctl.hil.plant.faults.FaultSpec (usage error, exit 2, if bad)."""
+    from rtctl.hil.plant.faults import parse_fault
 
     try:
         return parse_fault(text)
@@ -43,21 +43,21 @@ def fault_spec(text: str):
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.exit_codes import EXIT_FAULT
+    from rtctl.core.exit_codes import EXIT_FAULT
     from rtctl.commands.common import error
-    from rtctl.scenario import load_scenario
+    from rtctl.reference.scenario import load_scenario
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
     # Every output checked (and the log created) before the run: a bad path costs no run.
     if args.plot:
-        from rtctl.logfile import check_output_path
-        from rtctl.plotting import require_matplotlib
+        from rtctl.telemetry.logfile import check_output_path
+        from rtctl.studies.plotting import require_matplotlib
         require_matplotlib("--plot")
         check_output_path(args.plot, "plot", overwrite=True)
     run = _run_logged(args, config, scenario)
     if args.plot:
-        from rtctl.plotting import plot_runs
+        from rtctl.studies.plotting import plot_runs
         plot_runs([run], args.plot, config=config)
     _print_run(run, scenario, args.json)
     if run.runaway is not None:
@@ -76,14 +76,14 @@ def _run_logged(args: argparse.Namespace, config, scenario):
     the run or the writing fails: no half log left behind)."""
     import time
 
-    from rtctl.logfile import log_metadata, open_log, remove_quietly, write_header
-    from rtctl.session import run_hil
-    from rtctl.telemetry import csv_header, csv_scales, write_csv_rows
+    from rtctl.telemetry.logfile import log_metadata, open_log, remove_quietly, write_header
+    from rtctl.studies.hil_run import run_hil
+    from rtctl.telemetry.records import csv_header, csv_scales, write_csv_rows
 
     log_file = open_log(args.log, overwrite=args.overwrite) if args.log else None
     try:
         if log_file is not None:
-            from rtctl.telemetry_writer import log_ring
+            from rtctl.telemetry.writer import log_ring
             meta = log_metadata(command="hil", config_source=config.source, controller=args.controller,
                                 rate_hz=args.rate_hz or config.loop.rate_hz,
                                 scenario=f"{scenario.name} ({scenario.source})", driver="loopback",
@@ -97,7 +97,7 @@ def _run_logged(args: argparse.Namespace, config, scenario):
                 write_csv_rows(log_file, ring.expand(ring.take(ring.available())), csv_scales(ring.columns))
                 log_file.close()
             except OSError as exc:
-                from rtctl.schema import ConfigError
+                from rtctl.core.schema import ConfigError
                 raise ConfigError(f"log {args.log}: cannot write: {exc.strerror or exc}") from None
     except BaseException:
         if log_file is not None:

@@ -27,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
     """(model overlay path, plots dir) from --model-out / --out."""
-    from rtctl.schema import ConfigError
+    from rtctl.core.schema import ConfigError
 
     model, plots = (Path(args.model_out) if args.model_out else None), None
     if args.out:
@@ -48,7 +48,7 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
 
 def main(args: argparse.Namespace) -> int:
     from rtctl.commands.common import load
-    from rtctl.text import dump_json
+    from rtctl.core.text import dump_json
 
     config = load(args)
     model_path, plots = _outputs(args)
@@ -67,10 +67,10 @@ def main(args: argparse.Namespace) -> int:
 
 def _identify(args: argparse.Namespace, config):
     """Read the log (and the validation log), check their excitation, fit the model."""
-    from rtctl.identification.fit import held_spread, identify
-    from rtctl.identification.log import LogError, check_excitation, read_log
-    from rtctl.schema import ConfigError
-    from rtctl.supervisor import STATE_NAMES
+    from rtctl.studies.identification.fit import held_spread, identify
+    from rtctl.studies.identification.log import LogError, check_excitation, read_log
+    from rtctl.core.schema import ConfigError
+    from rtctl.runtime.supervisor import STATE_NAMES
 
     running = STATE_NAMES.index("running")
     period = config.loop.period_s
@@ -97,14 +97,14 @@ def _write_outputs(args: argparse.Namespace, config, result, model_path: Path | 
 
     files = []
     if model_path is not None:
-        from rtctl.identification.output import overlay_text
+        from rtctl.studies.identification.output import overlay_text
 
         model_path.parent.mkdir(parents=True, exist_ok=True)
         model_path.write_text(overlay_text(result, args.config or default_config_path(), model_path,
                                            config.uncertainty), encoding="utf-8")
         files.append(str(model_path))
     if plots is not None:
-        from rtctl.identification.output import plot_residuals
+        from rtctl.studies.identification.output import plot_residuals
 
         files += plot_residuals(result, plots)
     return files

@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def entries(kind: str) -> list[tuple[str, str]]:
     """(name, description) pairs of one kind."""
     if kind == "scenarios":
-        from rtctl.scenario import load_scenario, scenario_names
+        from rtctl.reference.scenario import load_scenario, scenario_names
 
         out = []
         for name in scenario_names():
@@ -27,11 +27,11 @@ def entries(kind: str) -> list[tuple[str, str]]:
         return out
     if kind == "controllers":
         from rtctl.controllers import CONTROLLER_NAMES
-        from rtctl.plotting import LABELS
+        from rtctl.studies.plotting import LABELS
 
         return [(n, LABELS.get(n, n)) for n in CONTROLLER_NAMES]
     if kind == "faults":
-        from rtctl.drivers.faults import FAULT_DESCRIPTIONS, FAULT_NAMES
+        from rtctl.hil.plant.faults import FAULT_DESCRIPTIONS, FAULT_NAMES
 
         return [(n, FAULT_DESCRIPTIONS[n]) for n in FAULT_NAMES]
     if kind == "drivers":

@@ -7,9 +7,9 @@ import shlex
 import sys
 
 from rtctl.commands.common import add_config_arg, add_rate_arg, load, positive_float, whole_number
-from rtctl.text import dump_json
+from rtctl.core.text import dump_json
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.text import format_figure
+from rtctl.core.text import format_figure
 
 MAX_SAMPLES = 1_000_000
 
@@ -51,12 +51,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rtctl.exit_codes import EXIT_CONFIG, EXIT_LINK
+    from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_LINK
     from rtctl.commands.common import error
-    from rtctl.robustness import CampaignError, ProgressBar, default_workers, run_campaign
-    from rtctl.robustness_report import aggregate, text_table, write_report
-    from rtctl.scenario import load_scenario
-    from rtctl.schema import ConfigError
+    from rtctl.studies.robustness import CampaignError, ProgressBar, default_workers, run_campaign
+    from rtctl.studies.robustness_report import aggregate, text_table, write_report
+    from rtctl.reference.scenario import load_scenario
+    from rtctl.core.schema import ConfigError
 
     problem = _check_options(args)
     if problem is not None:
@@ -74,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
     if args.write_variant:
         return _write_variant(args, config, scenarios)
     if args.dask:
-        from rtctl.robustness import _import_distributed
+        from rtctl.studies.robustness import _import_distributed
         try:
             _import_distributed()
         except CampaignError as exc:   # an installation the option cannot use: a usage error
@@ -108,9 +108,9 @@ def main(args: argparse.Namespace) -> int:
 
 def _check_options(args: argparse.Namespace) -> int | None:
     """Options that exclude each other (raised), and the sampler's dependency (an exit code)."""
-    from rtctl.exit_codes import EXIT_CONFIG
+    from rtctl.core.exit_codes import EXIT_CONFIG
     from rtctl.commands.common import error
-    from rtctl.schema import ConfigError
+    from rtctl.core.schema import ConfigError
 
     if sum(x is not None for x in (args.variant, args.write_variant)) > 1:
         raise ConfigError("--variant and --write-variant: give one of them")
@@ -127,7 +127,7 @@ def _check_options(args: argparse.Namespace) -> int | None:
 
 
 def _one_variant(args, config, scenarios, controllers) -> int:
-    from rtctl.robustness import make_tasks, run_task, select_variant
+    from rtctl.studies.robustness import make_tasks, run_task, select_variant
 
     variant = select_variant(config, scenarios[0], args.variant, args.samples, args.seed)
     runs = []
@@ -153,7 +153,7 @@ def _one_variant(args, config, scenarios, controllers) -> int:
 
 
 def _write_variant(args, config, scenarios) -> int:
-    from rtctl.robustness import select_variant, write_variant
+    from rtctl.studies.robustness import select_variant, write_variant
 
     spec, path = args.write_variant
     variant = select_variant(config, scenarios[0], spec, args.samples, args.seed)

@@ -15,9 +15,9 @@ from rtctl.config.safety import DEVICE_BITS, SafetyConfig
 from rtctl.config.sections import SECTIONS, Config, Section, check_config, parse_config
 from rtctl.config.telemetry import TelemetryConfig
 from rtctl.config.uncertainty import UNCERTAIN_PARAMETERS, Range, UncertaintySet
-from rtctl.resources import configs_dir, default_config_path, resolve_config_path, shipped
-from rtctl.schema import ConfigError
-from rtctl.units import BAR, MA, MM, MS
+from rtctl.core.resources import configs_dir, default_config_path, resolve_config_path, shipped
+from rtctl.core.schema import ConfigError
+from rtctl.core.units import BAR, MA, MM, MS
 
 __all__ = ["Config", "ConfigError", "SECTIONS", "Section", "LoopConfig", "LimitsConfig", "DriverConfig",
            "SafetyConfig", "DaemonConfig", "RtSettings", "TelemetryConfig", "UncertaintySet", "Range",

@@ -9,11 +9,11 @@ from types import MappingProxyType
 from typing import Any
 
 from rtctl.config.parsed import Parsed
-from rtctl.drivers.protocol import COMMAND
+from rtctl.drivers.wire.protocol import COMMAND
 from rtctl.drivers.registry import DRIVER_NAMES, DriverOptionError, check_options
-from rtctl.params import EncoderParams
-from rtctl.schema import Reader
-from rtctl.units import MA, MM
+from rtctl.core.params import EncoderParams
+from rtctl.core.schema import Reader
+from rtctl.core.units import MA, MM
 
 __all__ = ["LOOP_RATE_HZ_RANGE", "LoopConfig", "LimitsConfig", "DriverConfig", "parse_loop",
            "parse_limits", "parse_encoder", "parse_driver"]
@@ -54,7 +54,7 @@ def parse_loop(r: Reader, parsed: Parsed) -> LoopConfig:
 
 
 def parse_limits(r: Reader, parsed: Parsed) -> LimitsConfig:
-    # The command can carry no more than the protocol's current field (drivers/protocol.py).
+    # The command can carry no more than the protocol's current field (drivers/wire/protocol.py).
     limit = r.number("current_limit_ma", gt=0.0, le=COMMAND.field("current").maximum / MA) * MA
     safe = r.number("safe_current_ma", 0.0) * MA
     if abs(safe) > limit:

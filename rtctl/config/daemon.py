@@ -1,4 +1,4 @@
-"""The `daemon:` section (`rtctl run`, rtctl/daemon.py) and the OS settings it asks for."""
+"""The `daemon:` section (`rtctl run`, rtctl/daemon/service.py) and the OS settings it asks for."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 from rtctl.config.parsed import Parsed, bounded
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.schema import Reader
-from rtctl.units import MM
+from rtctl.core.schema import Reader
+from rtctl.core.units import MM
 
 __all__ = ["DEFAULT_SOCKET_PATH", "RtSettings", "DaemonConfig", "parse_daemon"]
 
@@ -16,7 +16,7 @@ DEFAULT_SOCKET_PATH = "/run/rtctl/rtctl.sock"
 
 @dataclass(frozen=True, slots=True)
 class RtSettings:
-    """What to ask of the OS (rtctl.rt_os.apply); the defaults change nothing but the collector."""
+    """What to ask of the OS (rtctl.runtime.rt_os.apply); the defaults change nothing but the collector."""
 
     sched_fifo_priority: int = 0             # 1..99; 0 leaves the scheduler alone
     cpu_affinity: tuple[int, ...] = ()       # CPUs for the loop thread; () leaves it alone

@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from rtctl.config.sections import Config, parse_config
-from rtctl.resources import resolve_config_path
-from rtctl.schema import ConfigError, load_yaml
+from rtctl.core.resources import resolve_config_path
+from rtctl.core.schema import ConfigError, load_yaml
 
 __all__ = ["load_config", "load_config_data"]
 
@@ -44,7 +44,7 @@ def load_config(path: str | Path) -> Config:
     """Load and validate a config file (and the file it `extends:`, if any).
 
     `path` is a file, or the name of a shipped config (`can-dsp.yaml`, `can-dsp`) when no
-    such file exists where it points: see `rtctl.resources.resolve_config_path`.
+    such file exists where it points: see `rtctl.core.resources.resolve_config_path`.
     """
     p = resolve_config_path(path)
     return parse_config(load_config_data(p, (p.resolve(),)), str(p))

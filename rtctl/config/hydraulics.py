@@ -10,9 +10,9 @@ import math
 from collections.abc import Mapping
 
 from rtctl.config.parsed import Parsed
-from rtctl.params import HydraulicParams, check_substeps
-from rtctl.schema import Reader
-from rtctl.units import BAR, L_MIN, MA, MM, MS
+from rtctl.core.params import HydraulicParams, check_substeps
+from rtctl.core.schema import Reader
+from rtctl.core.units import BAR, L_MIN, MA, MM, MS
 
 __all__ = ["HYDRAULIC_KEYS", "HYDRAULIC_DEFAULTS", "hydraulic_params", "read_hydraulics"]
 
@@ -21,7 +21,7 @@ __all__ = ["HYDRAULIC_KEYS", "HYDRAULIC_DEFAULTS", "hydraulic_params", "read_hyd
 # piston, 1-1000 bar, mineral oil to water-glycol, a gram to ten tonnes moving): they catch
 # a mistyped exponent, not an unusual design ("gt": 0 first, so a sign error reads as one).
 # How stiff the whole set is, is checked against the loop period by the plant's sub-step
-# bound (rtctl.params.check_substeps).
+# bound (rtctl.core.params.check_substeps).
 HYDRAULIC_KEYS: dict[str, tuple[float, dict[str, float]]] = {
     "piston_area_m2": (1.0, {"gt": 0.0, "ge": 1e-6, "le": 0.1}),
     "rated_flow_l_min": (L_MIN, {"gt": 0.0, "ge": 1e-3, "le": 1e4}),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from rtctl.schema import Reader
+from rtctl.core.schema import Reader
 
 __all__ = ["Parsed", "bounded"]
 

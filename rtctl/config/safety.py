@@ -1,13 +1,13 @@
-"""The `safety:` section: output limits, input checks and runaway bounds (rtctl/safety.py uses them)."""
+"""The `safety:` section: output limits, input checks and runaway bounds (rtctl/runtime/safety.py uses them)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from rtctl.config.parsed import Parsed, bounded
-from rtctl.drivers.protocol import DEVICE_FAULT_BITS as DEVICE_BITS
-from rtctl.schema import Reader
-from rtctl.units import MA, MM, MS
+from rtctl.drivers.wire.protocol import DEVICE_FAULT_BITS as DEVICE_BITS
+from rtctl.core.schema import Reader
+from rtctl.core.units import MA, MM, MS
 
 __all__ = ["DEVICE_BITS", "SafetyConfig", "parse_safety"]
 

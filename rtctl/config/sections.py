@@ -23,8 +23,8 @@ from rtctl.config.safety import SafetyConfig, parse_safety
 from rtctl.config.telemetry import TelemetryConfig, parse_telemetry
 from rtctl.config.uncertainty import UncertaintySet, parse_uncertainty
 from rtctl.controllers import ControllersConfig, make_controller, parse_controllers
-from rtctl.params import EncoderParams, HydraulicParams
-from rtctl.schema import Reader
+from rtctl.core.params import EncoderParams, HydraulicParams
+from rtctl.core.schema import Reader
 
 __all__ = ["Section", "SECTIONS", "Config", "parse_config", "check_config"]
 

@@ -1,11 +1,11 @@
-"""The `telemetry:` section: the CSV log and the live UDP stream (rtctl/telemetry_writer.py)."""
+"""The `telemetry:` section: the CSV log and the live UDP stream (rtctl/telemetry/writer.py)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from rtctl.config.parsed import Parsed
-from rtctl.schema import Reader
+from rtctl.core.schema import Reader
 
 __all__ = ["PLOTJUGGLER_UDP_PORT", "TelemetryConfig", "parse_telemetry"]
 

@@ -8,7 +8,7 @@ with a range and a one-line basis:
       valve_null_bias_ma: {range: [-0.4, 0.4], basis: "+-2 % of rated, data-sheet limit"}
 
 `factor` multiplies the nominal value; `range` gives absolute values in the key's unit.
-Drawing variants from the set and applying one is rtctl/uncertainty.py's job.
+Drawing variants from the set and applying one is rtctl/studies/uncertainty.py's job.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from rtctl.config.parsed import Parsed
-from rtctl.schema import Reader
+from rtctl.core.schema import Reader
 
 __all__ = ["UncertainParameter", "UNCERTAIN_PARAMETERS", "Range", "UncertaintySet", "parse_uncertainty"]
 
@@ -35,7 +35,7 @@ class UncertainParameter:
 
 
 # The parameters a set may name, in the order a variant applies them (the flow gain before
-# the supply pressure that scales the flow): rtctl.uncertainty.PARAMETERS applies each one.
+# the supply pressure that scales the flow): rtctl.studies.uncertainty.PARAMETERS applies each one.
 UNCERTAIN_PARAMETERS: Mapping[str, UncertainParameter] = MappingProxyType({
     "rated_flow_l_min": UncertainParameter(lower=1e-9),
     "valve_null_bias_ma": UncertainParameter(lower=-1000.0),

@@ -12,12 +12,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Union
 
 from rtctl.controllers.base import Controller
-from rtctl.schema import ConfigError, Reader
+from rtctl.core.schema import ConfigError, Reader
 
 if TYPE_CHECKING:
     from rtctl.controllers.pid import PIDGains
     from rtctl.controllers.smc import SmcConfig
-    from rtctl.params import HydraulicParams
+    from rtctl.core.params import HydraulicParams
 
 CONTROLLER_NAMES: tuple[str, ...] = ("pid", "smc-sob", "smc-sdob")
 _FIELDS = {"pid": "pid", "smc-sob": "smc_sob", "smc-sdob": "smc_sdob"}   # name -> attribute

@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-from rtctl.params import HydraulicParams
+from rtctl.core.params import HydraulicParams
 from rtctl.controllers.base import Controller
 from rtctl.reference import RefSample
-from rtctl.schema import Reader
-from rtctl.units import MS
+from rtctl.core.schema import Reader
+from rtctl.core.units import MS
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,7 +12,7 @@ innovation a2 (y - x1^), the error of the canonical state xi3 = x3 + a3 x2 + a2 
 surface leaves the lightly damped hydraulic mode (~450 Hz, just below the 500 Hz Nyquist limit
 of a 1 kHz loop) where it is and closes a position loop of bandwidth ~ c3 + beta/phi. The noisy
 estimates x2^, x3^ then cancel out of u. A surface that places those poles itself (cancelling
-the hydraulic mode) is not realisable at 1 kHz: see `python -m rtctl.tuning`.
+the hydraulic mode) is not realisable at 1 kHz: see `python -m rtctl.studies.tuning`.
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ from enum import StrEnum
 from typing import Any, ClassVar
 
 from rtctl.controllers.base import Controller
-from rtctl.dob import ChenDOB
-from rtctl.model import third_order_model
-from rtctl.observers import ObserverGains, SlidingModeObserver, warn_gains
-from rtctl.params import HydraulicParams
+from rtctl.controllers.dob import ChenDOB
+from rtctl.controllers.model import third_order_model
+from rtctl.controllers.observers import ObserverGains, SlidingModeObserver, warn_gains
+from rtctl.core.params import HydraulicParams
 from rtctl.reference import RefSample
-from rtctl.schema import Reader
-from rtctl.units import MS
+from rtctl.core.schema import Reader
+from rtctl.core.units import MS
 
 __all__ = ["SWITCHING", "Switching", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains",
            "parse_smc_config", "make_smc", "SMC_NAMES"]

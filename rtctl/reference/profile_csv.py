@@ -9,8 +9,8 @@ from pathlib import Path
 
 from rtctl.reference.base import Reference, RefSample
 from rtctl.reference.prefilter import FourthOrderPrefilter
-from rtctl.schema import ConfigError, read_input_file
-from rtctl.units import MM
+from rtctl.core.schema import ConfigError, read_input_file
+from rtctl.core.units import MM
 
 
 _CSV_POSITION_UNITS = {"position_mm": MM, "position_m": 1.0}

@@ -1,0 +1,339 @@
+"""Third-order sliding-mode state observer (paper Eq. 17-19, docs/model.md 3.3 and 4).
+
+The observer runs in observer-canonical coordinates (docs/model.md 4)
+
+    xi1 = x1,  xi2 = x2 + a3 x1,  xi3 = x3 + a3 x2 + a2 x1
+    xi1' = xi2 - a3 y + z1,  xi2' = xi3 - a2 y + z2,  xi3' = -a1 y + k_u u + d^ + z3
+
+so every stiff term is an injection of the measured y and the estimation error obeys the
+plain differentiator chain, perturbed only by d - d^ and by model error. Discretisation:
+per sub-step the corrections z are held and the chain is integrated exactly with y
+linear between samples, so the nominal model adds no truncation error at any step.
+
+Variants of the corrections (e = y - xi1^):
+  paper:  z1 = mu1 |e|^(1/2) sgn e,  z2 = mu2 |e|^(1/2) sgn e,  z3 = mu3 sgn e   (Eq. 18 as printed)
+  levant: z1 = mu1 |e|^(2/3) sgn e,  z2 = mu2 |e|^(1/3) sgn e,  z3 = mu3 sgn e   (homogeneous)
+
+Input-gain error (levant only, `input_gain_error` = rho > 0). The model's k_u u is wrong by
+(k_u,true - k_u) u when the valve's flow gain differs from the model's: a perturbation of the
+xi3 channel that grows with the current, up to rho k_u i_max (~5e5 m/s^3 for rho = 0.4 at
+20 mA), far above a gain tuned for the disturbance alone. Once it exceeds mu3 the observer
+leaves its sliding mode, x1^ drifts from y, the law saturates the current on the wrong state
+and so raises the perturbation further: a runaway. The gains are therefore scheduled on the
+current (a variable-gain differentiator): L(t) = L + rho k_u g(t) / 1.1, mu_i = k_i L(t)^(i/3),
+where g is |u| held at its peak and released with the time constant `gain_hold_s` (the
+residual of a DOB, or of the spool lag, outlives a drop of the current). At rest the gains are
+those of L: the steady-state accuracy of the nominal tuning is kept.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from rtctl.controllers.dob import ChenDOB
+from rtctl.controllers.model import ThirdOrderModel
+from rtctl.core.schema import Reader
+from rtctl.core.units import MS
+
+__all__ = ["VARIANTS", "LEVANT_COEFFS", "ObserverGains", "SlidingModeObserver", "check_gains",
+           "warn_gains", "eq22_bound"]
+
+VARIANTS = ("paper", "levant")
+# Levant's non-recursive second-order differentiator: mu_i = k_i L^(i/3).
+LEVANT_COEFFS = (2.0, 2.12, 1.1)
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverGains:
+    """Correction gains (SI) and discretisation of the state observer.
+
+    Units: paper mu1 m^0.5/s, mu2 m^0.5/s^2; levant mu1 m^(1/3)/s, mu2 m^(2/3)/s^2; mu3 m/s^3.
+    `disturbance_bound_m_s3` is the C_h of Eq. 21-22: the bound on what the observer's model
+    does not know (d - d^ and model error) that the gain check tests the gains against.
+    """
+
+    variant: str
+    mu1: float
+    mu2: float
+    mu3: float
+    disturbance_bound_m_s3: float
+    substeps: int = 1
+    model_valve_lag: bool = False   # feed the model k_u * (u through the nominal spool lag tau_v)
+    input_gain_error: float = 0.0   # rho: |k_u,true / k_u - 1| the gains are scheduled for (levant)
+    gain_hold_s: float = 0.1        # release time constant of the current's peak in the schedule
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"observer variant must be one of {VARIANTS}, got {self.variant!r}")
+        for k in ("mu1", "mu2", "mu3"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"observer {k} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.disturbance_bound_m_s3) and self.disturbance_bound_m_s3 >= 0.0):
+            raise ValueError("observer disturbance_bound_m_s3 must be >= 0")
+        if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 64):
+            raise ValueError(f"observer substeps must be an integer in 1..64, got {self.substeps!r}")
+        if not (math.isfinite(self.input_gain_error) and 0.0 <= self.input_gain_error <= 10.0):
+            raise ValueError("observer input_gain_error must be in 0..10 (a fraction of k_u)")
+        if self.input_gain_error > 0.0 and self.variant != "levant":
+            raise ValueError("observer input_gain_error schedules levant gains only")
+        if not (math.isfinite(self.gain_hold_s) and self.gain_hold_s > 0.0):
+            raise ValueError("observer gain_hold_s must be > 0")
+
+    @property
+    def lipschitz_m_s3(self) -> float:
+        """L of the levant gains (mu3 / 1.1)."""
+        return self.mu3 / LEVANT_COEFFS[2]
+
+    @classmethod
+    def levant(cls, lipschitz_m_s3: float, substeps: int = 1,
+               disturbance_bound_m_s3: float | None = None,
+               model_valve_lag: bool = False, input_gain_error: float = 0.0,
+               gain_hold_s: float = 0.1) -> ObserverGains:
+        """Levant gains mu_i = k_i L^(i/3), k = (2, 2.12, 1.1)."""
+        lip = float(lipschitz_m_s3)
+        if not lip > 0.0:
+            raise ValueError(f"observer lipschitz_m_s3 must be > 0, got {lipschitz_m_s3!r}")
+        k1, k2, k3 = LEVANT_COEFFS
+        bound = lip if disturbance_bound_m_s3 is None else disturbance_bound_m_s3
+        return cls("levant", k1 * lip ** (1 / 3), k2 * lip ** (2 / 3), k3 * lip, bound, substeps,
+                   model_valve_lag, input_gain_error, gain_hold_s)
+
+    @classmethod
+    def from_reader(cls, r: Reader) -> ObserverGains:
+        """From a config section: `variant`, `substeps`, `model_valve_lag`,
+        `disturbance_bound_m_s3`, and either `lipschitz_m_s3` (levant: gains scaled from L,
+        optionally scheduled by `input_gain_error` and `gain_hold_ms`) or `mu1`, `mu2`, `mu3`."""
+        variant = r.string("variant", "levant", choices=VARIANTS)
+        substeps = r.integer("substeps", 1, ge=1, le=64)
+        lag = r.boolean("model_valve_lag", False)
+        has_mu = [r.has(k) for k in ("mu1", "mu2", "mu3")]
+        if r.has("lipschitz_m_s3"):
+            if variant != "levant":
+                raise r.error("lipschitz_m_s3", "sets levant gains; use mu1..mu3 for variant paper")
+            if any(has_mu):
+                raise r.error("lipschitz_m_s3", "give either lipschitz_m_s3 or mu1..mu3, not both")
+            lip = r.number("lipschitz_m_s3", gt=0.0)
+            bound = r.number("disturbance_bound_m_s3", lip, ge=0.0)
+            rho = r.number("input_gain_error", 0.0, ge=0.0, le=10.0)
+            hold = r.number("gain_hold_ms", 100.0, gt=0.0, le=1e5) * MS
+            g = cls.levant(lip, substeps, bound, lag, rho, hold)
+        else:
+            if not all(has_mu):
+                raise r.error(None, "give mu1, mu2 and mu3 (or lipschitz_m_s3 for variant levant)")
+            g = cls(variant, r.number("mu1", gt=0.0), r.number("mu2", gt=0.0),
+                    r.number("mu3", gt=0.0), r.number("disturbance_bound_m_s3", ge=0.0),
+                    substeps, lag)
+        r.done()
+        return g
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], source: str = "<observer>") -> ObserverGains:
+        """`from_reader` on a plain mapping; raises ConfigError naming the key."""
+        return cls.from_reader(Reader(source, cfg))
+
+
+def eq22_bound(mu3: float, c_h: float, p: float = 0.0) -> float:
+    """Lower bound on mu1 and mu2 from Eq. 22 (inf when mu3 <= C_h).
+
+    Read as in Davila et al. 2005, whom the paper cites: sqrt(2/(mu3 - C_h)) (mu3 + C_h)(1+p)/(1-p);
+    the printed Eq. 22 takes the whole product under the root, which is not dimensionally
+    consistent. The condition asks for some 0 < p < 1, so p -> 0 gives the weakest bound.
+    """
+    if mu3 <= c_h:
+        return math.inf
+    return math.sqrt(2.0 / (mu3 - c_h)) * (mu3 + c_h) * (1.0 + p) / (1.0 - p)
+
+
+def check_gains(g: ObserverGains) -> tuple[str, ...]:
+    """Violated gain conditions, as one message each (empty when all hold).
+
+    paper variant: Eq. 22 (a super-twisting condition; for the third-order chain it is the
+    paper's heuristic, not a proof). levant variant: L = mu3 / 1.1 must bound C_h and mu1, mu2
+    must be at least Levant's k_i L^(i/3) (a sufficient set, docs/model.md 4).
+    """
+    out: list[str] = []
+    c_h = g.disturbance_bound_m_s3
+    if g.mu3 <= c_h:
+        out.append(f"mu3 = {g.mu3:.4g} m/s^3 must exceed C_h = {c_h:.4g} m/s^3")
+    if g.variant == "paper":
+        bound = eq22_bound(g.mu3, c_h)
+        for name, mu in (("mu1", g.mu1), ("mu2", g.mu2)):
+            if not mu > bound:
+                out.append(f"{name} = {mu:.4g} violates Eq. 22: must exceed {bound:.4g}")
+    else:
+        lip = g.mu3 / LEVANT_COEFFS[2]
+        for name, mu, k, e in (("mu1", g.mu1, LEVANT_COEFFS[0], 1 / 3),
+                               ("mu2", g.mu2, LEVANT_COEFFS[1], 2 / 3)):
+            need = k * lip ** e
+            if mu < need * (1.0 - 1e-9):
+                out.append(f"{name} = {mu:.4g} below Levant's {k} L^{e:.3g} = {need:.4g} "
+                           f"for L = mu3/1.1 = {lip:.4g} m/s^3")
+    return tuple(out)
+
+
+def warn_gains(g: ObserverGains, who: str = "observer") -> tuple[str, ...]:
+    """`check_gains`, issuing one `UserWarning` per violated condition."""
+    msgs = check_gains(g)
+    for m in msgs:
+        warnings.warn(f"{who}: {m}", UserWarning, stacklevel=2)
+    return msgs
+
+
+class SlidingModeObserver:
+    """The state observer, optionally coupled with a Chen DOB on the xi3 channel.
+
+    With a DOB, d^ enters the observer model (docs/model.md 4, first option): the sign term then
+    estimates only the residual d - d^, and d^ integrates kd * z3.
+    Estimates after `step`: x1, x2, x3 (m, m/s, m/s^2), d_hat (m/s^3), and xi1..xi3.
+    """
+
+    __slots__ = ("a1", "a2", "a3", "k_u", "mu1", "mu2", "mu3", "substeps", "square_root_injection",
+                 "dob",
+                 "tau_v", "u_f", "xi1", "xi2", "xi3", "x1", "x2", "x3", "d_hat", "z3", "y_prev",
+                 "lip0", "rho_ku", "hold_s", "u_peak", "lip")
+
+    def __init__(self, model: ThirdOrderModel, gains: ObserverGains,
+                 dob: ChenDOB | None = None, valve_lag_s: float = 0.0) -> None:
+        self.a1, self.a2, self.a3, self.k_u = model.a1, model.a2, model.a3, model.k_u
+        self.mu1, self.mu2, self.mu3 = gains.mu1, gains.mu2, gains.mu3
+        # Scheduled gains (input_gain_error > 0): L(t) = lip0 + rho k_u g(t) / 1.1.
+        self.lip0 = gains.lipschitz_m_s3
+        self.rho_ku = gains.input_gain_error * model.k_u / LEVANT_COEFFS[2]
+        self.hold_s = gains.gain_hold_s
+        self.u_peak = 0.0
+        self.lip = self.lip0
+        self.substeps = gains.substeps
+        # The injection terms' powers of |e|: variant `paper` uses |e|^(1/2) in z1 and z2 (Eq. 18
+        # as printed), `levant` |e|^(2/3) and |e|^(1/3) (the homogeneous differentiator).
+        self.square_root_injection = gains.variant == "paper"
+        self.dob = dob
+        if gains.model_valve_lag and not valve_lag_s > 0.0:
+            raise ValueError("model_valve_lag needs the nominal spool time constant > 0")
+        # The third-order model omits the spool lag (docs/model.md 2); with model_valve_lag the
+        # observer feeds its model the nominal spool response instead of the raw current.
+        self.tau_v = valve_lag_s if gains.model_valve_lag else 0.0
+        self.reset(0.0)
+
+    def reset(self, y_m: float, x2_m_s: float = 0.0, x3_m_s2: float = 0.0,
+              d_hat_m_s3: float = 0.0, u_a: float = 0.0) -> None:
+        """Seed at x1 = y with the given velocity, acceleration, d^ (with a DOB) and the
+        current now applied (the spool-lag state, with model_valve_lag)."""
+        self.u_f = u_a
+        self.u_peak = abs(u_a)
+        self._schedule()
+        self.y_prev = y_m
+        self.xi1 = y_m
+        self.xi2 = x2_m_s + self.a3 * y_m
+        self.xi3 = x3_m_s2 + self.a3 * x2_m_s + self.a2 * y_m
+        self.z3 = 0.0
+        if self.dob is not None:
+            self.dob.reset(d_hat_m_s3, self.xi3)
+            self.d_hat = d_hat_m_s3
+        else:
+            self.d_hat = 0.0
+        self._recover(y_m)
+
+    def _schedule(self) -> None:
+        if self.rho_ku > 0.0:
+            lip = self.lip0 + self.rho_ku * self.u_peak
+            self.lip = lip
+            k1, k2, k3 = LEVANT_COEFFS
+            c = math.cbrt(lip)
+            self.mu1, self.mu2, self.mu3 = k1 * c, k2 * c * c, k3 * lip
+
+    def set_d_hat(self, d_hat_m_s3: float) -> None:
+        """Re-seed the DOB output (bumpless start) without touching the states."""
+        if self.dob is not None:
+            self.dob.reset(d_hat_m_s3, self.xi3)
+            self.d_hat = d_hat_m_s3
+
+    def _recover(self, y: float) -> None:
+        self.x1 = self.xi1
+        self.x2 = self.xi2 - self.a3 * y
+        self.x3 = self.xi3 - self.a3 * self.x2 - self.a2 * y
+
+    def step(self, y_m: float, u_a: float, dt_s: float) -> None:
+        """Advance from the previous sample to this one: `y_m` measured now, `u_a` applied
+        over the period just ended."""
+        if self.rho_ku > 0.0:
+            au = abs(u_a)
+            held = self.u_peak * math.exp(-dt_s / self.hold_s)
+            self.u_peak = au if au > held else held
+            self._schedule()
+        a1 = self.a1
+        a2 = self.a2
+        a3 = self.a3
+        mu1 = self.mu1
+        mu2 = self.mu2
+        mu3 = self.mu3
+        square_root_injection = self.square_root_injection
+        dob = self.dob
+        n = self.substeps
+        h = dt_s / n
+        h2 = 0.5 * h * h
+        h3 = h2 * h / 3.0
+        ya = self.y_prev
+        rho = (y_m - ya) / dt_s              # slope of y over the period, m/s
+        dy = rho * h
+        ku = self.k_u
+        kuu = ku * u_a
+        tau = self.tau_v
+        if tau > 0.0:
+            alpha = math.exp(-h / tau)
+            g_avg = tau / h * (1.0 - alpha)      # mean of the lag's step response over h
+            uf = self.u_f
+        d = self.d_hat
+        xi1 = self.xi1
+        xi2 = self.xi2
+        xi3 = self.xi3
+        z3 = 0.0
+        substep = 0
+        while substep < n:
+            e = ya - xi1
+            if e > 0.0:
+                sg = 1.0
+            elif e < 0.0:
+                sg = -1.0
+            else:
+                sg = 0.0
+            ae = e * sg
+            if square_root_injection:
+                r = math.sqrt(ae)
+                z1 = mu1 * r * sg
+                z2 = mu2 * r * sg
+            else:
+                r = math.cbrt(ae)
+                z1 = mu1 * r * r * sg
+                z2 = mu2 * r * sg
+            z3 = mu3 * sg
+            if tau > 0.0:
+                kuu = ku * (u_a + (uf - u_a) * g_avg)
+                uf = u_a + (uf - u_a) * alpha
+            # Exact integration over h of the chain with z held and y = ya + rho t; a1 y is held
+            # at ya (with a1 ~ 3e4 1/s^3 its drift over h is ~1e-4 m/s^2).
+            c3 = kuu + d + z3 - a1 * ya
+            c2 = xi3 - a2 * ya + z2
+            n3 = xi3 + h * c3
+            n2 = xi2 + h * c2 + h2 * (c3 - a2 * rho)
+            n1 = xi1 + h * (xi2 - a3 * ya + z1) + h2 * (c2 - a3 * rho) + h3 * (c3 - a2 * rho)
+            if dob is not None:
+                d = dob.step(xi3, a1 * ya, kuu, h, n3)
+            xi1 = n1
+            xi2 = n2
+            xi3 = n3
+            ya += dy
+            substep += 1
+        self.xi1 = xi1
+        self.xi2 = xi2
+        self.xi3 = xi3
+        self.d_hat = d
+        self.z3 = z3
+        if tau > 0.0:
+            self.u_f = uf
+        self.y_prev = y_m
+        self._recover(y_m)

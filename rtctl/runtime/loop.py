@@ -1,0 +1,453 @@
+"""The fixed-rate control loop: one code path for the daemon, HIL in real time and faster than real time.
+
+One cycle, phase by phase (each a method of ControlLoop):
+
+    _read_and_check        driver.read(), the device time since the last sample, the feedback checks
+    _commit_requests       the supervisor applies stop / reset / reference / switch / arm
+    _update_with_fallback  controller.update() (the fallback on a failure), the runaway check
+    limit                  output_limits.apply, or _clamp (the safe current unless armed or running)
+    _write                 driver.write()
+    _record                recorder and telemetry sink
+    _wait                  overruns counted and skipped, the timing check, sleep to the next deadline
+
+The supervisor owns every state change (lifecycle, fault latch, active controller,
+reference): the loop reports what it saw and reads the result back.
+
+Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
+are absolute; a cycle that finishes late counts the periods it missed as overruns and
+skips them (no catch-up burst). The controller is stepped by the device time between the
+samples it is given, and not at all on a repeated sample. Each cycle's wake-up latency
+(woken minus deadline) and compute time (woken to command written) go into histograms;
+the clock's `sleep_until` reports the wake-up instant, so the loop reads the clock once
+more per cycle, after the write, and once after the record for the overrun check. The
+cycle allocates no lists, dicts or strings except on the fault path; what it needs is
+bound once per run.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+from rtctl.drivers.base import Driver, DriverError, Feedback
+from rtctl.runtime.clock import Clock, TimingHistogram
+from rtctl.config import LimitsConfig
+from rtctl.controllers.base import Controller
+from rtctl.reference import Reference, RefSample
+from rtctl.core.fault import FEEDBACK, LINK, TIMING, Fault, code_of
+from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
+from rtctl.telemetry.records import ArrayRecorder
+
+Truth = Callable[[], tuple[float, float]]
+# A feedback check, called with (feedback, loop time t_s, current applied since the last read):
+# None when the feedback is acceptable, else the fault's one-line cause.
+Check = Callable[[Feedback, float, float], "str | None"]
+# A timing check, called every cycle with the periods that cycle missed (0 when on time).
+TimingCheck = Callable[[int], "str | None"]
+
+_FOREVER = sys.maxsize
+# A gap between feedback samples longer than this is not integrated over (the stale-feedback
+# check owns that case); the controller then steps one period.
+_MAX_GAP_PERIODS = 50
+_NO_TERMS: tuple[float, ...] = ()
+_isfinite = math.isfinite
+
+
+def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> str | None:
+    """The encoder position must be a finite number."""
+    y = fb.position_m
+    return None if y - y == 0.0 else f"{FEEDBACK}: no valid encoder position ({y})"
+
+
+DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
+
+
+class OutputLimits(Protocol):
+    """Shapes the controller's command into the current sent (rtctl.runtime.safety.OutputLimits fits)."""
+
+    def apply(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float: ...
+
+
+class Sink(Protocol):
+    """A per-cycle telemetry consumer that must not block (rtctl.telemetry.writer.TelemetryRing)."""
+
+    def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
+               u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
+               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0,
+               t_device_s: float = math.nan) -> None: ...
+
+
+class LoopResult:
+    """What a run did: counts, and the latest fault the supervisor latched (None when none)."""
+
+    __slots__ = ("cycles", "overruns", "_supervisor")
+
+    def __init__(self, supervisor: Supervisor) -> None:
+        self.cycles = 0
+        self.overruns = 0
+        self._supervisor = supervisor
+
+    @property
+    def last_fault(self) -> Fault | None:
+        return self._supervisor.last_fault
+
+    @property
+    def fault(self) -> str | None:
+        """The cause of the latest fault latched (kept after a reset), None when none."""
+        fault = self._supervisor.last_fault
+        return fault.cause if fault is not None else None
+
+    @property
+    def fault_cycle(self) -> int:
+        fault = self._supervisor.last_fault
+        return fault.cycle if fault is not None else -1
+
+
+class ControlLoop:
+    """Runs the supervisor's controller on `driver` at a fixed period on `clock`.
+
+    Without a supervisor the loop arms at start, ends at a fault and has no fallback
+    (a HIL run). The supervisor owns every state change, the active controller and the
+    reference; the loop reports to it and reads them back. The safety hooks, each in one
+    place of the cycle: `checks` run in order right after the read (default: the position
+    is finite); `output_limits.apply` replaces the plain clamp to +-current_limit_a;
+    `timing_check` sees the periods each cycle missed. A hook returning a cause latches
+    a fault; a check object with a `reset()` method is reset when the fault is reset.
+    `recorder` takes the HIL columns of the initial controller; `sink` takes every
+    cycle plus the final safe command (the daemon's telemetry ring). The phases of a
+    cycle: see the module's docstring.
+    """
+
+    def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
+                 *, period_s: float, limits: LimitsConfig, recorder: ArrayRecorder | None = None,
+                 truth: Truth | None = None, supervisor: Supervisor | None = None,
+                 checks: Sequence[Check] | None = None, output_limits: OutputLimits | None = None,
+                 timing_check: TimingCheck | None = None, sink: Sink | None = None) -> None:
+        if not period_s > 0.0:
+            raise ValueError("period_s must be > 0")
+        self.driver = driver
+        self.clock = clock
+        self.period_s = period_s
+        self.limits = limits
+        self.recorder = recorder
+        self.truth = truth
+        self.supervisor = supervisor if supervisor is not None else Supervisor(stop_on_fault=True)
+        self.supervisor.attach(controller, reference)
+        self.checks: tuple[Check, ...] = tuple(checks) if checks is not None else DEFAULT_CHECKS
+        self.output_limits = output_limits
+        self.timing_check = timing_check
+        self.sink = sink
+        self.ref = RefSample()
+        self.result = LoopResult(self.supervisor)
+        self.u_a = limits.safe_current_a   # the last current written to the driver
+        self.u_out_a = limits.safe_current_a
+        self.y_m = math.nan
+        self.latency = TimingHistogram()   # wake-up latency: woken minus deadline
+        self.compute = TimingHistogram()   # woken to command written
+        self.overshoot = TimingHistogram()  # how late the OS ended the clock's sleep (before its spin)
+        self.running = False
+        self.t0_s = math.nan               # clock time of cycle 0's deadline
+        self.sleep_deadline_s = 0.0        # deadline being slept towards; 0 while computing
+        self.last_cycle_end_s = math.nan   # clock time when the last cycle finished
+        self._recorded_controller = controller
+        self._nan_terms = (math.nan,) * len(controller.term_names)
+        self._begin_run_state()
+
+    def _begin_run_state(self) -> None:   # what one run keeps from cycle to cycle
+        self._slot = 0                     # scheduled slot; skipped slots advance it without a cycle
+        self._dt_s = self.period_s         # device time since the previous sample (the update's step)
+        self._max_gap_s = _MAX_GAP_PERIODS * self.period_s
+        self._t_device_s = math.nan        # device time of the previous feedback
+        self._new_sample = True
+        self._held_controller: Controller | None = None   # the controller whose output is held
+        self._held_command_a = math.nan
+        self._truth_now: tuple[float, float] = (math.nan, math.nan)
+        self._measure_overshoot = self.clock.realtime   # a wall clock's sleep ends late by its overshoot
+        self.t_s = 0.0
+
+    @property
+    def controller(self) -> Controller:
+        """The active controller (the supervisor's)."""
+        return self.supervisor.controller
+
+    @property
+    def reference(self) -> Reference:
+        """The reference being tracked (the supervisor's)."""
+        return self.supervisor.reference
+
+    @property
+    def ctl_id(self) -> int:   # the active controller's index in CONTROLLER_NAMES (telemetry)
+        return self.supervisor.controller_id
+
+    def reset_checks(self) -> None:
+        """Forget the checks' history (the supervisor calls this when it clears a fault)."""
+        for check in self.checks:
+            reset = getattr(check, "reset", None)
+            if reset is not None:
+                reset()
+
+    def run(self, duration_s: float) -> LoopResult:
+        """Run for `duration_s` of loop time (round(duration / period) periods; inf: until stopped)."""
+        n_slots = _FOREVER if math.isinf(duration_s) else int(round(duration_s / self.period_s))
+        self.supervisor.request_arm()
+        self._begin_run_state()
+        self.running = True
+        try:
+            t = self._cycles(n_slots)
+        except BaseException:
+            self._finish(self.t_s)  # valve safe even when an error escapes the cycle
+            raise
+        finally:
+            self.running = False
+            self.sleep_deadline_s = 0.0
+        self._finish(t)
+        return self.result
+
+    def _cycles(self, n_slots: int) -> float:
+        """The cycles, phase by phase, until `n_slots` slots have passed or the supervisor ends
+        the run; the loop time the final safe command is recorded at."""
+        period = self.period_s
+        sup = self.supervisor
+        ref = self.ref
+        result = self.result
+        safe_a = self.limits.safe_current_a
+        nan = math.nan
+        record_latency = self.latency.add
+        record_compute = self.compute.add
+        now = self.clock.now
+        feedback_judged = sup.feedback_judged
+        read_and_check, update_with_fallback = self._read_and_check, self._update_with_fallback
+        limit = self.output_limits.apply if self.output_limits is not None else self._clamp
+        write, record, wait = self._write, self._record, self._wait
+        t0 = wake = self.t0_s = now()
+        reference = sup.reference    # changed only by a commit
+        cycle = 0
+        while self._slot < n_slots:
+            t = self.t_s = self._slot * period
+            latency = wake - (t0 + t)
+            record_latency(latency)
+            cause = read_and_check(t)
+            y = self.y_m
+            reference.sample(t, ref)
+            feedback_judged(cycle, t, cause)
+            if cause is not None and sup.ends_run:
+                return t
+            answered = sup.pending
+            if answered:
+                if self._commit_requests(cycle, t, y):
+                    return t
+                reference = sup.reference
+            state = sup.state
+            if state == ARMED or state == RUNNING:
+                u_cmd = update_with_fallback(cycle, t, y)
+                state = sup.state
+                active = state != FAULT      # else the update latched a fault (no fallback)
+                if not active and sup.stop_on_fault:
+                    return t
+            else:
+                u_cmd = nan
+                active = False
+            u = limit(u_cmd, y, self.u_a) if active else safe_a
+            if not write(cycle, t, u, active, state):
+                return t
+            compute = now() - wake
+            record_compute(compute)
+            record(t, y, u_cmd, u, state, active, latency, compute)
+            if answered:
+                sup.deliver()   # the requesters wake with the command out, the loop about to sleep
+            cycle += 1
+            result.cycles = cycle
+            wake = wait(cycle - 1, t)
+            if wake is None:
+                return t
+        return self._slot * period
+
+    # --- the phases of one cycle -------------------------------------------------------------
+
+    def _read_and_check(self, t_s: float) -> str | None:
+        """Read the feedback (into `y_m`), find the device time since the last sample, and run
+        the checks: None when the feedback is acceptable, else the first cause found."""
+        try:
+            fb = self.driver.read()
+            y = fb.position_m
+            # The controller integrates over the device time between the samples it is given
+            # (more than a period after an overrun or a late frame); without a new sample it
+            # is not stepped at all, or its observers would run ahead.
+            t_device = fb.device_time_s
+            gap = t_device - self._t_device_s
+            self._new_sample = gap != 0.0
+            self._dt_s = gap if 0.0 < gap <= self._max_gap_s else self.period_s
+            self._t_device_s = t_device
+            self.y_m = y
+            # --- feedback checks: the one place where feedback is judged ---
+            u_last = self.u_a
+            for check in self.checks:
+                cause = check(fb, t_s, u_last)
+                if cause is not None:
+                    return cause
+            return None
+        except DriverError as exc:
+            self.y_m = math.nan
+            return f"{LINK}: {exc}"
+
+    def _commit_requests(self, cycle: int, t_s: float, y_m: float) -> bool:
+        """Let the supervisor apply the posted requests (stop, reset, reference, switch, arm);
+        True when the loop is to stop."""
+        self.supervisor.commit(self, cycle, t_s, y_m)
+        return self.supervisor.state == STOPPING
+
+    def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
+        """The active controller's command while armed or running; the fallback's when it fails
+        or runs away (the supervisor decides; NaN when it latched a fault instead); the held
+        command on a repeated sample."""
+        sup = self.supervisor
+        ctl = sup.controller
+        if not self._new_sample and ctl is self._held_controller:
+            return self._held_command_a   # no new sample: the command computed on the last one stands
+        try:
+            u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
+            failure = None if _isfinite(u_cmd) else u_cmd
+        except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
+            failure = exc
+        if failure is not None:
+            u_cmd = sup.controller_failed(self, cycle, t_s, y_m, failure)
+            ctl = sup.controller
+        # --- runaway supervision: is the active controller still following? ---
+        runaway = sup.runaway
+        if runaway is not None and sup.state != FAULT and runaway.check(
+                self.ref.x_m, y_m, ctl.innovation_m(), t_s):
+            u_cmd = sup.runaway_tripped(self, cycle, t_s, y_m, runaway.code)
+            ctl = sup.controller
+        self._held_command_a = u_cmd
+        self._held_controller = ctl
+        return u_cmd
+
+    def _clamp(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
+        """The limit phase without output limits: the command clamped to +-current_limit_a.
+        (With them, `output_limits.apply` is the phase: the one place where the command is
+        shaped; the loop sends the safe current instead unless armed or running.)"""
+        limit = self.limits.current_limit_a
+        return limit if u_cmd_a > limit else (-limit if u_cmd_a < -limit else u_cmd_a)
+
+    def _write(self, cycle: int, t_s: float, u_a: float, enable: bool, state: int) -> bool:
+        """Send the current (enabled while armed or running); a link failure latches a fault.
+        False when the loop is to stop."""
+        self.u_out_a = u_a   # commanded this cycle, whether or not the write gets through
+        try:
+            self.driver.write(u_a, enable)
+        except DriverError as exc:
+            sup = self.supervisor
+            if sup.state != FAULT:
+                sup.latch(LINK, f"{LINK}: {exc}", cycle, t_s)
+                return not sup.ends_run
+            return True
+        self.u_a = u_a
+        if state == ARMED:
+            self.supervisor.command_sent()
+        return True
+
+    def _record(self, t_s: float, y_m: float, u_cmd_a: float, u_a: float, state: int, active: bool,
+                latency_s: float, compute_s: float) -> None:
+        """The cycle to the recorder (HIL columns) and the sink (the daemon's telemetry)."""
+        sup = self.supervisor
+        ctl = sup.controller
+        terms = ctl.terms() if active else _NO_TERMS
+        truth = self.truth
+        if truth is not None:
+            x_true, force = self._truth_now = truth()
+        else:
+            x_true, force = self._truth_now
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
+                            terms if ctl is self._recorded_controller and terms else self._nan_terms)
+        sink = self.sink
+        if sink is not None:
+            sink.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a, sup.controller_id, state,
+                        self.result.overruns, latency_s, compute_s, terms, sup.runaway_code,
+                        self._t_device_s)
+
+    def _wait(self, cycle: int, t_s: float) -> float | None:
+        """Count the periods cycle `cycle` overran (skipped, not caught up), run the timing
+        check, sleep to the next deadline; the wake-up time, None when the loop is to stop."""
+        period = self.period_s
+        t0 = self.t0_s
+        clock = self.clock
+        slot = self._slot + 1
+        end = clock.now()
+        self.last_cycle_end_s = end
+        late = end - (t0 + slot * period)
+        missed = 0
+        if late > 0.0:
+            missed = int(late // period) + 1
+            self.result.overruns += missed
+            slot += missed
+        self._slot = slot
+        timing_check = self.timing_check
+        if timing_check is not None:
+            cause = timing_check(missed)
+            if cause is not None and self.supervisor.state != FAULT:
+                sup = self.supervisor
+                sup.latch(code_of(cause, TIMING), cause, cycle, t_s)  # the next cycle sends the safe current
+                if sup.ends_run:
+                    return None
+        deadline = t0 + slot * period
+        self.sleep_deadline_s = deadline
+        wake = clock.sleep_until(deadline)
+        self.sleep_deadline_s = 0.0
+        if wake is None:  # a Clock that does not report its wake-up time
+            wake = clock.now()
+        if self._measure_overshoot:
+            self.overshoot.add(clock.sleep_overshoot_s)
+        return wake
+
+    def _finish(self, t_s: float) -> None:
+        """Valve to the safe current, disabled, and that command recorded. Never raises."""
+        sup = self.supervisor
+        sup.finish()
+        self.u_a = self.u_out_a = self.limits.safe_current_a
+        try:
+            self.driver.write(self.u_a, False)
+        except DriverError:
+            pass
+        if self.sink is not None:
+            x_true, force = self._truth_now
+            self.sink.record(t_s, self.ref, self.y_m, x_true, force, math.nan, self.u_a,
+                             sup.controller_id, sup.state, self.result.overruns, math.nan, math.nan,
+                             _NO_TERMS, sup.runaway_code)
+
+
+class SlackGate:
+    """Lets a non-real-time thread run a short burst while the loop sleeps.
+
+    A Python thread that holds the interpreter lock when the loop wakes delays it.
+    `wait(budget_s)` returns when the loop has just gone to sleep with at least
+    `budget_s` before its sleep ends (the spin margin is not counted as free), or at
+    once when the loop is not running on a wall clock, or after `max_wait_s` (a
+    starving helper must still make progress).
+    """
+
+    def __init__(self, loop: ControlLoop, *, max_wait_s: float = 0.05) -> None:
+        self.loop = loop
+        self.max_wait_s = max_wait_s
+
+    def wait(self, budget_s: float) -> None:
+        loop = self.loop
+        clock = loop.clock
+        if not clock.realtime:
+            return
+        spin = clock.spin_s
+        give_up = time.monotonic() + self.max_wait_s
+        while loop.running:
+            now = time.monotonic()
+            deadline = loop.sleep_deadline_s
+            if deadline > 0.0 and deadline - spin - now >= budget_s:
+                return
+            if now >= give_up:
+                return
+            # Busy, or too little time left: look again just after the next cycle should be done.
+            nap = deadline - now + 0.2 * loop.period_s if deadline > 0.0 else 0.1 * loop.period_s
+            time.sleep(min(max(nap, 20e-6), give_up - now))

@@ -1,0 +1,453 @@
+"""The loop's supervisor: lifecycle, controller switching, runaway supervision, fallback and the fault latch.
+
+    configured -> armed (valve enabled) -> running -> stopping;  any state -> fault
+
+Only armed and running send a current other than the safe one. A fault writes the
+safe current at once and latches: only an explicit `reset` re-arms, never time.
+
+Other threads (control socket, signal handler) post requests; the loop commits them
+between read and update (`commit`), so nothing the loop does waits on them. A
+request's heavy part (building a controller, loading a scenario) is done by the
+requester before posting. Requests are single slots (the latest wins), flagged by
+`pending`: the requester fills a slot, then sets the flag; the loop clears the flag,
+then empties the slots, so no request is lost without a lock in the loop.
+
+Runaway supervision (`runaway`, a rtctl.runtime.runaway.RunawayMonitor, judged by the loop every
+active cycle): a controller that stops following the reference, or whose observer loses
+the measurement, is replaced by the fallback controller; if the fallback runs away too,
+or there is none, the fault latches and the valve goes safe.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from queue import SimpleQueue
+from typing import Any, Protocol
+
+from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.controllers.base import Controller
+from rtctl.core.fault import CONTROLLER, FEEDBACK, RUNAWAY, Fault, code_of
+from rtctl.reference import MinSnapStep, Reference, RefSample, min_snap_duration_s
+from rtctl.runtime.runaway import RUNAWAY_KEYS, RunawayMonitor
+
+# Lifecycle states as plain ints (compared once per cycle); STATE_NAMES[state] is the name.
+CONFIGURED, ARMED, RUNNING, STOPPING, FAULT = range(5)
+STATE_NAMES: tuple[str, ...] = ("configured", "armed", "running", "stopping", "fault")
+
+
+def controller_id(name: str) -> int:
+    """Index of a controller in CONTROLLER_NAMES (the telemetry's ctl_id), -1 if unknown."""
+    return CONTROLLER_NAMES.index(name) if name in CONTROLLER_NAMES else -1
+
+
+class LoopView(Protocol):
+    """What the supervisor reads of the loop (rtctl.runtime.loop.ControlLoop); it writes none of it."""
+
+    ref: RefSample          # this cycle's reference sample (the supervisor re-samples a new reference into it)
+    u_a: float              # the current applied since the last write
+    period_s: float
+    limits: Any             # rtctl.config.LimitsConfig: safe_current_a
+
+    def reset_checks(self) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something the supervisor did, for the log (written by a non-real-time thread)."""
+
+    t_s: float
+    cycle: int
+    kind: str       # "arm", "switch", "fallback", "fault", "reset", "reference"
+    message: str
+
+
+class Request:
+    """A request posted to the loop; `done` is set once the loop has committed or refused it."""
+
+    __slots__ = ("payload", "on_commit", "done", "error", "cycle")
+
+    def __init__(self, payload: Any = None, on_commit: Callable[[float, Any], None] | None = None) -> None:
+        self.payload = payload
+        self.on_commit = on_commit
+        self.done = threading.Event()
+        self.error: str | None = None
+        self.cycle = -1
+
+    def wait(self, timeout_s: float) -> bool:
+        return self.done.wait(timeout_s)
+
+
+def describe_failure(failure: object) -> str:
+    if isinstance(failure, BaseException):
+        return f"raised {type(failure).__name__}: {failure}"
+    return f"non-finite output ({failure})"
+
+
+class Supervisor:
+    """Lifecycle state, active controller and reference, request slots, fallback and fault latch of one loop.
+
+    The one owner of every state change of a loop: the loop reports what it saw
+    (`feedback_judged`, `command_sent`, `controller_failed`, `runaway_tripped`, `latch`,
+    `finish`) and reads back `state`, `controller` and `reference`; it sets none of them.
+    `stop_on_fault`: the loop ends at a fault (`ends_run`); otherwise it keeps cycling,
+    valve safe and disabled, until a reset or a stop (the daemon).
+    """
+
+    def __init__(self, *, fallback: Controller | None = None, stop_on_fault: bool = True,
+                 fault_history: int = 20, runaway: RunawayMonitor | None = None,
+                 reset_healthy_cycles: int = 1) -> None:
+        self.state = CONFIGURED
+        # A reset is refused until the feedback has passed every check for this many cycles
+        # in a row (counted in `healthy_cycles`; `last_cause` is the latest refusal).
+        self.reset_healthy_cycles = max(1, reset_healthy_cycles)
+        self.healthy_cycles = 0
+        self.last_cause: str | None = None
+        self.controller: Controller | None = None   # the active controller (set by `attach`)
+        self.controller_id = -1                     # its index in CONTROLLER_NAMES (telemetry)
+        self.reference: Reference | None = None     # what the loop tracks
+        self.fallback = fallback
+        self.runaway = runaway
+        # The first runaway trip of the run: {cause, cycle, t_s, controller}; None if none.
+        self.first_runaway: dict[str, Any] | None = None
+        # While the fallback runs in place of a failed controller: {controller, cause, cycle}.
+        self.fallback_info: dict[str, Any] | None = None
+        self.runaway_code = 0   # RunawayMonitor code behind the active fallback (telemetry), 0 if none
+        self.stop_on_fault = stop_on_fault
+        self.latched: Fault | None = None   # the latched fault, None when clear
+        self.faults: deque[Fault] = deque(maxlen=fault_history)   # every fault latched, oldest first
+        self.events: SimpleQueue[Event] = SimpleQueue()
+        self.switches = 0
+        self.fallbacks = 0
+        self.pending = False
+        self._stop = False
+        self._arm = False
+        self._reset: Request | None = None
+        self._switch: Request | None = None
+        self._reference: Request | None = None
+        self._lock = threading.Lock()  # serialises requesters; the loop never takes it
+        # Committed requests whose requesters are still asleep: woken by `deliver` once the
+        # cycle's command is out (a requester woken mid-cycle takes the interpreter lock at the
+        # loop's next system call, the command write, and holds the loop up until it lets go).
+        self._answered: list[Request] = []
+
+    @property
+    def fault(self) -> str | None:
+        """The cause of the latched fault, None when clear."""
+        return self.latched.cause if self.latched is not None else None
+
+    @property
+    def fault_cycle(self) -> int:
+        """The cycle of the latest fault latched (kept after a reset), -1 before any."""
+        return self.faults[-1].cycle if self.faults else -1
+
+    @property
+    def fault_t_s(self) -> float:
+        """The loop time of the latest fault latched (kept after a reset), NaN before any."""
+        return self.faults[-1].t_s if self.faults else math.nan
+
+    @property
+    def last_fault(self) -> Fault | None:
+        """The latest fault latched in this run, cleared or not (the run's result)."""
+        return self.faults[-1] if self.faults else None
+
+    @property
+    def ends_run(self) -> bool:
+        """The loop ends now: stopping, or faulted with `stop_on_fault`."""
+        return self.state == STOPPING or (self.state == FAULT and self.stop_on_fault)
+
+    def attach(self, controller: Controller, reference: Reference) -> None:
+        """The loop's initial controller and reference (the loop's constructor calls this)."""
+        self._activate(controller)
+        self.reference = reference
+
+    def _activate(self, controller: Controller) -> None:
+        self.controller = controller
+        self.controller_id = controller_id(controller.name)
+
+    # --- requests (any thread; the loop applies them at its next cycle) ------------------
+
+    def _post(self, slot: str, req: Request) -> Request:
+        with self._lock:
+            setattr(self, slot, req)
+            self.pending = True
+        return req
+
+    def request_switch(self, controller: Controller) -> Request:
+        """Make `controller` (already built, not yet seeded) the active one."""
+        return self._post("_switch", Request(controller))
+
+    def request_reference(self, program: "ReferenceProgram",
+                          on_commit: Callable[[float, Any], None] | None = None) -> Request:
+        """Track `program` from the next cycle; `on_commit(t_s, loop)` runs in the loop when it starts."""
+        return self._post("_reference", Request(program, on_commit))
+
+    def request_reset(self, hold: "ReferenceProgram") -> Request:
+        """Clear the fault latch and re-arm, holding where the piston is (`hold`: a program with no target)."""
+        return self._post("_reset", Request(hold))
+
+    def request_arm(self) -> None:
+        """Arm at the next cycle (the loop asks for this when it starts)."""
+        self._arm = True
+        self.pending = True
+
+    def request_stop(self) -> None:
+        """Stop at the next cycle. Only sets flags: safe to call from a signal handler."""
+        self._stop = True
+        self.pending = True
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop
+
+    # --- called by the loop -------------------------------------------------------------
+
+    def feedback_judged(self, cycle: int, t_s: float, cause: str | None) -> None:
+        """This cycle's feedback passed every check (`cause` None), or failed one: latch (the
+        code its cause names, `link` for a driver error, else `feedback`)."""
+        if cause is None:
+            self.healthy_cycles += 1
+            return
+        self.healthy_cycles = 0
+        self.last_cause = cause
+        if self.state != FAULT:
+            self.latch(code_of(cause, FEEDBACK), cause, cycle, t_s)
+
+    def command_sent(self) -> None:
+        """The first command of an armed loop went out: running."""
+        if self.state == ARMED:
+            self.state = RUNNING
+
+    def finish(self) -> None:
+        """The loop has ended (the valve goes safe): stopping, unless a fault is latched."""
+        if self.state != FAULT:
+            self.state = STOPPING
+        self.deliver()
+
+    def deliver(self) -> None:
+        """Wake the requesters of the requests committed or refused so far (the loop calls this
+        after its command is written)."""
+        answered, self._answered = self._answered, []
+        for req in answered:
+            req.done.set()
+
+    def _answer(self, req: Request, cycle: int, error: str | None = None) -> None:
+        req.cycle = cycle
+        req.error = error
+        self._answered.append(req)
+
+    def latch(self, code: str, cause: str, cycle: int, t_s: float) -> None:
+        """Latch a fault (the loop then sends the safe current). A second fault keeps the first."""
+        if self.state == FAULT:
+            return
+        fault = Fault(code, cause, cycle, t_s)
+        self.state = FAULT
+        self.latched = fault
+        self.faults.append(fault)
+        self.events.put(Event(t_s, cycle, "fault", cause))
+
+    def commit(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        """Apply the pending requests between read and update: stop, reset, reference, switch, arm."""
+        self.pending = False
+        if self._stop:
+            self._commit_stop(cycle)
+            return
+        if self._reset is not None:
+            self._commit_reset(loop, cycle, t_s, y_m)
+        if self._reference is not None:
+            self._commit_reference(loop, cycle, t_s, y_m)
+        if self._switch is not None:
+            self._commit_switch(loop, cycle, t_s, y_m)
+        if self._arm:
+            self._commit_arm(loop, cycle, t_s, y_m)
+
+    def _commit_stop(self, cycle: int) -> None:
+        self.state = STOPPING
+        for slot in ("_reset", "_reference", "_switch"):
+            req = getattr(self, slot)
+            if req is not None:
+                setattr(self, slot, None)
+                self._answer(req, cycle, "the loop is stopping")
+
+    def _commit_reset(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._reset
+        self._reset = None
+        if self.state != FAULT:
+            self._answer(req, cycle, f"not in fault (state {STATE_NAMES[self.state]})")
+        elif not math.isfinite(y_m):
+            self._answer(req, cycle, "no valid position feedback: the fault stays latched")
+        elif self.healthy_cycles < self.reset_healthy_cycles:
+            self._answer(req, cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
+                              f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
+                              "the fault stays latched")
+        else:
+            loop.reset_checks()
+            self._begin_reference(loop, req.payload, t_s, y_m)
+            self.latched = None
+            self.state = CONFIGURED
+            self._arm = True
+            self.events.put(Event(t_s, cycle, "reset", "fault cleared by request"))
+            self._answer(req, cycle)
+
+    def _commit_reference(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._reference
+        self._reference = None
+        # From the reference being tracked; when not yet tracking, from where the piston is.
+        tracking = self.state == ARMED or self.state == RUNNING
+        x_from = loop.ref.x_m if tracking else y_m
+        if math.isfinite(x_from):
+            self._begin_reference(loop, req.payload, t_s, x_from)
+            if req.on_commit is not None:
+                req.on_commit(t_s, loop)
+            self.events.put(Event(t_s, cycle, "reference", req.payload.label))
+            self._answer(req, cycle)
+        else:
+            self._answer(req, cycle, "no valid position to start the reference from")
+
+    def _commit_switch(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        req = self._switch
+        self._switch = None
+        new = req.payload
+        old = self.controller
+        # Bumpless: seeded from the measurement, the reference and the current now applied.
+        if math.isfinite(y_m):
+            new.reset(loop.ref, y_m, loop.u_a)
+        self._activate(new)
+        self.switches += 1
+        self.fallback_info = None
+        self.runaway_code = 0
+        if self.runaway is not None:
+            self.runaway.restart()
+        self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
+        self._answer(req, cycle)
+
+    def _commit_arm(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+        self._arm = False
+        if self.state == CONFIGURED and math.isfinite(y_m):
+            self.controller.reset(loop.ref, y_m, loop.u_a)
+            if self.runaway is not None:
+                self.runaway.reset()
+            self.state = ARMED
+            self.events.put(Event(t_s, cycle, "arm", self.controller.name))
+
+    def _begin_reference(self, loop: LoopView, program: "ReferenceProgram", t_s: float, x_from_m: float) -> None:
+        program.begin(t_s, x_from_m)
+        self.reference = program
+        program.sample(t_s, loop.ref)
+
+    def controller_failed(self, loop: LoopView, cycle: int, t_s: float, y_m: float,
+                          failure: object) -> float:
+        """The active controller raised or returned a non-finite value: the fallback takes over
+        (seeded bumplessly) and its command is returned; without one, fault and return NaN."""
+        failed = self.controller
+        fallback = self.fallback
+        if fallback is not None and fallback is not failed and math.isfinite(y_m):
+            try:
+                fallback.reset(loop.ref, y_m, loop.u_a)
+                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
+            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
+                u = math.nan
+            if math.isfinite(u):
+                self._fell_back(fallback, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
+                return u
+        self.latch(CONTROLLER, f"controller {failed.name}: {describe_failure(failure)}", cycle, t_s)
+        return math.nan
+
+    def _fell_back(self, fallback: Controller, cycle: int, t_s: float, cause: str) -> None:
+        failed = self.controller
+        self._activate(fallback)
+        self.fallbacks += 1
+        self.fallback_info = {"controller": fallback.name, "replaced": failed.name, "cause": cause,
+                              "cycle": cycle, "t_s": t_s}
+        self.runaway_code = 0   # set by the caller when the cause is a runaway
+        if self.runaway is not None:
+            self.runaway.restart()
+        self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fallback.name}"))
+
+    def runaway_tripped(self, loop: LoopView, cycle: int, t_s: float, y_m: float, code: int) -> float:
+        """The active controller ran away (`code` from `runaway.check`): the fallback takes over
+        and its command is returned; if the active one is the fallback (or of its kind), or
+        there is none, the fault latches and NaN is returned.
+
+        The fallback starts afresh (`Controller.restart`), not bumplessly from the current now
+        applied: that current is the runaway's, and a PID seeded with it (its integrator
+        holding a saturated command) would carry the runaway on for seconds. The output
+        limits' slew limit takes the valve from the runaway's current to the fallback's in a
+        ramp (no step beyond the configured slew)."""
+        failed = self.controller
+        runaway = self.runaway
+        why = runaway.describe(code) if runaway is not None else RUNAWAY_KEYS[code]
+        cause = f"runaway ({RUNAWAY_KEYS[code]}) of {failed.name}: {why}"
+        if self.first_runaway is None:
+            self.first_runaway = {"cause": cause, "cycle": cycle, "t_s": t_s, "controller": failed.name}
+        fallback = self.fallback
+        if fallback is not None and fallback is not failed and fallback.name != failed.name and math.isfinite(y_m):
+            try:
+                fallback.restart(loop.ref, y_m, loop.limits.safe_current_a)
+                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
+            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
+                u = math.nan
+            if math.isfinite(u):
+                self._fell_back(fallback, cycle, t_s, cause)
+                self.runaway_code = code
+                return u
+        self.latch(RUNAWAY, cause if fallback is None or fallback.name != failed.name
+                   else f"{cause} (the fallback itself; no other fallback)", cycle, t_s)
+        return math.nan
+
+
+class ReferenceProgram(Reference):
+    """What the daemon tracks: a min-snap move, then a hold or a scenario's reference.
+
+    When the loop commits the program (`begin`), it moves from where the reference is
+    to `target_m` at a peak speed of `speed_m_s` (a program without a target holds
+    where it starts), then either holds the target or plays `then`, a scenario's
+    reference on its own time base starting at 0 when the move ends. The move starts
+    with zero velocity, so a program replacing a moving reference has a velocity step.
+    """
+
+    def __init__(self, target_m: float | None, speed_m_s: float, then: Reference | None = None,
+                 label: str = "") -> None:
+        if not speed_m_s > 0.0:
+            raise ValueError("speed_m_s must be > 0")
+        self.target_m = target_m
+        self.speed_m_s = speed_m_s
+        self.then = then
+        self.label = label or ("hold" if target_m is None else f"set-point {target_m * 1e3:g} mm")
+        self._unit = MinSnapStep(0.0, 1.0, 0.0, 1.0)
+        self._u = RefSample()
+        self.t0_s = 0.0
+        self.x0_m = 0.0 if target_m is None else target_m
+        self.d_m = 0.0
+        self.move_s = 0.0
+
+    def begin(self, t_s: float, x_from_m: float) -> None:
+        """Start at loop time `t_s` from position `x_from_m` (called by the loop; allocates nothing)."""
+        target = x_from_m if self.target_m is None else self.target_m
+        d = target - x_from_m
+        self.t0_s = t_s
+        self.x0_m = x_from_m
+        self.d_m = d
+        self.move_s = min_snap_duration_s(d, self.speed_m_s) if d != 0.0 else 0.0
+        if self.then is not None:
+            self.then.reset()
+
+    def sample(self, t_s: float, out: RefSample) -> None:
+        tau = t_s - self.t0_s
+        T = self.move_s
+        if tau < T:
+            u = self._u
+            self._unit.sample(tau / T, u)
+            d = self.d_m
+            out.x_m = self.x0_m + d * u.x_m
+            out.v_m_s = d / T * u.v_m_s
+            out.a_m_s2 = d / (T * T) * u.a_m_s2
+            out.j_m_s3 = d / (T * T * T) * u.j_m_s3
+        elif self.then is None:
+            out.x_m = self.x0_m + self.d_m
+            out.v_m_s = out.a_m_s2 = out.j_m_s3 = 0.0
+        else:
+            self.then.sample(tau - T, out)

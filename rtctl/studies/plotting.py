@@ -1,0 +1,156 @@
+"""Figures in the manner of the paper's Figs. 7-11: reference and outputs, errors, currents,
+and on runs with a disturbance the force and the observers' estimate d^.
+
+Every figure draws a controller in the same colour (`COLORS`), the reference dashed on
+top of the outputs (where the SMCs track it would be hidden underneath), and names the
+rtctl version, config and scenario in its lower corner. matplotlib is the optional
+`[plot]` extra: `require_matplotlib` says so in one line before any run starts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from rtctl.core.schema import ConfigError
+from rtctl.core.units import MA, MM
+
+if TYPE_CHECKING:
+    from rtctl.config import Config
+    from rtctl.studies.hil_run import HilRun
+
+LABELS = {"pid": "PID", "smc-sob": "SMC S-Ob", "smc-sdob": "SMC S/D-Ob"}
+# One colour per controller in every figure (colour-blind safe: Okabe-Ito).
+COLORS = {"pid": "#0072B2", "smc-sob": "#E69F00", "smc-sdob": "#009E73"}
+REFERENCE_STYLE = {"color": "black", "ls": (0, (5, 3)), "lw": 1.3, "zorder": 10}
+_OTHER = "#CC79A7"
+
+
+def require_matplotlib(option: str) -> None:
+    """ConfigError (exit 2, one line) when matplotlib is not installed."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise ConfigError(f"{option} needs matplotlib, which is not installed: "
+                          "pip install 'rtctl[plot]'") from None
+
+
+def _corner_text(runs: Sequence["HilRun"], config: "Config | None") -> str:
+    from rtctl import __version__
+
+    parts = [f"rtctl {__version__}"]
+    if config is not None:
+        from rtctl.telemetry.logfile import sha256_of
+
+        src = Path(config.source)
+        digest = f" sha256 {sha256_of(src)[:12]}" if src.is_file() else ""
+        parts.append(f"config {src.name}{digest}")
+    scen = runs[0].scenario
+    parts.append(f"scenario {Path(scen.source).name}")
+    parts.append(f"{runs[0].rate_hz:g} Hz")
+    return " | ".join(parts)
+
+
+def _has_force(runs: Sequence["HilRun"]) -> bool:
+    for run in runs:
+        f = run.recorder.column("force_n")
+        if np.isfinite(f).any() and np.nanmax(np.abs(f)) > 0.0:
+            return True
+    return False
+
+
+def _d_hat(run: "HilRun") -> np.ndarray | None:
+    rec = run.recorder
+    if "d_hat_m_s3" not in rec.columns:
+        return None
+    d = rec.column("d_hat_m_s3")
+    return d if np.isfinite(d).any() and np.nanmax(np.abs(d)) > 0.0 else None
+
+
+def plot_runs(runs: Sequence["HilRun"], path: str | Path, title: str | None = None,
+              config: "Config | None" = None) -> None:
+    """One PNG of `build_figure`."""
+    import matplotlib.pyplot as plt
+
+    fig = build_figure(runs, title, config)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build_figure(runs: Sequence["HilRun"], title: str | None = None, config: "Config | None" = None):
+    """Position with the reference, tracking error, valve current for each run; with a
+    disturbance the force and, for controllers with a disturbance observer, d^ beside the d the
+    logged force gives (rtctl.controllers.model.disturbance_m_s3 on the config's plant)."""
+    require_matplotlib("plotting")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    show_force = _has_force(runs)
+    d_hats = {run.controller: d for run in runs if (d := _d_hat(run)) is not None}
+    n = 3 + int(show_force) + int(bool(d_hats))
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n + 0.6), sharex=True)
+    _plot_tracking(axes[:3], runs)
+    first = runs[0].recorder
+    t0 = first.column("t_s")
+    i = 3
+    if show_force:
+        ax = axes[i]
+        ax.plot(t0, first.column("force_n"), color="#D55E00", lw=0.9, label="disturbance force F_d")
+        ax.set_ylabel("force (N)")
+        i += 1
+    if d_hats:
+        _plot_d_hat(axes[i], runs, d_hats, config if show_force else None)
+    axes[-1].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    scenario = runs[0].scenario
+    fig.suptitle(title or f"{scenario.name}: {scenario.description} ({runs[0].rate_hz:g} Hz)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    fig.text(0.985, 0.004, _corner_text(runs, config), ha="right", va="bottom", fontsize=7, color="0.35")
+    return fig
+
+
+def _plot_tracking(axes, runs: Sequence["HilRun"]) -> None:
+    """Position with the reference, tracking error and valve current of each run."""
+    for run in runs:
+        rec = run.recorder
+        t = rec.column("t_s")
+        label = LABELS.get(run.controller, run.controller)
+        color = COLORS.get(run.controller, _OTHER)
+        axes[0].plot(t, rec.column("y_meas_m") / MM, color=color, lw=1.1, label=label)
+        axes[1].plot(t, (rec.column("x_ref_m") - rec.column("y_meas_m")) / MM, color=color, lw=1.0, label=label)
+        axes[2].plot(t, rec.column("u_a") / MA, color=color, lw=0.8, label=label)
+    first = runs[0].recorder
+    axes[0].plot(first.column("t_s"), first.column("x_ref_m") / MM, label="reference", **REFERENCE_STYLE)
+    axes[1].axhline(0.0, color="black", lw=0.6, zorder=1)
+    axes[0].set_ylabel("position (mm)")
+    axes[1].set_ylabel("error x_d - y (mm)")
+    axes[2].set_ylabel("valve current (mA)")
+
+
+def _plot_d_hat(ax, runs: Sequence["HilRun"], d_hats: dict[str, np.ndarray],
+                config: "Config | None") -> None:
+    """Each observer's d^; with a config (and a logged force) the d that force gives."""
+    first = runs[0].recorder
+    t0 = first.column("t_s")
+    if config is not None:
+        from rtctl.controllers.model import disturbance_m_s3
+
+        f = first.column("force_n")
+        d_true = disturbance_m_s3(config.plant, f, np.gradient(f, t0))
+        ax.plot(t0, d_true, color="0.55", lw=0.7, label="d from F_d (model)", zorder=2)
+    lo = min(float(np.nanmin(d)) for d in d_hats.values())
+    hi = max(float(np.nanmax(d)) for d in d_hats.values())
+    for run in runs:
+        if run.controller in d_hats:
+            ax.plot(run.recorder.column("t_s"), d_hats[run.controller], color=COLORS.get(run.controller, _OTHER),
+                    lw=1.1, label=f"d^ {LABELS.get(run.controller, run.controller)}", zorder=5)
+    pad = 0.25 * (hi - lo) + 1e-12
+    ax.set_ylim(lo - pad, hi + pad)   # the d of a force step is a spike; the estimate is the point
+    ax.set_ylabel("d, d^ (m/s^3)")

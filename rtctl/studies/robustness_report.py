@@ -1,0 +1,409 @@
+"""What a robustness campaign found: per controller and scenario the counts, the spread of
+each metric beside its nominal figure, the worst sample; as JSON, a table, a Markdown report
+and figures.
+
+`METRICS` and `COUNTS` are the one list of the summary keys a campaign aggregates (the keys
+of `rtctl hil --json`). A key that no run's summary has is reported as not available
+(None / "n/a"), never as 0.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rtctl.studies.metrics import BELOW_ONE_COUNT
+from rtctl.studies.plotting import COLORS, LABELS
+from rtctl.studies.robustness import Campaign, iter_runs
+from rtctl.core.text import json_ready
+from rtctl.studies.uncertainty import describe
+from rtctl.core.units import MM
+
+
+@dataclass(frozen=True, slots=True)
+class Metric:
+    key: str              # summary key
+    label: str
+    length: bool          # a position figure in mm: below one encoder count it is not measured
+
+
+# The aggregated metrics, in table order (a scenario shows those its summaries have).
+METRICS: tuple[Metric, ...] = (
+    Metric("steady_state_error_mm", "steady-state error (mm)", True),
+    Metric("final_rms_error_mm", "final-window RMS error (mm)", True),
+    Metric("final_p2p_error_mm", "final-window peak-to-peak error (mm)", True),
+    Metric("max_abs_error_mm", "max error (mm)", True),
+    Metric("rms_error_mm", "RMS error (mm)", True),
+    Metric("iae_mm_s", "IAE (mm s)", False),
+    Metric("rise_time_s", "rise time 0-100 % (s)", False),
+    Metric("overshoot_mm", "overshoot (mm)", True),
+    Metric("sum_abs_du_ma", "sum |du| (mA)", False),
+    Metric("current_limit_fraction", "cycles at the current limit (fraction)", False),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Count:
+    name: str                         # output key
+    key: str                          # summary key
+    hit: Callable[[Any], bool]        # does this run count
+    label: str
+
+
+# Per-sample events counted over the set: a run counts once however often it happens in it.
+COUNTS: tuple[Count, ...] = (
+    Count("runaways", "runaway", lambda v: v is not None, "runaways"),
+    Count("soft_limit_contacts", "soft_limit_contacts", lambda v: bool(v), "soft-limit contacts"),
+    Count("faults", "fault", lambda v: v is not None, "faults"),
+    Count("fallback", "fallback_active", lambda v: bool(v), "on the fallback"),
+)
+# The worst sample: a runaway or a fault first, then the largest of this key.
+WORST_BY = "max_abs_error_mm"
+# The metrics drawn against each parameter (those a scenario has): accuracy, limit cycles, effort.
+SCATTER = ("max_abs_error_mm", "steady_state_error_mm", "final_rms_error_mm", "iae_mm_s",
+           "current_limit_fraction")
+PERCENTILES = (50, 95)
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The q-th percentile as a sample value (numpy's "inverted_cdf"): the smallest value that
+    at least q % of the samples do not exceed. A missing value (the metric undefined, e.g. the
+    step never reached) is +inf."""
+    return float(np.percentile(np.asarray(values, dtype=float), q, method="inverted_cdf"))
+
+
+def _value(summary: dict[str, Any], key: str) -> float:
+    v = summary.get(key)
+    return math.inf if v is None else float(v)
+
+
+def _count(runs: list[dict[str, Any]], c: Count) -> dict[str, Any] | None:
+    if not any(c.key in r for r in runs):
+        return None
+    hits = [r["variant"] for r in runs if c.hit(r.get(c.key))]
+    out: dict[str, Any] = {"samples": len(hits), "first_samples": hits[:10]}
+    if c.key == "soft_limit_contacts":
+        out["cycles"] = int(sum(r.get(c.key) or 0 for r in runs))
+    return out
+
+
+def _badness(r: dict[str, Any]) -> tuple[int, float]:
+    bad = any(c.hit(r.get(c.key)) for c in COUNTS if c.name in ("runaways", "faults"))
+    v = _value(r, WORST_BY)
+    return (1 if bad else 0, v if math.isfinite(v) else math.inf)
+
+
+def aggregate(c: Campaign) -> dict[str, Any]:
+    """The campaign's result as one JSON-able object (numbers in the summaries' units)."""
+    resolution_mm = c.config.encoder.resolution_m * (1.0 / MM)   # as the session's summary
+    results = []
+    for sc, name, runs, nominal in iter_runs(c):
+        variants = {v.index: v for v in c.variants[sc.name]}
+        entry: dict[str, Any] = {"scenario": sc.name, "controller": name, "samples": len(runs)}
+        for cnt in COUNTS:
+            entry[cnt.name] = _count(runs, cnt)
+        metrics: dict[str, Any] = {}
+        for m in METRICS:
+            if not any(m.key in r for r in runs):
+                continue
+            vals = [_value(r, m.key) for r in runs]
+            row = {"nominal": nominal.get(m.key),
+                   **{f"p{q}": percentile(vals, q) for q in PERCENTILES},
+                   "max": max(vals), "missing": sum(1 for v in vals if not math.isfinite(v))}
+            metrics[m.key] = json_ready(row)
+        entry["metrics"] = metrics
+        entry["not_available"] = sorted({cnt.key for cnt in COUNTS if entry[cnt.name] is None}
+                                        | {m.key for m in METRICS if m.key not in entry["metrics"]
+                                           and _expected(m.key, sc.evaluation)})
+        worst = max(runs, key=_badness)
+        wv = variants[worst["variant"]]
+        entry["worst"] = {"sample": wv.index, "by": WORST_BY, "value": worst.get(WORST_BY),
+                          "runaway": worst.get("runaway"), "fault": worst.get("fault"),
+                          "factors": dict(wv.factors), "values": dict(wv.values)}
+        results.append(entry)
+    return {"config": c.config.source, "samples": c.samples, "seed": c.seed,
+            "scenarios": [sc.name for sc in c.scenarios], "controllers": c.controllers,
+            "resolution_mm": resolution_mm, "rate_hz": next(iter(c.nominal.values()))["rate_hz"],
+            "uncertainty": describe(c.config.uncertainty), "results": results,
+            "wall_s": c.wall_s, "workers": c.workers, "dask": c.dask_address}
+
+
+# Metrics a scenario's evaluation is meant to have (to name the missing ones as not available).
+_STEP_ONLY = {"steady_state_error_mm", "final_rms_error_mm", "final_p2p_error_mm", "rise_time_s", "overshoot_mm"}
+_TRACKING_ONLY = {"rms_error_mm"}
+
+
+def _expected(key: str, evaluation: str) -> bool:
+    if evaluation == "step":
+        return key not in _TRACKING_ONLY
+    return key not in _STEP_ONLY
+
+
+def fmt(value: float | None, length: bool, resolution_mm: float) -> str:
+    """A figure for a table: '< 1 count' below the encoder's resolution for a position."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if length and abs(value) < resolution_mm:
+        return BELOW_ONE_COUNT
+    return f"{value:.3g}" if abs(value) < 1e4 else f"{value:.3e}"
+
+
+def _count_cell(v: dict[str, Any] | None) -> str:
+    return "n/a" if v is None else str(v["samples"])
+
+
+def table_rows(agg: dict[str, Any]) -> list[list[str]]:
+    """Header and rows: one block per scenario and controller."""
+    res = agg["resolution_mm"]
+    rows = [["scenario", "controller", "metric", "nominal", "p50", "p95", "max", "worst sample"]]
+    for e in agg["results"]:
+        label = LABELS.get(e["controller"], e["controller"])
+        counts = ", ".join(f"{cnt.label} {_count_cell(e[cnt.name])}" for cnt in COUNTS)
+        rows.append([e["scenario"], label, f"{e['samples']} samples: {counts}", "", "", "", "",
+                     str(e["worst"]["sample"])])
+        for m in METRICS:
+            s = e["metrics"].get(m.key)
+            if s is None:
+                if m.key in e["not_available"]:
+                    rows.append(["", "", m.label, "n/a", "n/a", "n/a", "n/a", ""])
+                continue
+            miss = f" ({s['missing']} undefined)" if s["missing"] else ""
+            rows.append(["", "", m.label + miss, fmt(s["nominal"], m.length, res),
+                         *(fmt(s[f"p{q}"], m.length, res) for q in PERCENTILES),
+                         fmt(s["max"], m.length, res), ""])
+    return rows
+
+
+def text_table(agg: dict[str, Any]) -> str:
+    rows = table_rows(agg)
+    widths = [max(len(r[i]) for r in rows if not (i == 2 and "samples:" in r[i])) for i in range(len(rows[0]))]
+    out = []
+    for r in rows:
+        if "samples:" in r[2]:
+            out.append(f"{r[0]} / {r[1]}: {r[2]}; worst sample {r[7]}")
+            continue
+        out.append("  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    return "\n".join(out)
+
+
+def markdown_table(agg: dict[str, Any]) -> str:
+    rows = table_rows(agg)
+    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines)
+
+
+def _axis(c: Campaign, scenario: str, pname: str) -> tuple[str, Callable[[Any], float]]:
+    """A parameter's axis: its factor on the nominal value, or its value where the nominal is 0
+    (null bias, noise, delay: a factor is undefined)."""
+    if all(pname in v.factors for v in c.variants[scenario]):
+        return f"{pname} (x nominal)", lambda v: v.factors[pname]
+    return pname, lambda v: v.values.get(pname, math.nan)
+
+
+def write_samples_csv(c: Campaign, path: Path) -> None:
+    """One row per run: scenario, controller, sample, each parameter's value, each metric."""
+    keys = [m.key for m in METRICS] + [cnt.key for cnt in COUNTS]
+    params = list(c.config.uncertainty.names)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["scenario", "controller", "sample", *params, *keys])
+        for sc, name, runs, _ in iter_runs(c):
+            variants = {v.index: v for v in c.variants[sc.name]}
+            for r in runs:
+                v = variants[r["variant"]]
+                w.writerow([sc.name, name, v.index, *(repr(v.values.get(p, "")) for p in params),
+                            *("" if r.get(k) is None else r.get(k) for k in keys)])
+
+
+def _plot_metrics(agg: dict[str, Any], scenario: str) -> list[Metric]:
+    keys = set()
+    for e in agg["results"]:
+        if e["scenario"] == scenario:
+            keys |= set(e["metrics"])
+    return [m for m in METRICS if m.key in keys]
+
+
+def write_figures(c: Campaign, agg: dict[str, Any], out: Path) -> list[Path]:
+    """Per scenario: each metric's distribution per controller (empirical CDF, log scale where
+    it spans decades, the encoder count marked), and each metric against each parameter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for sc in c.scenarios:
+        ms = _plot_metrics(agg, sc.name)
+        if not ms:
+            continue
+        paths.append(_distribution_figure(plt, c, sc.name, ms, agg["resolution_mm"], out))
+        paths += [_scatter_figure(plt, c, sc.name, m, agg["resolution_mm"], out)
+                  for m in ms if m.key in SCATTER]
+    return paths
+
+
+def _distribution_figure(plt, c: Campaign, scenario: str, ms: list[Metric], res: float,
+                         out: Path) -> Path:
+    """One panel a metric: the empirical CDF of each controller, its nominal value dotted."""
+    fig, axes = plt.subplots(len(ms), 1, figsize=(8, 2.6 * len(ms)), squeeze=False)
+    for ax, m in zip(axes[:, 0], ms):
+        for name in c.controllers:
+            vals = np.sort([_value(r, m.key) for r in c.runs[(scenario, name)]])
+            vals = vals[np.isfinite(vals)]
+            if vals.size == 0:
+                continue
+            ax.step(vals, np.arange(1, vals.size + 1) / len(c.runs[(scenario, name)]), where="post",
+                    color=COLORS.get(name), label=LABELS.get(name, name))
+            nom = c.nominal[(scenario, name)].get(m.key)
+            if nom is not None:
+                ax.axvline(nom, color=COLORS.get(name), ls=":", lw=1)
+        _log_if_wide(ax, m, c, scenario)
+        if m.length:
+            ax.axvline(res, color="k", ls="--", lw=0.8, label="1 encoder count")
+        ax.axhline(0.95, color="grey", lw=0.5)
+        ax.set_xlabel(m.label)
+        ax.set_ylabel("fraction of samples")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    return _save(plt, fig, f"{scenario}: distribution over {c.samples} samples (dotted: nominal plant)",
+                 out / f"{scenario}-distribution.png", dpi=110)
+
+
+def _scatter_figure(plt, c: Campaign, scenario: str, m: Metric, res: float, out: Path) -> Path:
+    """One panel an uncertain parameter: the metric of every run against the parameter's value."""
+    params = list(c.config.uncertainty.names)
+    variants = {v.index: v for v in c.variants[scenario]}
+    ncol = 4
+    nrow = max(1, math.ceil(len(params) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    for ax, pname in zip(axes.flat, params):
+        xlabel, xof = _axis(c, scenario, pname)
+        for name in c.controllers:
+            runs = c.runs[(scenario, name)]
+            x = [xof(variants[r["variant"]]) for r in runs]
+            y = [_value(r, m.key) for r in runs]
+            ax.scatter(x, y, s=6, alpha=0.6, color=COLORS.get(name), label=LABELS.get(name, name))
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+        _log_if_wide(ax, m, c, scenario, axis="y")
+        if m.length:
+            ax.axhline(res, color="k", ls="--", lw=0.6)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(params):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    return _save(plt, fig, f"{scenario}: {m.label} against each parameter",
+                 out / f"{scenario}-{m.key}-vs-parameters.png", dpi=100)
+
+
+def _save(plt, fig, title: str, path: Path, dpi: int) -> Path:
+    """Title the figure, write it to `path` and free it."""
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def _log_if_wide(ax, m: Metric, c: Campaign, scenario: str, axis: str = "x") -> None:
+    vals = np.array([_value(r, m.key) for name in c.controllers for r in c.runs[(scenario, name)]])
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    if vals.size and vals.max() / vals.min() > 100.0:
+        (ax.set_xscale if axis == "x" else ax.set_yscale)("log")
+
+
+def markdown_report(c: Campaign, agg: dict[str, Any], figures: Sequence[Path], command: str) -> str:
+    lines = [f"# Robustness campaign: {', '.join(agg['scenarios'])}", "",
+             f"`{command}`", "",
+             f"{agg['samples']} Latin-hypercube samples (seed {agg['seed']}) of the uncertainty set of "
+             f"`{agg['config']}`, {agg['rate_hz']:g} Hz. The controllers keep the config's nominal model; "
+             "only the simulated plant, encoder and disturbance vary. Percentiles are sample values "
+             "(95 % of the samples do not exceed p95); position figures below one encoder count "
+             f"({agg['resolution_mm']:g} mm) show as \"{BELOW_ONE_COUNT}\".", "",
+             "## The set", "", "| parameter | range | basis |", "|---|---|---|"]
+    for r in agg["uncertainty"]:
+        kind = "x nominal" if r["kind"] == "factor" else "(absolute)"
+        lines.append(f"| {r['parameter']} | {r['low']:g} .. {r['high']:g} {kind} | {r['basis']} |")
+    lines += ["", "## Results", "", markdown_table(agg), ""]
+    na = sorted({k for e in agg["results"] for k in e["not_available"]})
+    if na:
+        lines += [f"Not available in these runs' summaries: {', '.join(na)}.", ""]
+    lines += ["## Worst samples", "",
+              f"Ranked by a runaway or fault first, then {WORST_BY}. Rerun one with "
+              "`rtctl robustness --variant K` (same --samples and --seed), or write it as a config "
+              "with `--write-variant K FILE`.", ""]
+    for e in agg["results"]:
+        w = e["worst"]
+        facs = ", ".join(f"{k} {v:.3g}" for k, v in w["factors"].items())
+        what = f"runaway ({w['runaway'].get('cause')})" if w["runaway"] else (
+            f"fault ({w['fault']})" if w["fault"] else f"{WORST_BY} {fmt(w['value'], True, agg['resolution_mm'])}")
+        lines.append(f"* {e['scenario']} / {LABELS.get(e['controller'], e['controller'])}: sample "
+                     f"{w['sample']}, {what}; factors: {facs}")
+    lines += ["", "## Figures", ""]
+    for p in figures:
+        lines.append(f"![{p.stem}]({p.name})")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command: str) -> list[Path]:
+    """report.md, campaign.json, samples.csv and the figures in out_dir."""
+    from rtctl.core.text import dump_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = write_figures(c, agg, out)
+    (out / "campaign.json").write_text(dump_json(agg) + "\n", encoding="utf-8")
+    write_samples_csv(c, out / "samples.csv")
+    (out / "report.md").write_text(markdown_report(c, agg, figures, command), encoding="utf-8")
+    return [out / "report.md", out / "campaign.json", out / "samples.csv", *figures]
+
+
+# The README's over-the-set results: (scenario, metric) rows, in order.
+HEADLINE: tuple[tuple[str, str], ...] = (
+    ("step", "final_rms_error_mm"), ("step", "steady_state_error_mm"), ("step", "max_abs_error_mm"),
+    ("step-raw", "final_rms_error_mm"), ("step-raw", "steady_state_error_mm"), ("step-raw", "rise_time_s"),
+    ("tracking", "max_abs_error_mm"), ("disturbance-step", "iae_mm_s"),
+)
+
+
+def headline_table(agg: dict[str, Any]) -> str:
+    """Markdown rows of HEADLINE for each controller: nominal, p50, p95, worst, the samples
+    with a runaway / soft-limit contact, and the paper's test-bed figure (its step was unshaped)."""
+    from rtctl.studies.paper import paper_value
+
+    res = agg["resolution_mm"]
+    n = agg["samples"]
+    by = {(e["scenario"], e["controller"]): e for e in agg["results"]}
+    lines = [f"| experiment | metric | controller | nominal | p50 | p95 | worst | runaways / soft-limit "
+             f"contacts (of {n}) | paper |", "|---|---|---|---|---|---|---|---|---|"]
+    metric = {m.key: m for m in METRICS}
+    for scen, key in HEADLINE:
+        for name in agg["controllers"]:
+            e = by.get((scen, name))
+            if e is None:
+                continue
+            m = metric[key]
+            s = e["metrics"].get(key)
+            cells = ["n/a"] * 4 if s is None else [fmt(s["nominal"], m.length, res), fmt(s["p50"], m.length, res),
+                                                   fmt(s["p95"], m.length, res), fmt(s["max"], m.length, res)]
+            events = " / ".join(_count_cell(e[c]) for c in ("runaways", "soft_limit_contacts"))
+            paper = paper_value("step" if scen == "step-raw" else scen, key, name)
+            lines.append(f"| {scen} | {m.label} | {LABELS.get(name, name)} | " + " | ".join(cells)
+                         + f" | {events} | {'-' if paper is None else f'{paper:g}'} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":   # python -m rtctl.studies.robustness_report CAMPAIGN.json: the README rows
+    import json
+    import sys
+
+    with open(sys.argv[1], encoding="utf-8") as f:
+        print(headline_table(json.load(f)))
