@@ -17,7 +17,8 @@ import numpy as np
 
 from rtctl.config import Config, default_config_path, load_config
 from rtctl.hil.plant.hydraulics import Plant
-from rtctl.studies.identification.fit import SEGMENT_S, _parameters, _Problem, cut_segments, held_spread, identify
+from rtctl.studies.identification.fit import SEGMENT_S, _parameters, _Problem, held_spread, identify
+from rtctl.studies.identification.segments import cut_segments
 from rtctl.studies.identification.study import run_log
 from rtctl.reference.scenario import load_scenario
 from rtctl.studies.hil_run import run_hil

@@ -13,8 +13,9 @@ import pytest
 
 from conftest import shipped_config
 from rtctl.daemon.control_socket import (ALWAYS_SERVED, MAX_LINE_BYTES, REQUEST_BURST,
-                                  REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
-                                  TokenBucket, bind_unix, parse_request, request)
+                                         REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
+                                         bind_unix, parse_request, request)
+from rtctl.daemon.rate_limit import TokenBucket
 from rtctl.daemon.service import Daemon, RunOptions
 
 

@@ -143,7 +143,8 @@ def test_skipped_periods_and_late_reads_do_not_break_the_fit(logs, tmp_path):
     sample. `read_log` puts the skipped periods back with the current held and no position,
     and leaves late reads out of the comparison only, so such a log keeps its segments and
     fits as the complete one (shipped plant: 6.7 L/min, no bias, 2 ms)."""
-    from rtctl.studies.identification.fit import SEGMENT_S, cut_segments, identify
+    from rtctl.studies.identification.fit import SEGMENT_S, identify
+    from rtctl.studies.identification.segments import cut_segments
     from rtctl.studies.identification.log import read_log
 
     rng = np.random.default_rng(7)

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import shipped_config
 from rtctl.hil.plant.hydraulics import Plant
-from rtctl.studies.identification.fit import fit_substeps
+from rtctl.studies.identification.segments import fit_substeps
 from rtctl.studies.identification.simulate import plant_substeps, simulate_segments, spool_positions
 
 PERIOD = 1e-3

@@ -293,7 +293,6 @@ PARAM_VALUE = Message(
 MESSAGES: tuple[Message, ...] = (COMMAND, FEEDBACK, HEARTBEAT, VERSION_REQUEST, FW_VERSION,
                                  PARAM_READ, PARAM_VALUE)
 BY_ID: dict[int, Message] = {m.cmd_id: m for m in MESSAGES}
-BY_NAME: dict[str, Message] = {m.name: m for m in MESSAGES}
 
 
 def message(cmd_id: int) -> Message:

@@ -68,11 +68,6 @@ class MultiSine(Reference):
         self.phases_rad = tuple(-math.pi * k * (k - 1) / n for k in range(1, n + 1))
         self._terms = tuple(zip(amps, (2.0 * math.pi * f for f in freqs), self.phases_rad))
 
-    @property
-    def peak_offset_m(self) -> float:
-        """Bound on |x_d - center|: the sum of the amplitudes."""
-        return sum(self.amplitudes_m)
-
     def sample(self, t_s: float, out: RefSample) -> None:
         tau = t_s - self.t0_s
         if tau <= 0.0:
