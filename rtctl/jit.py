@@ -35,10 +35,20 @@ JIT_ENABLED = _njit is not None
 
 
 def kernel(fn: F) -> F:
-    """Compile `fn` with numba (nopython, cached, no fastmath: bit-for-bit IEEE arithmetic)."""
+    """Compile `fn` with numba (nopython, cached, no fastmath: bit-for-bit IEEE arithmetic).
+
+    Where no cache directory is writable (a read-only install run by a user without a home,
+    NUMBA_CACHE_DIR unusable) numba refuses `cache=True` at decoration; the kernel is then
+    compiled in each process instead of failing the import."""
     if _njit is None:
         return fn
-    return _njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)  # type: ignore[no-any-return]
+    options = {"nogil": True, "fastmath": False, "error_model": "numpy"}
+    try:
+        return _njit(cache=True, **options)(fn)  # type: ignore[no-any-return]
+    except RuntimeError as exc:
+        if "no locator available" not in str(exc):
+            raise
+        return _njit(cache=False, **options)(fn)  # type: ignore[no-any-return]
 
 
 def jit_status() -> str:
