@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from conftest import shipped_config
+from rtctl.jit import JIT_ENABLED
 from rtctl.params import HydraulicParams
 from rtctl.hil.plant import Plant
 
@@ -286,3 +292,49 @@ def test_seal_friction_opposes_motion_with_the_stribeck_level() -> None:
     run(without, 0.3 * P.rated_current_a, 0.0, 0.08)
     extra = P.piston_area_m2 * (with_friction.pressure_pa - without.pressure_pa)
     assert extra == pytest.approx(P.seal_friction_n(with_friction.v_m_s), rel=0.05)
+
+
+# ------------------------------------------------------------- the compiled kernel
+
+def _varied_runs() -> list[str]:
+    """Every step's state (hex floats), stop flag and hit count over rigs and inputs that take
+    each branch of the kernel: end-stop hits and releases, forces beyond Ap Ps (P_L at the
+    bound), seal friction on and off, an ideal valve (tau = 0), a null bias, dt changing."""
+    rigs = [P, IDEAL, REAL, dataclasses.replace(P, spool_time_constant_s=0.0),
+            dataclasses.replace(IDEAL, spool_time_constant_s=0.0)]
+    lines = []
+    for seed, p in enumerate(rigs):
+        rng = random.Random(seed)
+        plant = Plant(p, 0.5 * p.stroke_m)
+        f_max = 2.0 * p.piston_area_m2 * p.supply_pressure_pa
+        i_a = force = 0.0
+        for k in range(1200):
+            if k % 150 == 0:       # each way in turn, long enough to reach a stop now and then
+                i_a = (-1.0) ** (k // 300) * rng.uniform(0.6, 1.5) * p.rated_current_a
+                force = rng.choice([0.0, 0.0, rng.uniform(-400.0, 400.0), rng.uniform(-f_max, f_max)])
+            dt = DT if k < 800 else rng.choice([0.5 * DT, DT, 2.0 * DT])
+            plant.step(i_a + rng.uniform(-0.3, 0.3) * p.rated_current_a, force, dt)
+            if k == 600:
+                plant.set_state(*plant.state())
+            lines.append(" ".join(v.hex() for v in plant.state())
+                         + f" {plant.at_end_stop:d} {plant.end_stop_hits}")
+        assert plant.end_stop_hits >= 2, f"rig {seed}: too few end-stop hits to cover the stops"
+    return lines
+
+
+def test_compiled_kernel_matches_the_interpreted_one_bit_for_bit() -> None:
+    """The same kernel run as Python (RTCTL_JIT=0, in a fresh interpreter) is the reference:
+    the compiled code must give every step's state to the last bit."""
+    if not JIT_ENABLED:
+        pytest.skip("the kernels run as Python here: nothing compiled to compare")
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import rtctl.jit, test_plant; "
+            "assert not rtctl.jit.JIT_ENABLED; print('\\n'.join(test_plant._varied_runs()))")
+    proc = subprocess.run([sys.executable, "-c", code, str(Path(__file__).resolve().parent)],
+                          env=dict(os.environ, RTCTL_JIT="0"), capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    reference = proc.stdout.splitlines()
+    compiled = _varied_runs()
+    assert len(reference) == len(compiled) == 5 * 1200
+    mismatch = next((k for k, (a, b) in enumerate(zip(compiled, reference)) if a != b), None)
+    assert mismatch is None, f"step {mismatch}: compiled {compiled[mismatch]} != interpreted {reference[mismatch]}"
