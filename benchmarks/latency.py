@@ -146,7 +146,7 @@ def run_rtctl(seconds: float, priority: int, cpu: int | None, spin_us: float | N
     return {"cycles": loop.result.cycles, "deadline_misses": loop.result.overruns,
             "wake": _from_timing(loop.latency), "overshoot": _from_timing(loop.overshoot),
             "compute": _from_timing(loop.compute), "spin_us": round(daemon.clock.spin_s * 1e6, 3),
-            "dropped_records": daemon.ring.dropped, "fault": daemon.supervisor.fault,
+            "dropped_records": daemon.ring.dropped, "fault": str(daemon.supervisor.latched) if daemon.supervisor.latched else None,
             "rt_applied": list(st.applied) if st else [], "rt_failed": list(st.failed) if st else []}
 
 

@@ -68,20 +68,23 @@ def test_a_link_failure_is_one_fault_record_with_its_code_cycle_and_time():
     latched = sup.latched
     assert isinstance(latched, fault.Fault) and latched.code == fault.LINK
     assert latched.cycle == 25 and latched.t_s == pytest.approx(25 * DT)
-    assert latched.cause == "link: device gone"
-    # the result, the history and the cause text all read that one record
-    assert res.last_fault is latched and sup.faults[-1] is latched
-    assert (res.fault, res.fault_cycle, sup.fault, sup.fault_t_s) == (latched.cause, 25, latched.cause, latched.t_s)
+    assert latched.cause == fault.Cause(fault.LINK, "device gone") and str(latched) == "link: device gone"
+    # the result and the history read that one record
+    assert res.fault is latched and sup.faults[-1] is latched
+    assert latched.as_dict() == {"code": "link", "detail": "device gone", "cycle": 25, "t_s": latched.t_s}
 
 
-@pytest.mark.parametrize("cause, default, code", [
-    ("stale: stale feedback: no new frame for 3.01 ms (limit 3 ms)", fault.FEEDBACK, fault.STALE_AGE),
-    ("feedback: no valid encoder position (nan)", fault.FEEDBACK, fault.FEEDBACK),
-    ("overrun burst", fault.TIMING, fault.TIMING),   # a hook's own words: the hook's kind
-    ("overrun: overrun burst: 5 periods missed (limit 5)", fault.TIMING, fault.OVERRUN),
-])
-def test_the_code_of_a_hooks_cause(cause, default, code):
-    assert fault.code_of(cause, default) == code
+def test_a_fault_carries_its_code_as_a_field_from_the_check_to_the_record():
+    """No text is parsed back: a check's detail may hold any words, a colon included."""
+    cfg = shipped_config()
+    drv = Plant()
+
+    def odd(fb, t_s, u_last_a):
+        return fault.Cause(fault.STALE_AGE, "jump: words that name another code") if t_s > 0.005 else None
+
+    loop, sup = _loop(drv, checks=(odd,))
+    loop.run(0.02)
+    assert sup.latched.code == fault.STALE_AGE and sup.latched.cause.detail.startswith("jump: ")
 
 
 def test_a_failing_controller_without_fallback_latches_a_controller_fault():
@@ -117,7 +120,7 @@ def test_the_safety_checks_name_their_fault_code():
     loop, sup = _loop(drv, checks=(SafetyMonitor(cfg, DT, drv),))
     drv.inner.feedback.position_m = 1.0   # far outside the stroke
     loop.run(0.01)
-    assert sup.latched.code == fault.OUT_OF_RANGE and sup.latched.cause.startswith("out-of-range: ")
+    assert sup.latched.code == fault.OUT_OF_RANGE and str(sup.latched).startswith("out-of-range: ")
 
 
 def test_the_supervisor_owns_the_active_controller():
@@ -155,7 +158,7 @@ def test_the_heartbeat_check_follows_the_declaration_not_the_attribute():
         assert mon(fb, 0.0, 0.0) is None
         mon._t_first -= 10.0   # ten seconds without a heartbeat
         cause = mon(drv.read(), DT, 0.0)
-        assert (cause is not None and cause.startswith("heartbeat: ")) == trips
+        assert (cause is not None and cause.code == fault.HEARTBEAT) == trips
 
 
 def test_a_clock_declares_its_spin_and_overshoot():

@@ -66,16 +66,16 @@ def hil(*specs: str, duration_s: float = 0.9):
 
 def tripped(run, key: str) -> dict:
     """The fault latched with cause `key`, logged once, and the logged current safe from then on."""
-    assert run.result.fault is not None and run.result.fault.startswith(f"{key}: "), run.result.fault
+    assert run.result.fault is not None and run.result.fault.code == key, run.result.fault
     assert run.final_state == "fault"
     faults = [e for e in run.events if e.kind == "fault"]
-    assert len(faults) == 1 and faults[0].message == run.result.fault
+    assert len(faults) == 1 and faults[0].message == str(run.result.fault)
     first_safe = faults[0].cycle + (1 if key == "overrun" else 0)   # a timing fault: the next cycle
     u = run.recorder.column("u_a")
     assert len(u) == run.result.cycles and (u[first_safe:] == SAFE_A).all()
     assert (u[:first_safe] != SAFE_A).any()
     row = next(f for f in run.faults if f["cause"] is not None)
-    assert row["cause"] == run.result.fault
+    assert row["cause"] == str(run.result.fault) and row["code"] == key
     return row
 
 
@@ -289,8 +289,8 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         loop.max_gap_s = gaps.max_gap_s
         # the wait still open when a fault latched (no sample closed it, so max_gap_s misses it):
         # a DSP silent that long was stalled itself (judge), whatever was injected
-        before = [t for t, _ in gaps.samples if t <= sup.fault_t_s] if sup.fault is not None else []
-        loop.gap_at_fault_s = sup.fault_t_s - before[-1] if before else 0.0
+        before = [t for t, _ in gaps.samples if t <= sup.latched.t_s] if sup.latched is not None else []
+        loop.gap_at_fault_s = sup.latched.t_s - before[-1] if before else 0.0
         loop.samples = gaps.samples
         loop.latency_max_s = loop.latency.summary_us()["max"] * 1e-6
         # the jitter of this run: a late wake-up, or a sample that came late
@@ -328,11 +328,11 @@ def first(events, **match) -> dict[str, str]:
 
 def serial_tripped(loop, sup, logged, key: str) -> float:
     """The latched fault has cause `key` and is logged once; returns the detecting cycle's time."""
-    assert sup.fault is not None and sup.fault.startswith(f"{key}: "), (
-        f"{sup.fault} (this run: wake-up latency up to {ms(loop.latency_max_s)}, a sample waited for up "
+    assert sup.latched is not None and sup.latched.code == key, (
+        f"{sup.latched} (this run: wake-up latency up to {ms(loop.latency_max_s)}, a sample waited for up "
         f"to {ms(loop.max_gap_s)}; limits: stale {SERIAL.get('stale')}, overrun trip {SERIAL.get('trip')})")
-    assert STATE_NAMES[sup.state] == "fault" and len(logged) == 1 and logged[0].message == sup.fault
-    return loop.t0_s + sup.fault_t_s
+    assert STATE_NAMES[sup.state] == "fault" and len(logged) == 1 and logged[0].message == str(sup.latched)
+    return loop.t0_s + sup.latched.t_s
 
 
 def ms(x: float) -> str:
@@ -360,7 +360,7 @@ def jump_detectable(loop, t_inject_mono: float) -> tuple[bool, float]:
 def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key, name):
     loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
     judge(loop)
-    if key == "jump" and sup.fault is None:
+    if key == "jump" and sup.latched is None:
         # A sample that came late may carry a 5 mm step the piston could have made meanwhile:
         # then no check may call it a jump. Judged on this run's own sample times.
         detectable, dt = jump_detectable(loop, float(first(events, event="inject")["t_mono"]))
@@ -378,16 +378,16 @@ def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key,
     assert -SP <= detect <= {"stale": (SERIAL["stale"] + 3) * SP, "frozen": 0.2}.get(key, 3 * SP) + j, (
         f"detected {ms(detect)} after onset (jitter {ms(j)})")
     if key == "device-fault":
-        assert sup.fault.endswith("sensor")
+        assert str(sup.latched).endswith("sensor")
     table("serial", name, f"{ms(float(safe['t_mono']) - t_inject)} after onset, {ms(after)} after "
-          f"detection", sup.fault)
+          f"detection", str(sup.latched))
 
 
 def test_serial_single_missed_frame_does_not_trip(serial_cfg):
     loop, sup, events, logged, drv = serial_run(serial_cfg, f"rx-drop@0.3:{SP / 2}")
     judge(loop)
     assert first(events, event="inject")["fault"] == "rx-drop"
-    assert sup.fault is None and not logged
+    assert sup.latched is None and not logged
     table("serial", "one missed frame", "no trip (as required)", None)
 
 
@@ -409,15 +409,15 @@ def test_serial_device_side_faults_dsp_watchdog(serial_cfg, spec, key, name):
     assert WATCHDOG_S - log_res_s <= since_cmd <= WATCHDOG_S + 0.03 + loop.max_gap_s
     assert float(trip["current_a"]) == SAFE_A
     if key == "link":
-        assert "Errno 5" in sup.fault and t_detect - t_inject <= 3 * SP + j
+        assert "Errno 5" in str(sup.latched) and t_detect - t_inject <= 3 * SP + j
     else:
         # t_detect is the detecting cycle's slot (its deadline); it read the feedback after it
         # woke, up to its wake-up latency later: no earlier than the trip, less that latency
-        assert sup.fault.endswith("watchdog")
+        assert str(sup.latched).endswith("watchdog")
         assert t_detect >= float(trip["t_mono"]) - loop.latency_max_s - log_res_s, (
             f"detected {ms(float(trip['t_mono']) - t_detect)} before the DSP's trip (jitter {ms(j)})")
     table("serial", name, f"{ms(float(trip['t_mono']) - t_inject)} after onset (DSP watchdog "
-          f"{ms(WATCHDOG_S)})", sup.fault)
+          f"{ms(WATCHDOG_S)})", str(sup.latched))
 
 
 def test_serial_corrupted_frames(serial_cfg):
@@ -425,8 +425,8 @@ def test_serial_corrupted_frames(serial_cfg):
     loop, sup, events, logged, drv = serial_run(serial_cfg, f"corrupt@0.3:{burst_s}")
     judge(loop)
     # both ways corrupted: the host's stale check, or the DSP's watchdog if it is the shorter
-    key = "stale" if SERIAL["stale"] * SP < WATCHDOG_S - SP else sup.fault.split(":")[0]
-    assert key in ("stale", "device-fault"), sup.fault
+    key = "stale" if SERIAL["stale"] * SP < WATCHDOG_S - SP else sup.latched.code
+    assert key in ("stale", "device-fault"), sup.latched
     t_detect = serial_tripped(loop, sup, logged, key)
     st = drv.status()
     assert st.crc_errors + st.decode_errors > 0
@@ -434,7 +434,7 @@ def test_serial_corrupted_frames(serial_cfg):
     safe = next(e for e in events if e.get("event") == "state" and e.get("state") in ("IDLE", "SAFE_FAULT"))
     after = float(safe["t_mono"]) - t_detect
     assert after <= burst_s + WATCHDOG_S + loop.jitter_s
-    table("serial", f"corrupt ({ms(burst_s)} burst)", f"{ms(after)} after detection ({safe['reason']})", sup.fault)
+    table("serial", f"corrupt ({ms(burst_s)} burst)", f"{ms(after)} after detection ({safe['reason']})", str(sup.latched))
 
 
 def test_serial_dsp_stall(serial_cfg):
@@ -446,7 +446,7 @@ def test_serial_dsp_stall(serial_cfg):
     safe = first(events, event="state", state="IDLE", reason="disable")
     assert stall_s <= float(safe["t_mono"]) - t_inject <= stall_s + 2 * SP + loop.jitter_s   # as it resumes
     table("serial", f"dsp-stall ({ms(stall_s)})", f"{ms(float(safe['t_mono']) - t_inject)} after onset (DSP "
-          f"resumes)", sup.fault)
+          f"resumes)", str(sup.latched))
 
 
 def test_serial_overrun_burst(serial_cfg):
@@ -460,7 +460,7 @@ def test_serial_overrun_burst(serial_cfg):
     safe = first(events, event="state", state="IDLE", reason="disable")
     after = float(safe["t_mono"]) - drv.stall_end        # noticed when the late cycle ends
     assert 0.0 <= after <= 2 * SP + loop.jitter_s
-    table("serial", f"overrun ({ms(stall_s)} stall)", f"{ms(after)} after the stall", sup.fault)
+    table("serial", f"overrun ({ms(stall_s)} stall)", f"{ms(after)} after the stall", str(sup.latched))
 
 
 # --- the daemon over serial: signals, the latch in `rtctl ctl status`, reset ---------------

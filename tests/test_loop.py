@@ -71,7 +71,7 @@ def test_non_finite_feedback_faults_to_safe_current():
     loop, drv = _loop(SimClock())
     drv.feedback.position_m = math.nan
     res = loop.run(0.1)
-    assert res.fault is not None and "no valid encoder position" in res.fault and res.fault_cycle == 0
+    assert res.fault is not None and "no valid encoder position" in str(res.fault) and res.fault.cycle == 0
     assert loop.u_a == shipped_config().limits.safe_current_a
 
 

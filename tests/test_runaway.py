@@ -194,7 +194,7 @@ def test_without_a_fallback_the_runaway_latches_and_the_valve_goes_safe(monkeypa
     run = _hil_with(monkeypatch, Stuck, None)
     s = run.summary()
     assert s["runaway"]["cycle"] == 25 and not s["fallback_active"]
-    assert s["fault"].startswith("runaway (innovation) of smc-sob") and s["final_state"] == "fault"
+    assert s["fault"].startswith("runaway: innovation of smc-sob") and s["final_state"] == "fault"
     u = run.recorder.column("u_a")
     assert np.all(u[26:] == shipped_config().limits.safe_current_a)
 
@@ -211,7 +211,7 @@ def test_a_runaway_of_the_fallback_latches(monkeypatch):
     the tracking-error bound; without an innovation it takes the hold time of that bound."""
     run = _hil_with(monkeypatch, StuckPid, "pid")
     s = run.summary()
-    assert "runaway (tracking-error) of pid" in s["fault"] and s["final_state"] == "fault"
+    assert "runaway: tracking-error of pid" in s["fault"] and s["final_state"] == "fault"
     assert "the fallback itself" in s["fault"] and s["runaway"]["controller"] == "pid"
 
 
@@ -231,7 +231,7 @@ def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     run = run_hil(cfg, load_scenario("disturbance-step"), "smc-sob", duration_s=1.5)
     s = run.summary()
     assert s["runaway"]["controller"] == "smc-sob" and s["runaway"]["cycle"] == 25
-    assert s["fault"].startswith("runaway (tracking-error) of pid") and s["final_state"] == "fault"
+    assert s["fault"].startswith("runaway: tracking-error of pid") and s["final_state"] == "fault"
     assert not s["fallback_active"] and s["fallback"]["controller"] == "pid"
     assert [e.kind for e in run.events if e.kind in ("fallback", "fault")] == ["fallback", "fault"]
     k = next(e.cycle for e in run.events if e.kind == "fault")
@@ -353,7 +353,7 @@ def test_wrong_model_trips_in_the_daemon_and_pid_holds(tmp_path, controller):
     stderr = proc.stderr.read()
     assert st["state"] == "running" and st["fault"] is None and st["controller"] == "pid", (st["faults"], stderr[-2000:])
     fb = st["fallback"]
-    assert fb["controller"] == "pid" and f"runaway (innovation) of {controller}" in fb["cause"]
+    assert fb["controller"] == "pid" and f"runaway: innovation of {controller}" in fb["cause"]
     assert st["runaway"]["controller"] == controller and st["runaway"]["cycle"] == fb["cycle"]
     assert abs(st["position_mm"] - target_mm) < 5.0
     assert "fallback at t=" in stderr and "replaced by pid" in stderr

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import build_controller, shipped_config
+from rtctl.core.fault import OVERRUN, Cause
 from rtctl.drivers.base import Driver, DriverStatus, Feedback
 from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.runtime.clock import SimClock
@@ -158,13 +159,13 @@ def test_fault_sends_safe_at_once_latches_and_needs_a_reset():
     res = loop.run(0.2)
     r = _rows(ring)
     state = r["state_id"]
-    assert res.cycles == 200 and sup.fault is None and sup.state == STOPPING
+    assert res.cycles == 200 and sup.latched is None and sup.state == STOPPING
     assert (state[21:100] == FAULT).all()  # feedback came back at cycle 22: still latched
     assert drv.writes[21] == (safe, False) and all(w == (safe, False) for w in drv.writes[21:100])
     assert replies["reset"].error is None
     assert replies["reset"].cycle == 100 and state[100] == ARMED and (state[101:200] == RUNNING).all()
     assert check.resets == 1 and drv.writes[101][1] is True
-    assert "no valid encoder position" in sup.faults[0].cause
+    assert "no valid encoder position" in str(sup.faults[0])
     # the reset holds where the piston is
     assert r["x_ref_m"][100] == pytest.approx(r["y_meas_m"][100])
 
@@ -180,7 +181,7 @@ def test_reset_is_refused_when_not_in_fault_or_without_feedback():
     }
     loop.run(0.1)
     assert "not in fault" in got["running"].error
-    assert "no valid position" in got["nofb"].error and sup.fault is not None
+    assert "no valid position" in got["nofb"].error and sup.latched is not None
 
 
 def test_stop_request_ends_at_that_cycle_with_the_safe_current():
@@ -272,7 +273,7 @@ def test_failing_controller_is_replaced_by_the_fallback(how):
 def test_failing_controller_without_fallback_faults():
     loop, sup, drv, ring = _loop(Failing(10, "raise"), stop_on_fault=True)
     res = loop.run(0.3)
-    assert res.cycles == 10 and res.fault_cycle == 10 and "raised ZeroDivisionError: boom" in res.fault
+    assert res.cycles == 10 and res.fault.cycle == 10 and "raised ZeroDivisionError: boom" in str(res.fault)
     assert sup.state == FAULT and drv.writes[-1] == (shipped_config().limits.safe_current_a, False)
 
 
@@ -333,7 +334,7 @@ def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
 
     def burst(missed):
         seen.append(missed)
-        return "overrun burst" if len(seen) == 30 else None
+        return Cause(OVERRUN, "overrun burst") if len(seen) == 30 else None
 
     cfg = shipped_config()
     drv = Spy()
@@ -342,5 +343,5 @@ def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
     loop = ControlLoop(drv, build_controller("pid", cfg, DT), ReferenceProgram(None, 0.05), SimClock(),
                        period_s=DT, limits=cfg.limits, supervisor=sup, timing_check=burst)
     loop.run(0.06)
-    assert set(seen) == {0} and sup.fault == "overrun burst" and sup.fault_cycle == 29
+    assert set(seen) == {0} and str(sup.latched) == "overrun: overrun burst" and sup.latched.cycle == 29
     assert drv.writes[29][1] is True and all(w == (cfg.limits.safe_current_a, False) for w in drv.writes[30:])

@@ -178,10 +178,10 @@ def test_a_fault_before_ready_is_what_ready_says(tmp_path):
     """A fault latched in the first cycles (an overrun burst at start-up): READY=1 carries
     "faulted: ...", with no STATUS= before it, so `systemctl status` never shows "running"
     over a latched fault."""
-    from rtctl.core.fault import TIMING
+    from rtctl.core.fault import OVERRUN, Cause
 
     d, srv = _daemon_notifying(tmp_path)
-    d.supervisor.latch(TIMING, "overrun: overrun burst: 5 periods missed (limit 5)", 39, 0.039)
+    d.supervisor.latch(Cause(OVERRUN, "overrun burst: 5 periods missed (limit 5)"), 39, 0.039)
     d.loop.result.cycles = 40
     d.house._show_fault()
     d.house._watchdog(0.25)

@@ -66,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
                  and run.fallback["cycle"] == rw["cycle"] else "")
         error(f"runaway at cycle {rw['cycle']} (t = {rw['t_s']:.3f} s): {rw['cause']}{taken}")
     if run.result.fault is not None:
-        error(f"fault at cycle {run.result.fault_cycle}: {run.result.fault}; valve set to the safe current")
+        error(f"fault at cycle {run.result.fault.cycle}: {run.result.fault}; valve set to the safe current")
         return EXIT_FAULT
     return 0
 

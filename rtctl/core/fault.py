@@ -1,10 +1,10 @@
 """The one fault record of the runtime, and the one spelling of each fault code.
 
-A fault is latched by the supervisor (rtctl/runtime/supervisor.py) and kept there as a `Fault`:
-the loop's result and the daemon's status read that record, nothing copies it. Its cause
-text starts with its code for the faults of a check hook (`"<code>: <detail>"`, e.g.
-`"stale: stale feedback: no new frame for 3.01 ms (limit 3 ms)"`); the supervisor writes
-the causes of controller failures and runaways itself.
+A fault is data from the check that finds it to the log, the socket and the exit code: a
+check returns a `Cause` (a code of the table below and a one-line detail), the supervisor
+latches it as a `Fault` (the cause, stamped with the cycle and loop time), and everything
+downstream reads the code field; no text is parsed back. `str()` of either is the one-line
+message `"<code>: <detail>"`, e.g. `"stale: stale feedback: no new frame for 3.01 ms (limit 3 ms)"`.
 """
 
 from __future__ import annotations
@@ -26,27 +26,46 @@ HEARTBEAT = "heartbeat"         # no DSP heartbeat within heartbeat_timeout
 OVERRUN = "overrun"             # a burst of missed control periods
 # Found by the loop and the supervisor.
 FEEDBACK = "feedback"           # a feedback check other than the safety ones (rtctl.runtime.loop.finite_position)
-TIMING = "timing"               # a timing check other than the safety one
 LINK = "link"                   # the driver raised (EIO, device gone, bus off)
 CONTROLLER = "controller"       # the controller raised or returned a non-finite current, no fallback
 RUNAWAY = "runaway"             # the controller ran away (rtctl.runtime.runaway.RunawayMonitor), no fallback
 
 CODES: frozenset[str] = frozenset((STALE_AGE, STALE_SEQ, NON_FINITE, OUT_OF_RANGE, JUMP, FROZEN,
-                                   DEVICE_FAULT, HEARTBEAT, OVERRUN, FEEDBACK, TIMING, LINK,
+                                   DEVICE_FAULT, HEARTBEAT, OVERRUN, FEEDBACK, LINK,
                                    CONTROLLER, RUNAWAY))
 
 
 @dataclass(frozen=True, slots=True)
-class Fault:
-    """A latched fault: its code, its one-line cause, the loop cycle and loop time (s) it latched at."""
+class Cause:
+    """What a check found: a code of CODES and its one-line detail (built on the fault path only)."""
 
     code: str
-    cause: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.detail}"
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A latched fault: its cause and the loop cycle and loop time (s) it latched at."""
+
+    cause: Cause
     cycle: int
     t_s: float
 
+    @property
+    def code(self) -> str:
+        return self.cause.code
 
-def code_of(cause: str, default: str) -> str:
-    """The code a hook's cause names (`"<code>: ..."`), else `default` (built on the fault path only)."""
-    head = cause.partition(":")[0]
-    return head if head in CODES else default
+    @property
+    def message(self) -> str:
+        """The one-line message, `"<code>: <detail>"`."""
+        return str(self.cause)
+
+    def __str__(self) -> str:
+        return str(self.cause)
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-able, for the status reply and the HIL summary."""
+        return {"code": self.cause.code, "detail": self.cause.detail, "cycle": self.cycle, "t_s": self.t_s}

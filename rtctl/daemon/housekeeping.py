@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 
+from rtctl.core.fault import LINK
 from rtctl.daemon.status import DaemonView
 from rtctl.runtime.sdnotify import status_for_event
 
@@ -89,12 +90,12 @@ class Housekeeping:
         return f"running {d.loop.controller.name} at {d.config.loop.rate_hz:g} Hz"
 
     def _status_text(self) -> str:
-        fault = self.daemon.supervisor.fault
+        fault = self.daemon.supervisor.latched
         return f"faulted: {fault}" if fault is not None else self._running_text()
 
     def _show_fault(self) -> None:
-        fault = self.daemon.supervisor.fault
-        if fault != self._shown_fault:
+        fault = self.daemon.supervisor.latched
+        if fault is not self._shown_fault:
             self._shown_fault = fault
             if self.ready_sent:   # before READY=1, READY's STATUS says it
                 self.daemon.notifier.status(self._status_text())
@@ -104,7 +105,7 @@ class Housekeeping:
         first): the link is gone, and only a restart reopens it."""
         d = self.daemon
         sup = d.supervisor
-        failing = sup.healthy_cycles == 0 and (sup.last_cause or "").startswith("link:")
+        failing = sup.healthy_cycles == 0 and sup.last_cause is not None and sup.last_cause.code == LINK
         if failing and self._link_failing and not sup.stop_requested:
             log.error("link lost (%s): stopping", sup.last_cause)
             d.link_lost = True

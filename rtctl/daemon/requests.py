@@ -69,7 +69,7 @@ class ControlRequests:
     def _check_not_faulted(self, what: str) -> None:
         sup = self.supervisor
         if sup.state == FAULT:
-            raise RequestError(f"{what}: refused, the daemon is faulted ({sup.fault}); the valve stays at "
+            raise RequestError(f"{what}: refused, the daemon is faulted ({sup.latched}); the valve stays at "
                                "the safe current until `rtctl ctl reset`")
 
     def _switch(self, name: Any) -> dict[str, Any]:
@@ -90,7 +90,7 @@ class ControlRequests:
         sup = self.supervisor
         if sup.state != FAULT:
             raise RequestError(f"reset: not in fault (state {STATE_NAMES[sup.state]})")
-        cleared = sup.fault
+        cleared = str(sup.latched)
         r = sup.request_reset(ReferenceProgram(None, self.cfg.setpoint_speed_m_s))
         self._wait(r, "reset")
         return {"state": STATE_NAMES[sup.state], "cleared": cleared, "cycle": r.cycle}

@@ -224,10 +224,10 @@ class Daemon(ControlRequests):
             if self.driver.capabilities.disturbance:
                 dist = scenario.disturbance
 
-                def on_commit(t_s: float, loop: Any, dist: DisturbanceParams = dist) -> None:
+                def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
                     # Runs in the loop at commit: the force starts with the scenario's reference.
-                    device_t = loop.driver.feedback.device_time_s
-                    loop.driver.start_disturbance(dist, device_t + program.move_s)
+                    device_t = self.driver.feedback.device_time_s
+                    self.driver.start_disturbance(dist, device_t + program.move_s)
         r = self.supervisor.request_reference(program, on_commit)
         self._wait(r, "reference")
         return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
@@ -305,14 +305,14 @@ class Daemon(ControlRequests):
             "stop request" if self.supervisor.stop_requested else "end of duration")
         log.info("stopped (%s): cycles=%d overruns=%d latency_p99_us=%.1f latency_max_us=%.1f "
                  "log_rows=%d dropped_records=%d fault=%s", why, res.cycles, res.overruns, lat["p99"],
-                 lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.fault)
+                 lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.latched)
         if self.ring.dropped:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
         from rtctl.core.exit_codes import EXIT_FAULT, EXIT_LINK
 
         if self.link_lost:
             return EXIT_LINK
-        if self.supervisor.fault is not None:
+        if self.supervisor.latched is not None:
             return EXIT_FAULT
         return 0
 

@@ -56,8 +56,9 @@ def daemon_status(daemon: DaemonView) -> dict[str, Any]:
         "reference_mm": loop.ref.x_m / MM,
         "current_ma": loop.u_out_a / MA,   # commanded in the last cycle (safe in a fault)
         "reference": getattr(loop.reference, "label", type(loop.reference).__name__),
-        "fault": sup.fault,
-        "faults": [{"t_s": f.t_s, "cycle": f.cycle, "cause": f.cause} for f in list(sup.faults)],
+        "fault": str(sup.latched) if sup.latched is not None else None,
+        "fault_code": sup.latched.code if sup.latched is not None else None,
+        "faults": [{"t_s": f.t_s, "cycle": f.cycle, "code": f.code, "cause": str(f)} for f in list(sup.faults)],
         "device_faults": device_fault_names(bits),
         "switches": sup.switches,
         "fallbacks": sup.fallbacks,

@@ -37,16 +37,18 @@ from rtctl.runtime.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
-from rtctl.core.fault import FEEDBACK, LINK, TIMING, Fault, code_of
-from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
+from rtctl.core.fault import CONTROLLER, FEEDBACK, LINK, RUNAWAY, Cause, Fault
+from rtctl.runtime.runaway import RUNAWAY_KEYS
+from rtctl.runtime.supervisor import (ARMED, FAULT, RESET_CHECKS, RUNNING, SEED, STOPPING, Supervisor,
+                                      describe_failure)
 from rtctl.telemetry.records import ArrayRecorder
 
 Truth = Callable[[], tuple[float, float]]
 # A feedback check, called with (feedback, loop time t_s, current applied since the last read):
-# None when the feedback is acceptable, else the fault's one-line cause.
-Check = Callable[[Feedback, float, float], "str | None"]
+# None when the feedback is acceptable, else the fault's Cause.
+Check = Callable[[Feedback, float, float], "Cause | None"]
 # A timing check, called every cycle with the periods that cycle missed (0 when on time).
-TimingCheck = Callable[[int], "str | None"]
+TimingCheck = Callable[[int], "Cause | None"]
 
 _FOREVER = sys.maxsize
 # A gap between feedback samples longer than this is not integrated over (the stale-feedback
@@ -56,10 +58,10 @@ _NO_TERMS: tuple[float, ...] = ()
 _isfinite = math.isfinite
 
 
-def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> str | None:
+def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> Cause | None:
     """The encoder position must be a finite number."""
     y = fb.position_m
-    return None if y - y == 0.0 else f"{FEEDBACK}: no valid encoder position ({y})"
+    return None if y - y == 0.0 else Cause(FEEDBACK, f"no valid encoder position ({y})")
 
 
 DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
@@ -81,7 +83,7 @@ class Sink(Protocol):
 
 
 class LoopResult:
-    """What a run did: counts, and the latest fault the supervisor latched (None when none)."""
+    """What a run did: counts, and the newest fault the supervisor latched (None when none)."""
 
     __slots__ = ("cycles", "overruns", "_supervisor")
 
@@ -91,19 +93,9 @@ class LoopResult:
         self._supervisor = supervisor
 
     @property
-    def last_fault(self) -> Fault | None:
+    def fault(self) -> Fault | None:
+        """The supervisor's newest fault record (kept after a reset), None when none."""
         return self._supervisor.last_fault
-
-    @property
-    def fault(self) -> str | None:
-        """The cause of the latest fault latched (kept after a reset), None when none."""
-        fault = self._supervisor.last_fault
-        return fault.cause if fault is not None else None
-
-    @property
-    def fault_cycle(self) -> int:
-        fault = self._supervisor.last_fault
-        return fault.cycle if fault is not None else -1
 
 
 class ControlLoop:
@@ -151,7 +143,6 @@ class ControlLoop:
         self.running = False
         self.t0_s = math.nan               # clock time of cycle 0's deadline
         self.sleep_deadline_s = 0.0        # deadline being slept towards; 0 while computing
-        self.last_cycle_end_s = math.nan   # clock time when the last cycle finished
         self._recorded_controller = controller
         self._nan_terms = (math.nan,) * len(controller.term_names)
         self._begin_run_state()
@@ -183,7 +174,7 @@ class ControlLoop:
         return self.supervisor.controller_id
 
     def reset_checks(self) -> None:
-        """Forget the checks' history (the supervisor calls this when it clears a fault)."""
+        """Forget the checks' history (when the supervisor has cleared a fault)."""
         for check in self.checks:
             reset = getattr(check, "reset", None)
             if reset is not None:
@@ -267,7 +258,7 @@ class ControlLoop:
 
     # --- the phases of one cycle -------------------------------------------------------------
 
-    def _read_and_check(self, t_s: float) -> str | None:
+    def _read_and_check(self, t_s: float) -> Cause | None:
         """Read the feedback (into `y_m`), find the device time since the last sample, and run
         the checks: None when the feedback is acceptable, else the first cause found."""
         try:
@@ -291,13 +282,20 @@ class ControlLoop:
             return None
         except DriverError as exc:
             self.y_m = math.nan
-            return f"{LINK}: {exc}"
+            return Cause(LINK, str(exc))
 
     def _commit_requests(self, cycle: int, t_s: float, y_m: float) -> bool:
-        """Let the supervisor apply the posted requests (stop, reset, reference, switch, arm);
-        True when the loop is to stop."""
-        self.supervisor.commit(self, cycle, t_s, y_m)
-        return self.supervisor.state == STOPPING
+        """Let the supervisor apply the posted requests (stop, reset, reference, switch, arm),
+        then do what it asks of the loop: forget the checks' history, seed the active controller
+        (bumpless: from the measurement, the reference and the current now applied). True when
+        the loop is to stop."""
+        sup = self.supervisor
+        flags = sup.commit(cycle, t_s, y_m, self.ref)
+        if flags & RESET_CHECKS:
+            self.reset_checks()
+        if flags & SEED:
+            sup.controller.reset(self.ref, y_m, self.u_a)
+        return sup.state == STOPPING
 
     def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
         """The active controller's command while armed or running; the fallback's when it fails
@@ -313,17 +311,46 @@ class ControlLoop:
         except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
             failure = exc
         if failure is not None:
-            u_cmd = sup.controller_failed(self, cycle, t_s, y_m, failure)
+            u_cmd = self._hand_over(cycle, t_s, y_m, Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
             ctl = sup.controller
         # --- runaway supervision: is the active controller still following? ---
         runaway = sup.runaway
         if runaway is not None and sup.state != FAULT and runaway.check(
                 self.ref.x_m, y_m, ctl.innovation_m(), t_s):
-            u_cmd = sup.runaway_tripped(self, cycle, t_s, y_m, runaway.code)
+            code = runaway.code
+            cause = Cause(RUNAWAY, f"{RUNAWAY_KEYS[code]} of {ctl.name}: {runaway.describe(code)}")
+            u_cmd = self._hand_over(cycle, t_s, y_m, cause, code)
             ctl = sup.controller
         self._held_command_a = u_cmd
         self._held_controller = ctl
         return u_cmd
+
+    def _hand_over(self, cycle: int, t_s: float, y_m: float, cause: Cause, runaway_code: int = 0) -> float:
+        """The one hand-over path: the active controller failed (`cause`); the supervisor names
+        the fallback, the loop runs it, and its first command is returned; without a fallback,
+        or when it fails at once, the fault latches and NaN is returned.
+
+        After a failure the fallback is seeded bumplessly from the current now applied; after
+        a runaway it starts afresh (`Controller.restart`) on the safe current: the current now
+        applied is the runaway's, and a PID seeded with it (its integrator holding a saturated
+        command) would carry the runaway on for seconds. The output limits' slew limit ramps
+        the valve from the runaway's current to the fallback's."""
+        sup = self.supervisor
+        fallback = sup.fallback_for(cause, cycle, t_s)
+        if fallback is not None and _isfinite(y_m):
+            try:
+                if runaway_code:
+                    fallback.restart(self.ref, y_m, self.limits.safe_current_a)
+                else:
+                    fallback.reset(self.ref, y_m, self.u_a)
+                u = fallback.update(self.ref, y_m, self.u_a, self.period_s)
+            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
+                u = math.nan
+            if _isfinite(u):
+                sup.handed_over(fallback, cause, cycle, t_s, runaway_code)
+                return u
+        sup.latch(sup.unrecovered(cause), cycle, t_s)
+        return math.nan
 
     def _clamp(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
         """The limit phase without output limits: the command clamped to +-current_limit_a.
@@ -341,7 +368,7 @@ class ControlLoop:
         except DriverError as exc:
             sup = self.supervisor
             if sup.state != FAULT:
-                sup.latch(LINK, f"{LINK}: {exc}", cycle, t_s)
+                sup.latch(Cause(LINK, str(exc)), cycle, t_s)
                 return not sup.ends_run
             return True
         self.u_a = u_a
@@ -378,7 +405,6 @@ class ControlLoop:
         clock = self.clock
         slot = self._slot + 1
         end = clock.now()
-        self.last_cycle_end_s = end
         late = end - (t0 + slot * period)
         missed = 0
         if late > 0.0:
@@ -391,7 +417,7 @@ class ControlLoop:
             cause = timing_check(missed)
             if cause is not None and self.supervisor.state != FAULT:
                 sup = self.supervisor
-                sup.latch(code_of(cause, TIMING), cause, cycle, t_s)  # the next cycle sends the safe current
+                sup.latch(cause, cycle, t_s)  # the next cycle sends the safe current
                 if sup.ends_run:
                     return None
         deadline = t0 + slot * period

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from rtctl.drivers.base import Driver, Feedback
 from rtctl.drivers.wire.protocol import FAULT_END_STOP
 from rtctl.core.fault import (DEVICE_FAULT, FROZEN, HEARTBEAT, JUMP, NON_FINITE, OK, OUT_OF_RANGE, OVERRUN,
-                         STALE_AGE, STALE_SEQ)
+                              STALE_AGE, STALE_SEQ, Cause)
 from rtctl.core.params import HydraulicParams
 from rtctl.config import DEVICE_BITS, Config, LimitsConfig, SafetyConfig
 
@@ -236,8 +236,8 @@ class SafetyMonitor:
         ControlLoop(..., checks=[monitor], output_limits=monitor.limits,
                     timing_check=monitor.timing)
 
-    A hook returns None, or the fault's one-line cause (`<code>: <cause>`, formatted only
-    then; `on_trip()` is called then too). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
+    A hook returns None, or the fault's `Cause` (its code and detail, formatted only then;
+    `on_trip()` is called then too). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
     missing heartbeat trips too; the time before the first one counts from the first check.
     """
 
@@ -256,13 +256,13 @@ class SafetyMonitor:
         self.inputs.reset()
         self._t_first = math.nan
 
-    def _cause(self, code: str) -> str:
-        cause = f"{code}: {self.inputs.describe(code)}"
+    def _cause(self, code: str) -> Cause:
+        cause = Cause(code, self.inputs.describe(code))
         if self.on_trip is not None:
             self.on_trip()
         return cause
 
-    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> str | None:
+    def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> Cause | None:
         hb_age = 0.0
         drv = self._hb_driver
         if drv is not None:
@@ -274,6 +274,6 @@ class SafetyMonitor:
         code = self.inputs.check(fb, u_last_a, t_s, hb_age)
         return None if code == OK else self._cause(code)
 
-    def timing(self, missed_periods: int) -> str | None:
+    def timing(self, missed_periods: int) -> Cause | None:
         code = self.inputs.timing(missed_periods)
         return None if code == OK else self._cause(code)

@@ -26,13 +26,13 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from queue import SimpleQueue
-from typing import Any, Protocol
+from typing import Any
 
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
-from rtctl.core.fault import CONTROLLER, FEEDBACK, RUNAWAY, Fault, code_of
+from rtctl.core.fault import RUNAWAY, Cause, Fault
 from rtctl.reference import MinSnapStep, Reference, RefSample, min_snap_duration_s
-from rtctl.runtime.runaway import RUNAWAY_KEYS, RunawayMonitor
+from rtctl.runtime.runaway import RunawayMonitor
 
 # Lifecycle states as plain ints (compared once per cycle); STATE_NAMES[state] is the name.
 CONFIGURED, ARMED, RUNNING, STOPPING, FAULT = range(5)
@@ -44,15 +44,10 @@ def controller_id(name: str) -> int:
     return CONTROLLER_NAMES.index(name) if name in CONTROLLER_NAMES else -1
 
 
-class LoopView(Protocol):
-    """What the supervisor reads of the loop (rtctl.runtime.loop.ControlLoop); it writes none of it."""
-
-    ref: RefSample          # this cycle's reference sample (the supervisor re-samples a new reference into it)
-    u_a: float              # the current applied since the last write
-    period_s: float
-    limits: Any             # rtctl.config.LimitsConfig: safe_current_a
-
-    def reset_checks(self) -> None: ...
+# What a commit asks of the loop (`Supervisor.commit`'s flags): the supervisor decides, the
+# loop acts on the controllers and checks it owns.
+SEED = 1 << 0           # seed the active controller bumplessly (a switch, or arming)
+RESET_CHECKS = 1 << 1   # a fault was cleared: forget the checks' history
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +77,7 @@ class Request:
 
 
 def describe_failure(failure: object) -> str:
+    """How a controller's update failed: what it raised, or the non-finite value it returned."""
     if isinstance(failure, BaseException):
         return f"raised {type(failure).__name__}: {failure}"
     return f"non-finite output ({failure})"
@@ -91,8 +87,10 @@ class Supervisor:
     """Lifecycle state, active controller and reference, request slots, fallback and fault latch of one loop.
 
     The one owner of every state change of a loop: the loop reports what it saw
-    (`feedback_judged`, `command_sent`, `controller_failed`, `runaway_tripped`, `latch`,
-    `finish`) and reads back `state`, `controller` and `reference`; it sets none of them.
+    (`feedback_judged`, `command_sent`, `fallback_for` / `handed_over`, `latch`, `finish`)
+    and reads back `state`, `controller` and `reference`; it sets none of them. The loop
+    alone calls the controllers. The one fault record: `latched` (the fault in force, None
+    when clear), also the newest entry of `faults` (every fault of the run, oldest first).
     `stop_on_fault`: the loop ends at a fault (`ends_run`); otherwise it keeps cycling,
     valve safe and disabled, until a reset or a stop (the daemon).
     """
@@ -105,7 +103,7 @@ class Supervisor:
         # in a row (counted in `healthy_cycles`; `last_cause` is the latest refusal).
         self.reset_healthy_cycles = max(1, reset_healthy_cycles)
         self.healthy_cycles = 0
-        self.last_cause: str | None = None
+        self.last_cause: Cause | None = None
         self.controller: Controller | None = None   # the active controller (set by `attach`)
         self.controller_id = -1                     # its index in CONTROLLER_NAMES (telemetry)
         self.reference: Reference | None = None     # what the loop tracks
@@ -135,26 +133,6 @@ class Supervisor:
         self._answered: list[Request] = []
 
     @property
-    def fault(self) -> str | None:
-        """The cause of the latched fault, None when clear."""
-        return self.latched.cause if self.latched is not None else None
-
-    @property
-    def fault_cycle(self) -> int:
-        """The cycle of the latest fault latched (kept after a reset), -1 before any."""
-        return self.faults[-1].cycle if self.faults else -1
-
-    @property
-    def fault_t_s(self) -> float:
-        """The loop time of the latest fault latched (kept after a reset), NaN before any."""
-        return self.faults[-1].t_s if self.faults else math.nan
-
-    @property
-    def last_fault(self) -> Fault | None:
-        """The latest fault latched in this run, cleared or not (the run's result)."""
-        return self.faults[-1] if self.faults else None
-
-    @property
     def ends_run(self) -> bool:
         """The loop ends now: stopping, or faulted with `stop_on_fault`."""
         return self.state == STOPPING or (self.state == FAULT and self.stop_on_fault)
@@ -181,8 +159,8 @@ class Supervisor:
         return self._post("_switch", Request(controller))
 
     def request_reference(self, program: "ReferenceProgram",
-                          on_commit: Callable[[float, Any], None] | None = None) -> Request:
-        """Track `program` from the next cycle; `on_commit(t_s, loop)` runs in the loop when it starts."""
+                          on_commit: Callable[[float], None] | None = None) -> Request:
+        """Track `program` from the next cycle; `on_commit(t_s)` runs in the loop when it starts."""
         return self._post("_reference", Request(program, on_commit))
 
     def request_reset(self, hold: "ReferenceProgram") -> Request:
@@ -205,16 +183,15 @@ class Supervisor:
 
     # --- called by the loop -------------------------------------------------------------
 
-    def feedback_judged(self, cycle: int, t_s: float, cause: str | None) -> None:
-        """This cycle's feedback passed every check (`cause` None), or failed one: latch (the
-        code its cause names, `link` for a driver error, else `feedback`)."""
+    def feedback_judged(self, cycle: int, t_s: float, cause: Cause | None) -> None:
+        """This cycle's feedback passed every check (`cause` None), or failed one: latch it."""
         if cause is None:
             self.healthy_cycles += 1
             return
         self.healthy_cycles = 0
         self.last_cause = cause
         if self.state != FAULT:
-            self.latch(code_of(cause, FEEDBACK), cause, cycle, t_s)
+            self.latch(cause, cycle, t_s)
 
     def command_sent(self) -> None:
         """The first command of an armed loop went out: running."""
@@ -239,30 +216,39 @@ class Supervisor:
         req.error = error
         self._answered.append(req)
 
-    def latch(self, code: str, cause: str, cycle: int, t_s: float) -> None:
+    def latch(self, cause: Cause, cycle: int, t_s: float) -> None:
         """Latch a fault (the loop then sends the safe current). A second fault keeps the first."""
         if self.state == FAULT:
             return
-        fault = Fault(code, cause, cycle, t_s)
+        fault = Fault(cause, cycle, t_s)
         self.state = FAULT
         self.latched = fault
         self.faults.append(fault)
-        self.events.put(Event(t_s, cycle, "fault", cause))
+        self.events.put(Event(t_s, cycle, "fault", str(cause)))
 
-    def commit(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
-        """Apply the pending requests between read and update: stop, reset, reference, switch, arm."""
+    @property
+    def last_fault(self) -> Fault | None:
+        """The newest fault of the run, cleared or not (what the run's result reports)."""
+        return self.faults[-1] if self.faults else None
+
+    def commit(self, cycle: int, t_s: float, y_m: float, ref: RefSample) -> int:
+        """Apply the pending requests between read and update: stop, reset, reference, switch,
+        arm. A new reference is sampled into `ref`; the flags (SEED, RESET_CHECKS) say what the
+        loop is to do with its controllers and checks."""
         self.pending = False
         if self._stop:
             self._commit_stop(cycle)
-            return
+            return 0
+        flags = 0
         if self._reset is not None:
-            self._commit_reset(loop, cycle, t_s, y_m)
+            flags |= self._commit_reset(cycle, t_s, y_m, ref)
         if self._reference is not None:
-            self._commit_reference(loop, cycle, t_s, y_m)
+            self._commit_reference(cycle, t_s, y_m, ref)
         if self._switch is not None:
-            self._commit_switch(loop, cycle, t_s, y_m)
+            flags |= self._commit_switch(cycle, t_s, y_m)
         if self._arm:
-            self._commit_arm(loop, cycle, t_s, y_m)
+            flags |= self._commit_arm(cycle, t_s, y_m)
+        return flags
 
     def _commit_stop(self, cycle: int) -> None:
         self.state = STOPPING
@@ -272,7 +258,7 @@ class Supervisor:
                 setattr(self, slot, None)
                 self._answer(req, cycle, "the loop is stopping")
 
-    def _commit_reset(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+    def _commit_reset(self, cycle: int, t_s: float, y_m: float, ref: RefSample) -> int:
         req = self._reset
         self._reset = None
         if self.state != FAULT:
@@ -284,37 +270,35 @@ class Supervisor:
                               f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
                               "the fault stays latched")
         else:
-            loop.reset_checks()
-            self._begin_reference(loop, req.payload, t_s, y_m)
+            self._begin_reference(req.payload, t_s, y_m, ref)
             self.latched = None
             self.state = CONFIGURED
             self._arm = True
             self.events.put(Event(t_s, cycle, "reset", "fault cleared by request"))
             self._answer(req, cycle)
+            return RESET_CHECKS
+        return 0
 
-    def _commit_reference(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+    def _commit_reference(self, cycle: int, t_s: float, y_m: float, ref: RefSample) -> None:
         req = self._reference
         self._reference = None
         # From the reference being tracked; when not yet tracking, from where the piston is.
         tracking = self.state == ARMED or self.state == RUNNING
-        x_from = loop.ref.x_m if tracking else y_m
+        x_from = ref.x_m if tracking else y_m
         if math.isfinite(x_from):
-            self._begin_reference(loop, req.payload, t_s, x_from)
+            self._begin_reference(req.payload, t_s, x_from, ref)
             if req.on_commit is not None:
-                req.on_commit(t_s, loop)
+                req.on_commit(t_s)
             self.events.put(Event(t_s, cycle, "reference", req.payload.label))
             self._answer(req, cycle)
         else:
             self._answer(req, cycle, "no valid position to start the reference from")
 
-    def _commit_switch(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+    def _commit_switch(self, cycle: int, t_s: float, y_m: float) -> int:
         req = self._switch
         self._switch = None
         new = req.payload
         old = self.controller
-        # Bumpless: seeded from the measurement, the reference and the current now applied.
-        if math.isfinite(y_m):
-            new.reset(loop.ref, y_m, loop.u_a)
         self._activate(new)
         self.switches += 1
         self.fallback_info = None
@@ -323,80 +307,58 @@ class Supervisor:
             self.runaway.restart()
         self.events.put(Event(t_s, cycle, "switch", f"{old.name} -> {new.name}"))
         self._answer(req, cycle)
+        # Bumpless: the loop seeds it from the measurement, the reference and the current applied.
+        return SEED if math.isfinite(y_m) else 0
 
-    def _commit_arm(self, loop: LoopView, cycle: int, t_s: float, y_m: float) -> None:
+    def _commit_arm(self, cycle: int, t_s: float, y_m: float) -> int:
         self._arm = False
         if self.state == CONFIGURED and math.isfinite(y_m):
-            self.controller.reset(loop.ref, y_m, loop.u_a)
             if self.runaway is not None:
                 self.runaway.reset()
             self.state = ARMED
             self.events.put(Event(t_s, cycle, "arm", self.controller.name))
+            return SEED
+        return 0
 
-    def _begin_reference(self, loop: LoopView, program: "ReferenceProgram", t_s: float, x_from_m: float) -> None:
+    def _begin_reference(self, program: "ReferenceProgram", t_s: float, x_from_m: float,
+                         ref: RefSample) -> None:
         program.begin(t_s, x_from_m)
         self.reference = program
-        program.sample(t_s, loop.ref)
+        program.sample(t_s, ref)
 
-    def controller_failed(self, loop: LoopView, cycle: int, t_s: float, y_m: float,
-                          failure: object) -> float:
-        """The active controller raised or returned a non-finite value: the fallback takes over
-        (seeded bumplessly) and its command is returned; without one, fault and return NaN."""
+    def fallback_for(self, cause: Cause, cycle: int, t_s: float) -> Controller | None:
+        """The active controller failed or ran away (`cause`): the fallback the loop is to hand
+        over to, or None when there is none to take over (none configured, the one that failed
+        is the fallback, or it ran away and the fallback is of its kind, which would run away
+        the same way): the loop then latches `unrecovered(cause)`."""
         failed = self.controller
+        runaway = cause.code == RUNAWAY
+        if runaway and self.first_runaway is None:
+            self.first_runaway = {"cause": str(cause), "cycle": cycle, "t_s": t_s, "controller": failed.name}
         fallback = self.fallback
-        if fallback is not None and fallback is not failed and math.isfinite(y_m):
-            try:
-                fallback.reset(loop.ref, y_m, loop.u_a)
-                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
-            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
-                u = math.nan
-            if math.isfinite(u):
-                self._fell_back(fallback, cycle, t_s, f"controller {failed.name} {describe_failure(failure)}")
-                return u
-        self.latch(CONTROLLER, f"controller {failed.name}: {describe_failure(failure)}", cycle, t_s)
-        return math.nan
+        if fallback is None or fallback is failed or (runaway and fallback.name == failed.name):
+            return None
+        return fallback
 
-    def _fell_back(self, fallback: Controller, cycle: int, t_s: float, cause: str) -> None:
+    def handed_over(self, fallback: Controller, cause: Cause, cycle: int, t_s: float,
+                    runaway_code: int = 0) -> None:
+        """The fallback took over (its first command was finite): it is the active controller."""
         failed = self.controller
         self._activate(fallback)
         self.fallbacks += 1
-        self.fallback_info = {"controller": fallback.name, "replaced": failed.name, "cause": cause,
+        self.fallback_info = {"controller": fallback.name, "replaced": failed.name, "cause": str(cause),
                               "cycle": cycle, "t_s": t_s}
-        self.runaway_code = 0   # set by the caller when the cause is a runaway
+        self.runaway_code = runaway_code
         if self.runaway is not None:
             self.runaway.restart()
         self.events.put(Event(t_s, cycle, "fallback", f"{cause}; replaced by {fallback.name}"))
 
-    def runaway_tripped(self, loop: LoopView, cycle: int, t_s: float, y_m: float, code: int) -> float:
-        """The active controller ran away (`code` from `runaway.check`): the fallback takes over
-        and its command is returned; if the active one is the fallback (or of its kind), or
-        there is none, the fault latches and NaN is returned.
-
-        The fallback starts afresh (`Controller.restart`), not bumplessly from the current now
-        applied: that current is the runaway's, and a PID seeded with it (its integrator
-        holding a saturated command) would carry the runaway on for seconds. The output
-        limits' slew limit takes the valve from the runaway's current to the fallback's in a
-        ramp (no step beyond the configured slew)."""
-        failed = self.controller
-        runaway = self.runaway
-        why = runaway.describe(code) if runaway is not None else RUNAWAY_KEYS[code]
-        cause = f"runaway ({RUNAWAY_KEYS[code]}) of {failed.name}: {why}"
-        if self.first_runaway is None:
-            self.first_runaway = {"cause": cause, "cycle": cycle, "t_s": t_s, "controller": failed.name}
-        fallback = self.fallback
-        if fallback is not None and fallback is not failed and fallback.name != failed.name and math.isfinite(y_m):
-            try:
-                fallback.restart(loop.ref, y_m, loop.limits.safe_current_a)
-                u = fallback.update(loop.ref, y_m, loop.u_a, loop.period_s)
-            except Exception:  # noqa: BLE001 - a broken fallback is a fault, below
-                u = math.nan
-            if math.isfinite(u):
-                self._fell_back(fallback, cycle, t_s, cause)
-                self.runaway_code = code
-                return u
-        self.latch(RUNAWAY, cause if fallback is None or fallback.name != failed.name
-                   else f"{cause} (the fallback itself; no other fallback)", cycle, t_s)
-        return math.nan
+    def unrecovered(self, cause: Cause) -> Cause:
+        """The fault to latch when no fallback took over from `cause`."""
+        fallback, failed = self.fallback, self.controller
+        if fallback is not None and (fallback is failed or (cause.code == RUNAWAY and fallback.name == failed.name)):
+            return Cause(cause.code, f"{cause.detail} (the fallback itself; no other fallback)")
+        return cause
 
 
 class ReferenceProgram(Reference):

@@ -18,6 +18,7 @@ from rtctl.runtime.loop import ControlLoop, LoopResult
 from rtctl.reference import Reference
 from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
+from rtctl.core.fault import Fault
 from rtctl.core.schema import ConfigError
 from rtctl.reference.scenario import Scenario, make_reference
 from rtctl.runtime.supervisor import FAULT, STATE_NAMES, Event, Supervisor
@@ -56,7 +57,8 @@ class HilRun:
         out.update(cycles=self.result.cycles, overruns=self.result.overruns,
                    end_stop_hits=self.end_stop_hits, soft_limit_contacts=self.soft_limit_contacts,
                    runaway=self.runaway, fallback_active=self.fallback_active,
-                   fallback=self.fallback, fault=self.result.fault)
+                   fallback=self.fallback,
+                   fault=str(self.result.fault) if self.result.fault is not None else None)
         if self.faults:
             out.update(faults=self.faults)
         out.update(final_state=self.final_state)
@@ -77,11 +79,11 @@ class FirstDetection:
             self.cycle = self.driver.cycle   # a timing fault: noticed at the end of the late cycle
 
 
-def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int) -> list[dict[str, Any]]:
+def fault_report(driver: LoopbackDriver, fault: Fault | None, detected_cycle: int) -> list[dict[str, Any]]:
     """Each injected fault: when it started, and, for the one the latched fault followed,
     its cause, the device cycle of detection and the cycles to the safe current."""
     events = driver.schedule.events
-    applied = [e for e in events if 0 <= e.applied_cycle <= detected_cycle] if cause else []
+    applied = [e for e in events if 0 <= e.applied_cycle <= detected_cycle] if fault is not None else []
     culprit = max(applied, key=lambda e: e.applied_cycle) if applied else None
     out = []
     for e in events:
@@ -93,7 +95,7 @@ def fault_report(driver: LoopbackDriver, cause: str | None, detected_cycle: int)
             "safe_after_detection": None}
         if e is culprit:
             safe = driver.safe_cycle
-            row.update(cause=cause, cycle=detected_cycle, cycles_to_detect=detected_cycle - e.applied_cycle,
+            row.update(cause=str(fault), code=fault.code, cycle=detected_cycle, cycles_to_detect=detected_cycle - e.applied_cycle,
                        cycles_to_safe=safe - e.applied_cycle if safe >= 0 else None,
                        safe_after_detection=safe - detected_cycle if safe >= 0 else None)
         out.append(row)
@@ -235,7 +237,7 @@ def _outcome(config: Config, scenario: Scenario, controller: str, rate_hz: float
     while not sup.events.empty():
         run.events.append(sup.events.get_nowait())
     detected = detected_cycle if detected_cycle >= 0 else (
-        round(sup.fault_t_s / loop.period_s) if result.fault is not None else -1)   # a link failure
+        round(result.fault.t_s / loop.period_s) if result.fault is not None else -1)   # a link failure
     run.faults = fault_report(driver, result.fault, detected)
     run.metrics = evaluate(scenario, rec, config.encoder.resolution_m, config.limits.current_limit_a)
     return run
