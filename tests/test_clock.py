@@ -122,7 +122,7 @@ class FakeLoop:
 def test_slack_gate_waits_for_the_loops_sleep():
     import time
 
-    from rtctl.runtime.loop import SlackGate
+    from rtctl.runtime.slack_gate import SlackGate
 
     assert SlackGate(FakeLoop(SimClock())).wait(1.0) is None           # simulated time: never waits
     loop = FakeLoop(MonotonicClock(spin_s=200e-6))

@@ -16,7 +16,8 @@ from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.drivers.backends.serial_driver import SerialDriver
 from rtctl.runtime.loop import ControlLoop
 from rtctl.runtime.safety import SafetyMonitor
-from rtctl.runtime.supervisor import FAULT, ReferenceProgram, Supervisor
+from rtctl.reference.program import ReferenceProgram
+from rtctl.runtime.supervisor import FAULT, Supervisor
 
 DT = 1e-3
 X0 = 0.03

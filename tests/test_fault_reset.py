@@ -8,7 +8,8 @@ committed only after `reset_healthy_cycles` of them (the daemon sets it from
 from __future__ import annotations
 
 from conftest import shipped_config
-from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING, ReferenceProgram
+from rtctl.reference.program import ReferenceProgram
+from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING
 from tests.test_supervisor import DT, _loop, _rows
 
 HEALTHY = 50

@@ -6,7 +6,7 @@ that never finish a line and a burst of 50 clients at once. Every reply must be 
 holding a JSON object with a boolean "ok"; `status` and `stop` must always answer; and the
 loop must keep its rate: the share of missed deadlines while it is attacked may exceed the
 share measured in a quiet window of the same run by no more than what the host's jitter in
-that window explains (the helpers are gated into the loop's sleep, rtctl.runtime.loop.SlackGate, so
+that window explains (the helpers are gated into the loop's sleep, rtctl.runtime.slack_gate.SlackGate, so
 the requests themselves must not cost deadlines).
 
 Regression tests of issue 11: rows 1 (a scenario that is a device or a FIFO), 3 (a second

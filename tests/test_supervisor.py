@@ -16,7 +16,8 @@ from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.runtime.loop import ControlLoop, finite_position
 from rtctl.reference import RefSample
-from rtctl.runtime.supervisor import (ARMED, FAULT, RUNNING, STOPPING, ReferenceProgram, Supervisor,
+from rtctl.reference.program import ReferenceProgram
+from rtctl.runtime.supervisor import (ARMED, FAULT, RUNNING, STOPPING, Supervisor,
                               controller_id)
 from rtctl.telemetry.writer import TelemetryRing
 

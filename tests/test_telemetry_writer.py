@@ -138,8 +138,9 @@ def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     from conftest import shipped_config
     from rtctl.drivers.backends.loopback import LoopbackDriver
     from rtctl.runtime.clock import MonotonicClock
-    from rtctl.runtime.loop import ControlLoop, SlackGate
-    from rtctl.runtime.supervisor import ReferenceProgram
+    from rtctl.runtime.loop import ControlLoop
+    from rtctl.runtime.slack_gate import SlackGate
+    from rtctl.reference.program import ReferenceProgram
 
     cfg = shipped_config()
     dt = cfg.loop.period_s

@@ -172,7 +172,7 @@ def bind_unix(path: str) -> socket.socket:
 class ControlServer:
     """Serves JSON-line requests on a Unix socket in one thread, with `handler` building replies.
 
-    `gate` (a rtctl.runtime.loop.SlackGate) times the server's work into the loop's sleep; the
+    `gate` (a rtctl.runtime.slack_gate.SlackGate) times the server's work into the loop's sleep; the
     request rate and the duty cycle are bounded (REQUEST_RATE_HZ, DUTY_CYCLE).
     `throttled` counts the pauses the duty cycle imposed, `busy` the requests refused.
     """

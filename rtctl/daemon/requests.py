@@ -11,7 +11,8 @@ from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
 from rtctl.daemon.status import daemon_status
 from rtctl.core.schema import ConfigError
-from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING, ReferenceProgram
+from rtctl.reference.program import ReferenceProgram
+from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING
 
 if TYPE_CHECKING:
     from rtctl.config import DaemonConfig

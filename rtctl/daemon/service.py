@@ -41,7 +41,8 @@ from rtctl.daemon.control_socket import ControlServer, ControlSocketError, Reque
 from rtctl.controllers import CONTROLLER_NAMES, make_controller, term_names_of
 from rtctl.controllers.base import Controller
 from rtctl.telemetry.logfile import check_output_path, expand_time, log_metadata
-from rtctl.runtime.loop import ControlLoop, SlackGate
+from rtctl.runtime.loop import ControlLoop
+from rtctl.runtime.slack_gate import SlackGate
 from rtctl.reference import RefSample
 from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
@@ -50,7 +51,8 @@ from rtctl.core.schema import ConfigError
 from rtctl.daemon.requests import ControlRequests
 from rtctl.daemon.housekeeping import Housekeeping
 from rtctl.runtime.sdnotify import Notifier, status_for_event
-from rtctl.runtime.supervisor import ReferenceProgram, Supervisor, controller_id
+from rtctl.reference.program import ReferenceProgram
+from rtctl.runtime.supervisor import Supervisor, controller_id
 from rtctl.telemetry.writer import TelemetryRing, TelemetryWriter
 from rtctl.core.units import MM
 

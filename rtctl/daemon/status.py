@@ -10,7 +10,8 @@ from rtctl.daemon.control_socket import ControlServer
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.drivers.base import Driver
 from rtctl.drivers.wire.protocol import device_fault_names
-from rtctl.runtime.loop import ControlLoop, SlackGate
+from rtctl.runtime.loop import ControlLoop
+from rtctl.runtime.slack_gate import SlackGate
 from rtctl.runtime.sdnotify import Notifier
 from rtctl.runtime.supervisor import STATE_NAMES, Supervisor
 from rtctl.telemetry.writer import TelemetryRing, TelemetryWriter

@@ -28,9 +28,8 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 from rtctl.drivers.base import Driver, DriverError, Feedback
 from rtctl.runtime.clock import Clock, TimingHistogram
@@ -42,6 +41,10 @@ from rtctl.runtime.runaway import RUNAWAY_KEYS
 from rtctl.runtime.supervisor import (ARMED, FAULT, RESET_CHECKS, RUNNING, SEED, STOPPING, Supervisor,
                                       describe_failure)
 from rtctl.telemetry.records import ArrayRecorder
+
+if TYPE_CHECKING:
+    from rtctl.runtime.safety import OutputLimits
+    from rtctl.telemetry.writer import TelemetryRing
 
 Truth = Callable[[], tuple[float, float]]
 # A feedback check, called with (feedback, loop time t_s, current applied since the last read):
@@ -65,21 +68,6 @@ def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> Cause | None:
 
 
 DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
-
-
-class OutputLimits(Protocol):
-    """Shapes the controller's command into the current sent (rtctl.runtime.safety.OutputLimits fits)."""
-
-    def apply(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float: ...
-
-
-class Sink(Protocol):
-    """A per-cycle telemetry consumer that must not block (rtctl.telemetry.writer.TelemetryRing)."""
-
-    def record(self, t_s: float, ref: RefSample, y_m: float, x_true_m: float, force_n: float,
-               u_cmd_a: float, u_a: float, ctl_id: int, state: int, overruns: int,
-               latency_s: float, compute_s: float, terms: Sequence[float], runaway: int = 0,
-               t_device_s: float = math.nan) -> None: ...
 
 
 class LoopResult:
@@ -117,7 +105,7 @@ class ControlLoop:
                  *, period_s: float, limits: LimitsConfig, recorder: ArrayRecorder | None = None,
                  truth: Truth | None = None, supervisor: Supervisor | None = None,
                  checks: Sequence[Check] | None = None, output_limits: OutputLimits | None = None,
-                 timing_check: TimingCheck | None = None, sink: Sink | None = None) -> None:
+                 timing_check: TimingCheck | None = None, sink: TelemetryRing | None = None) -> None:
         if not period_s > 0.0:
             raise ValueError("period_s must be > 0")
         self.driver = driver
@@ -444,36 +432,3 @@ class ControlLoop:
             self.sink.record(t_s, self.ref, self.y_m, x_true, force, math.nan, self.u_a,
                              sup.controller_id, sup.state, self.result.overruns, math.nan, math.nan,
                              _NO_TERMS, sup.runaway_code)
-
-
-class SlackGate:
-    """Lets a non-real-time thread run a short burst while the loop sleeps.
-
-    A Python thread that holds the interpreter lock when the loop wakes delays it.
-    `wait(budget_s)` returns when the loop has just gone to sleep with at least
-    `budget_s` before its sleep ends (the spin margin is not counted as free), or at
-    once when the loop is not running on a wall clock, or after `max_wait_s` (a
-    starving helper must still make progress).
-    """
-
-    def __init__(self, loop: ControlLoop, *, max_wait_s: float = 0.05) -> None:
-        self.loop = loop
-        self.max_wait_s = max_wait_s
-
-    def wait(self, budget_s: float) -> None:
-        loop = self.loop
-        clock = loop.clock
-        if not clock.realtime:
-            return
-        spin = clock.spin_s
-        give_up = time.monotonic() + self.max_wait_s
-        while loop.running:
-            now = time.monotonic()
-            deadline = loop.sleep_deadline_s
-            if deadline > 0.0 and deadline - spin - now >= budget_s:
-                return
-            if now >= give_up:
-                return
-            # Busy, or too little time left: look again just after the next cycle should be done.
-            nap = deadline - now + 0.2 * loop.period_s if deadline > 0.0 else 0.1 * loop.period_s
-            time.sleep(min(max(nap, 20e-6), give_up - now))

@@ -150,7 +150,7 @@ def log_ring(capacity: int) -> TelemetryRing:
 class TelemetryWriter:
     """The thread that empties a `TelemetryRing` into a CSV file and/or a UDP JSON stream.
 
-    `gate` (a rtctl.runtime.loop.SlackGate) times each batch into the loop's sleep. `stop()`
+    `gate` (a rtctl.runtime.slack_gate.SlackGate) times each batch into the loop's sleep. `stop()`
     writes every record still in the ring, flushes and closes.
     """
 
