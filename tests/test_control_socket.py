@@ -221,7 +221,7 @@ def test_daemon_rejects_bad_requests_before_the_loop(daemon, req, words):
     sup = daemon.supervisor
     initial = sup._reference  # the start-up hold, posted at construction
     with pytest.raises(RequestError) as e:
-        daemon.handle(req)
+        daemon.requests.handle(req)
     assert words in str(e.value) and "\n" not in str(e.value)
     assert sup._switch is None and sup._reset is None and sup._reference is initial
 

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import logging
 import threading
+from typing import TYPE_CHECKING
 
 from rtctl.core.fault import LINK
-from rtctl.daemon.status import DaemonView
 from rtctl.runtime.sdnotify import status_for_event
+
+if TYPE_CHECKING:
+    from rtctl.daemon.service import Daemon
 
 log = logging.getLogger("rtctl.daemon.service")   # the daemon's log: one logger for its threads
 
@@ -31,7 +34,7 @@ def loop_healthy(d_cycles: int, d_overruns: int, max_miss_fraction: float) -> bo
 class Housekeeping:
     """The housekeeping of one daemon; `start` runs `run` in its own thread, `stop` ends it."""
 
-    def __init__(self, daemon: DaemonView) -> None:
+    def __init__(self, daemon: Daemon) -> None:
         self.daemon = daemon
         self.stop_event = threading.Event()
         self.ready_sent = False    # READY=1 went out (before it, READY's STATUS says it all)

@@ -3,44 +3,41 @@ posted to the supervisor, which the loop commits at its next cycle."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from rtctl.daemon.control_socket import RequestError
-from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.controllers.base import Controller
-from rtctl.daemon.status import daemon_status
+from rtctl.core.params import DisturbanceParams
 from rtctl.core.schema import ConfigError
+from rtctl.core.units import MM
+from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.daemon.control_socket import RequestError
+from rtctl.reference import RefSample
 from rtctl.reference.program import ReferenceProgram
-from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING
+from rtctl.reference.scenario import load_scenario, make_reference  # imported here, not by the first request
+from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING, Request
 
 if TYPE_CHECKING:
-    from rtctl.config import DaemonConfig
-    from rtctl.runtime.supervisor import Supervisor
+    from rtctl.daemon.service import Daemon
 
 COMMANDS = ("status", "switch", "reference", "stop", "reset")
 
 
 class ControlRequests:
-    """`handle` for rtctl.daemon.service.Daemon: status, switch, reference (the daemon's `_reference`),
-    stop, reset. Malformed or refused requests raise RequestError (one line)."""
+    """`handle` serves one request to `daemon`: status, switch, reference, stop, reset.
+    Malformed or refused requests raise RequestError (one line)."""
 
-    supervisor: Supervisor
-    cfg: DaemonConfig
-    available: dict[str, tuple[str, ...]]
-    unavailable: dict[str, str]
-
-    if TYPE_CHECKING:   # the Daemon's
-        def make_controller(self, name: str) -> Controller: ...
-
-        def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]: ...
+    def __init__(self, daemon: Daemon) -> None:
+        self.daemon = daemon
+        self.supervisor = daemon.supervisor
+        self.cfg = daemon.cfg
 
     def handle(self, req: Mapping[str, Any]) -> dict[str, Any]:
         """Validate and serve one request; RequestError for anything malformed or refused."""
         cmd = req["cmd"]
         if cmd == "status":
             _only(req, ())
-            return self.status()
+            return self.daemon.status()
         if cmd == "switch":
             _only(req, ("controller",))
             return self._switch(req.get("controller"))
@@ -56,7 +53,7 @@ class ControlRequests:
             return self._reset()
         raise RequestError(f"unknown cmd {cmd!r}; one of {', '.join(COMMANDS)}")
 
-    def _wait(self, request: Any, what: str) -> None:
+    def _wait(self, request: Request, what: str) -> None:
         if not request.wait(self.cfg.request_timeout_s):
             raise RequestError(f"{what}: the loop did not take the request within "
                                f"{self.cfg.request_timeout_s:g} s")
@@ -74,18 +71,62 @@ class ControlRequests:
                                "the safe current until `rtctl ctl reset`")
 
     def _switch(self, name: Any) -> dict[str, Any]:
+        d = self.daemon
         if not isinstance(name, str) or name not in CONTROLLER_NAMES:
             raise RequestError(f'switch: "controller" must be one of {", ".join(CONTROLLER_NAMES)}; got {name!r}')
-        if name not in self.available:
-            raise RequestError(f"switch: {name} is not available: {self.unavailable.get(name, '')}")
+        if name not in d.available:
+            raise RequestError(f"switch: {name} is not available: {d.unavailable.get(name, '')}")
         self._check_live()
         try:
-            ctl = self.make_controller(name)  # built here, not in the loop
+            ctl = d.make_controller(name)  # built here, not in the loop
         except (ConfigError, ValueError) as exc:
             raise RequestError(f"switch: cannot build {name}: {exc}") from None
         req = self.supervisor.request_switch(ctl)
         self._wait(req, "switch")
         return {"controller": name, "cycle": req.cycle}
+
+    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]:
+        has_pos, has_scn = "position_mm" in req, "scenario" in req
+        if has_pos == has_scn:
+            raise RequestError('reference: give exactly one of "position_mm" or "scenario"')
+        self._check_live()
+        self._check_not_faulted("reference")
+        on_commit = None
+        if has_pos:
+            program = self._set_point(req["position_mm"])
+        else:
+            program, dist = self._scenario(req["scenario"])
+            driver = self.daemon.driver
+            if driver.capabilities.disturbance:
+
+                def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
+                    # Runs in the loop at commit: the force starts with the scenario's reference.
+                    driver.start_disturbance(dist, driver.feedback.device_time_s + program.move_s)
+        r = self.supervisor.request_reference(program, on_commit)
+        self._wait(r, "reference")
+        return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
+
+    def _set_point(self, x: Any) -> ReferenceProgram:
+        stroke = self.daemon.stroke_m
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise RequestError(f'reference: "position_mm" must be a number, got {x!r}')
+        if not 0.0 <= x * MM <= stroke:
+            raise RequestError(f"reference: {x:g} mm is outside the stroke 0..{stroke / MM:g} mm")
+        return ReferenceProgram(x * MM, self.cfg.setpoint_speed_m_s)
+
+    def _scenario(self, name: Any) -> tuple[ReferenceProgram, DisturbanceParams]:
+        """A scenario's reference after a min-snap lead-in, and its disturbance."""
+        if not isinstance(name, str) or not name:
+            raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
+        try:
+            scenario = load_scenario(name, self.daemon.stroke_m)
+            then = make_reference(scenario.reference, self.daemon.period_s)
+        except (ConfigError, ValueError) as exc:
+            raise RequestError(f"reference: {exc}") from None
+        start = RefSample()
+        then.sample(0.0, start)
+        program = ReferenceProgram(start.x_m, self.cfg.setpoint_speed_m_s, then, label=f"scenario {scenario.name}")
+        return program, scenario.disturbance
 
     def _reset(self) -> dict[str, Any]:
         sup = self.supervisor
@@ -95,9 +136,6 @@ class ControlRequests:
         r = sup.request_reset(ReferenceProgram(None, self.cfg.setpoint_speed_m_s))
         self._wait(r, "reset")
         return {"state": STATE_NAMES[sup.state], "cleared": cleared, "cycle": r.cycle}
-
-    def status(self) -> dict[str, Any]:
-        return daemon_status(self)  # type: ignore[arg-type] - a Daemon
 
 
 def _only(req: Mapping[str, Any], allowed: tuple[str, ...]) -> None:

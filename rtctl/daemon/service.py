@@ -28,7 +28,6 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -37,18 +36,17 @@ from rtctl.core.params import DisturbanceParams
 from rtctl.runtime import rt_os
 from rtctl.runtime.clock import MonotonicClock
 from rtctl.config import Config, DaemonConfig, TelemetryConfig
-from rtctl.daemon.control_socket import ControlServer, ControlSocketError, RequestError, socket_is_live
+from rtctl.daemon.control_socket import ControlServer, ControlSocketError, socket_is_live
 from rtctl.controllers import CONTROLLER_NAMES, make_controller, term_names_of
 from rtctl.controllers.base import Controller
 from rtctl.telemetry.logfile import check_output_path, expand_time, log_metadata
 from rtctl.runtime.loop import ControlLoop
 from rtctl.runtime.slack_gate import SlackGate
-from rtctl.reference import RefSample
 from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
-from rtctl.reference.scenario import load_scenario, make_reference  # imported here, not by the first request
 from rtctl.core.schema import ConfigError
 from rtctl.daemon.requests import ControlRequests
+from rtctl.daemon.status import daemon_status
 from rtctl.daemon.housekeeping import Housekeeping
 from rtctl.runtime.sdnotify import Notifier, status_for_event
 from rtctl.reference.program import ReferenceProgram
@@ -77,8 +75,9 @@ class RunOptions:
     overwrite: bool = False     # replace an existing log (else refused: exit 2)
 
 
-class Daemon(ControlRequests):
-    """Builds the loop and its helpers from a config; `run()` runs until stopped."""
+class Daemon:
+    """Builds the loop and its helpers from a config; `run()` runs until stopped. Its control
+    requests are served by `requests` (rtctl.daemon.requests.ControlRequests)."""
 
     def __init__(self, config: Config, options: RunOptions = RunOptions()) -> None:
         self.config = config
@@ -114,7 +113,8 @@ class Daemon(ControlRequests):
                                 timing_check=self.safety.timing, sink=self.ring)
         self.gate = SlackGate(self.loop)
         self.writer, self.log_path = self._build_writer(name)
-        self.server = ControlServer(self.socket_path, self.handle, gate=self.gate) if options.serve else None
+        self.requests = ControlRequests(self)
+        self.server = ControlServer(self.socket_path, self.requests.handle, gate=self.gate) if options.serve else None
         self.notifier = Notifier()
         self.house = Housekeeping(self)
         self.signal: int | None = None
@@ -168,6 +168,10 @@ class Daemon(ControlRequests):
                                  rotate_bytes=int(tc.rotate_mb * 1e6), keep_files=tc.keep_files)
         return writer, log_path
 
+    def status(self) -> dict[str, Any]:
+        """The status reply (`rtctl ctl status`)."""
+        return daemon_status(self)
+
     def make_controller(self, name: str) -> Controller:
         c = self.config
         return make_controller(name, c.controllers, c.model, self.period_s, c.limits.current_limit_a)
@@ -193,46 +197,6 @@ class Daemon(ControlRequests):
         if self.options.port is not None:
             opts["channel" if name == "can" else "port"] = self.options.port
         return make_driver(name, **opts)
-
-    # --- control requests (control-socket thread; the rest in rtctl.daemon.requests) --------
-
-    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]:
-        has_pos, has_scn = "position_mm" in req, "scenario" in req
-        if has_pos == has_scn:
-            raise RequestError('reference: give exactly one of "position_mm" or "scenario"')
-        self._check_live()
-        self._check_not_faulted("reference")
-        speed = self.cfg.setpoint_speed_m_s
-        on_commit = None
-        if has_pos:
-            x = req["position_mm"]
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise RequestError(f'reference: "position_mm" must be a number, got {x!r}')
-            if not 0.0 <= x * MM <= self.stroke_m:
-                raise RequestError(f"reference: {x:g} mm is outside the stroke 0..{self.stroke_m / MM:g} mm")
-            program = ReferenceProgram(x * MM, speed)
-        else:
-            name = req["scenario"]
-            if not isinstance(name, str) or not name:
-                raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
-            try:
-                scenario = load_scenario(name, self.stroke_m)
-                then = make_reference(scenario.reference, self.period_s)
-            except (ConfigError, ValueError) as exc:
-                raise RequestError(f"reference: {exc}") from None
-            start = RefSample()
-            then.sample(0.0, start)
-            program = ReferenceProgram(start.x_m, speed, then, label=f"scenario {scenario.name}")
-            if self.driver.capabilities.disturbance:
-                dist = scenario.disturbance
-
-                def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
-                    # Runs in the loop at commit: the force starts with the scenario's reference.
-                    device_t = self.driver.feedback.device_time_s
-                    self.driver.start_disturbance(dist, device_t + program.move_s)
-        r = self.supervisor.request_reference(program, on_commit)
-        self._wait(r, "reference")
-        return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
 
     # --- run ----------------------------------------------------------------------------------
 

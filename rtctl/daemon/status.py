@@ -3,42 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
-from rtctl.config import Config, DaemonConfig
-from rtctl.daemon.control_socket import ControlServer
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.drivers.base import Driver
 from rtctl.drivers.wire.protocol import device_fault_names
-from rtctl.runtime.loop import ControlLoop
-from rtctl.runtime.slack_gate import SlackGate
-from rtctl.runtime.sdnotify import Notifier
-from rtctl.runtime.supervisor import STATE_NAMES, Supervisor
-from rtctl.telemetry.writer import TelemetryRing, TelemetryWriter
+from rtctl.runtime.supervisor import STATE_NAMES
 from rtctl.core.units import MA, MM
 
-
-class DaemonView(Protocol):
-    """What the status reply and the housekeeping thread read of a running daemon
-    (rtctl.daemon.service.Daemon has each of these; declared here so that neither imports the daemon)."""
-
-    config: Config
-    cfg: DaemonConfig
-    loop: ControlLoop
-    supervisor: Supervisor
-    driver: Driver
-    driver_name: str
-    writer: TelemetryWriter
-    ring: TelemetryRing
-    log_path: str | None
-    available: dict[str, tuple[str, ...]]
-    notifier: Notifier
-    server: ControlServer | None
-    gate: SlackGate
-    link_lost: bool
+if TYPE_CHECKING:
+    from rtctl.daemon.service import Daemon
 
 
-def daemon_status(daemon: DaemonView) -> dict[str, Any]:
+def daemon_status(daemon: Daemon) -> dict[str, Any]:
     """The status reply: JSON-able, engineering units at this edge."""
     loop, sup, w = daemon.loop, daemon.supervisor, daemon.writer
     res = loop.result
