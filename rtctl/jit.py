@@ -8,6 +8,9 @@ not writable), so a later process loads it instead of compiling; the cache goes 
 the kernel's module, or one it imports kernels from, changes. Without numba, or with
 `RTCTL_JIT=0` in the environment, the same function runs as Python: same results, slower.
 There is no second copy of any law.
+
+The classes around the kernels hold their state and coefficients in float64 arrays that the
+kernels update in place; `ArrayField` reads one element back as a plain attribute.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["kernel", "JIT_ENABLED", "jit_status"]
+__all__ = ["kernel", "ArrayField", "JIT_ENABLED", "jit_status"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -129,3 +132,30 @@ def jit_status() -> str:
         return f"compiled kernels (numba {numba.__version__})"
     return f"Python kernels: {_REASON}"
 
+
+class ArrayField:
+    """A read-only attribute backed by element `index` of the instance's array attribute `array`:
+    a class's view of the state or coefficients its kernels update in place. `kind` converts
+    the float read (int for counts, bool for flags)."""
+
+    __slots__ = ("array", "index", "kind", "doc", "name")
+
+    def __init__(self, array: str, index: int, doc: str = "",
+                 kind: Callable[[float], Any] = float) -> None:
+        self.array = array
+        self.index = index
+        self.kind = kind
+        self.doc = doc
+        self.name = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: object, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        v = getattr(obj, self.array).item(self.index)
+        return v if self.kind is float else self.kind(v)
+
+    def __set__(self, obj: object, value: object) -> None:
+        raise AttributeError(f"{self.name} is read-only: the kernels own it")

@@ -34,13 +34,19 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from rtctl.dob import ChenDOB
+import numpy as np
+import numpy.typing as npt
+
+from rtctl.dob import DOB_COEFF_SIZE, DOB_STATE_SIZE, ChenDOB, dob_reset, dob_step
+from rtctl.jit import ArrayField, kernel
 from rtctl.model import ThirdOrderModel
 from rtctl.schema import Reader
 from rtctl.units import MS
 
 __all__ = ["VARIANTS", "LEVANT_COEFFS", "ObserverGains", "SlidingModeObserver", "check_gains",
-           "warn_gains", "eq22_bound"]
+           "warn_gains", "eq22_bound", "obs_reset", "obs_step", "obs_set_d_hat"]
+
+Array = npt.NDArray[np.float64]
 
 VARIANTS = ("paper", "levant")
 # Levant's non-recursive second-order differentiator: mu_i = k_i L^(i/3).
@@ -184,156 +190,239 @@ def warn_gains(g: ObserverGains, who: str = "observer") -> tuple[str, ...]:
     return msgs
 
 
+# The observer's state array (`SlidingModeObserver.state`): the canonical states, the estimates
+# recovered from them (x1 m, x2 m/s, x3 m/s^2), d^ and z3 (m/s^3), the last sample y (m), the
+# spool-lag state (A), the current's held peak (A) and the scheduled L and gains.
+(OBS_XI1, OBS_XI2, OBS_XI3, OBS_X1, OBS_X2, OBS_X3, OBS_D_HAT, OBS_Z3, OBS_Y_PREV, OBS_U_F,
+ OBS_U_PEAK, OBS_LIP, OBS_MU1, OBS_MU2, OBS_MU3) = range(15)
+OBS_STATE_SIZE = 15
+# Its coefficient array (`SlidingModeObserver.coeffs`): the model, the schedule (L at rest,
+# rho k_u / 1.1, hold time), the modelled spool lag (0: none), the sub-steps and two flags (1.0
+# or 0.0): square-root injection (variant paper) and a coupled DOB.
+(OBS_A1, OBS_A2, OBS_A3, OBS_K_U, OBS_LIP0, OBS_RHO_KU, OBS_HOLD_S, OBS_TAU_V, OBS_SUBSTEPS,
+ OBS_SQRT_INJECTION, OBS_HAS_DOB) = range(11)
+OBS_COEFF_SIZE = 11
+
+
+@kernel
+def obs_schedule(st: Array, co: Array) -> None:
+    """The scheduled gains for the held peak current (input_gain_error > 0; else unchanged)."""
+    rho_ku = co[OBS_RHO_KU]
+    if rho_ku > 0.0:
+        lip = co[OBS_LIP0] + rho_ku * st[OBS_U_PEAK]
+        st[OBS_LIP] = lip
+        k1 = LEVANT_COEFFS[0]
+        k2 = LEVANT_COEFFS[1]
+        k3 = LEVANT_COEFFS[2]
+        c = math.cbrt(lip)
+        st[OBS_MU1] = k1 * c
+        st[OBS_MU2] = k2 * c * c
+        st[OBS_MU3] = k3 * lip
+
+
+@kernel
+def obs_recover(st: Array, co: Array, y: float) -> None:
+    """x1^, x2^, x3^ from the canonical states and the sample `y`."""
+    a2 = co[OBS_A2]
+    a3 = co[OBS_A3]
+    x2 = st[OBS_XI2] - a3 * y
+    st[OBS_X1] = st[OBS_XI1]
+    st[OBS_X2] = x2
+    st[OBS_X3] = st[OBS_XI3] - a3 * x2 - a2 * y
+
+
+@kernel
+def obs_set_d_hat(st: Array, co: Array, dst: Array, dco: Array, d_hat: float) -> None:
+    """Re-seed the DOB output (when there is a DOB) without touching the states."""
+    if co[OBS_HAS_DOB] != 0.0:
+        dob_reset(dst, dco, d_hat, st[OBS_XI3])
+        st[OBS_D_HAT] = d_hat
+
+
+@kernel
+def obs_reset(st: Array, co: Array, dst: Array, dco: Array, y_m: float, x2_m_s: float,
+              x3_m_s2: float, d_hat_m_s3: float, u_a: float) -> None:
+    """Seed at x1 = y (see `SlidingModeObserver.reset`)."""
+    a2 = co[OBS_A2]
+    a3 = co[OBS_A3]
+    st[OBS_U_F] = u_a
+    st[OBS_U_PEAK] = abs(u_a)
+    obs_schedule(st, co)
+    st[OBS_Y_PREV] = y_m
+    st[OBS_XI1] = y_m
+    st[OBS_XI2] = x2_m_s + a3 * y_m
+    st[OBS_XI3] = x3_m_s2 + a3 * x2_m_s + a2 * y_m
+    st[OBS_Z3] = 0.0
+    st[OBS_D_HAT] = 0.0
+    obs_set_d_hat(st, co, dst, dco, d_hat_m_s3)
+    obs_recover(st, co, y_m)
+
+
+@kernel
+def obs_step(st: Array, co: Array, dst: Array, dco: Array, y_m: float, u_a: float,
+             dt_s: float) -> None:
+    """One period of the observer (and of its DOB, `dst`/`dco`, when coupled): `y_m` measured
+    now, `u_a` applied over the period just ended."""
+    if dt_s == 0.0:
+        raise ZeroDivisionError("observer step of dt_s = 0")
+    if co[OBS_RHO_KU] > 0.0:
+        au = abs(u_a)
+        held = st[OBS_U_PEAK] * math.exp(-dt_s / co[OBS_HOLD_S])
+        st[OBS_U_PEAK] = au if au > held else held
+        obs_schedule(st, co)
+    a1 = co[OBS_A1]
+    a2 = co[OBS_A2]
+    a3 = co[OBS_A3]
+    mu1 = st[OBS_MU1]
+    mu2 = st[OBS_MU2]
+    mu3 = st[OBS_MU3]
+    square_root_injection = co[OBS_SQRT_INJECTION] != 0.0
+    has_dob = co[OBS_HAS_DOB] != 0.0
+    n = int(co[OBS_SUBSTEPS])
+    h = dt_s / n
+    h2 = 0.5 * h * h
+    h3 = h2 * h / 3.0
+    ya = st[OBS_Y_PREV]
+    rho = (y_m - ya) / dt_s              # slope of y over the period, m/s
+    dy = rho * h
+    ku = co[OBS_K_U]
+    kuu = ku * u_a
+    tau = co[OBS_TAU_V]
+    alpha = 0.0
+    g_avg = 0.0
+    uf = st[OBS_U_F]
+    if tau > 0.0:
+        alpha = math.exp(-h / tau)
+        g_avg = tau / h * (1.0 - alpha)      # mean of the lag's step response over h
+    d = st[OBS_D_HAT]
+    xi1 = st[OBS_XI1]
+    xi2 = st[OBS_XI2]
+    xi3 = st[OBS_XI3]
+    z3 = 0.0
+    for _ in range(n):
+        e = ya - xi1
+        if e > 0.0:
+            sg = 1.0
+        elif e < 0.0:
+            sg = -1.0
+        else:
+            sg = 0.0
+        ae = e * sg
+        if square_root_injection:
+            r = math.sqrt(ae)
+            z1 = mu1 * r * sg
+            z2 = mu2 * r * sg
+        else:
+            r = math.cbrt(ae)
+            z1 = mu1 * r * r * sg
+            z2 = mu2 * r * sg
+        z3 = mu3 * sg
+        if tau > 0.0:
+            kuu = ku * (u_a + (uf - u_a) * g_avg)
+            uf = u_a + (uf - u_a) * alpha
+        # Exact integration over h of the chain with z held and y = ya + rho t; a1 y is held
+        # at ya (with a1 ~ 3e4 1/s^3 its drift over h is ~1e-4 m/s^2).
+        c3 = kuu + d + z3 - a1 * ya
+        c2 = xi3 - a2 * ya + z2
+        n3 = xi3 + h * c3
+        n2 = xi2 + h * c2 + h2 * (c3 - a2 * rho)
+        n1 = xi1 + h * (xi2 - a3 * ya + z1) + h2 * (c2 - a3 * rho) + h3 * (c3 - a2 * rho)
+        if has_dob:
+            d = dob_step(dst, dco, xi3, a1 * ya, kuu, h, n3)
+        xi1 = n1
+        xi2 = n2
+        xi3 = n3
+        ya += dy
+    st[OBS_XI1] = xi1
+    st[OBS_XI2] = xi2
+    st[OBS_XI3] = xi3
+    st[OBS_D_HAT] = d
+    st[OBS_Z3] = z3
+    if tau > 0.0:
+        st[OBS_U_F] = uf
+    st[OBS_Y_PREV] = y_m
+    obs_recover(st, co, y_m)
+
+
 class SlidingModeObserver:
     """The state observer, optionally coupled with a Chen DOB on the xi3 channel.
 
     With a DOB, d^ enters the observer model (docs/model.md 4, first option): the sign term then
     estimates only the residual d - d^, and d^ integrates kd * z3.
     Estimates after `step`: x1, x2, x3 (m, m/s, m/s^2), d_hat (m/s^3), and xi1..xi3.
+    `state` and `coeffs` are the kernels' arrays (layout: the OBS_* indices), updated in place;
+    with a DOB the kernels also update the DOB's own arrays.
     """
 
-    __slots__ = ("a1", "a2", "a3", "k_u", "mu1", "mu2", "mu3", "substeps", "square_root_injection",
-                 "dob",
-                 "tau_v", "u_f", "xi1", "xi2", "xi3", "x1", "x2", "x3", "d_hat", "z3", "y_prev",
-                 "lip0", "rho_ku", "hold_s", "u_peak", "lip")
+    __slots__ = ("state", "coeffs", "dob", "dob_state", "dob_coeffs")
+
+    a1 = ArrayField("coeffs", OBS_A1, "1/s^3")
+    a2 = ArrayField("coeffs", OBS_A2, "1/s^2")
+    a3 = ArrayField("coeffs", OBS_A3, "1/s")
+    k_u = ArrayField("coeffs", OBS_K_U, "m/s^3 per A")
+    lip0 = ArrayField("coeffs", OBS_LIP0, "L at rest, m/s^3")
+    rho_ku = ArrayField("coeffs", OBS_RHO_KU, "rho k_u / 1.1 of the schedule, m/s^3 per A")
+    hold_s = ArrayField("coeffs", OBS_HOLD_S, "release time constant of the held peak, s")
+    tau_v = ArrayField("coeffs", OBS_TAU_V, "modelled spool lag, s (0: none)")
+    substeps = ArrayField("coeffs", OBS_SUBSTEPS, "integration sub-steps per period", int)
+    square_root_injection = ArrayField("coeffs", OBS_SQRT_INJECTION, "variant paper", bool)
+    xi1 = ArrayField("state", OBS_XI1, "m")
+    xi2 = ArrayField("state", OBS_XI2, "m/s")
+    xi3 = ArrayField("state", OBS_XI3, "m/s^2")
+    x1 = ArrayField("state", OBS_X1, "m")
+    x2 = ArrayField("state", OBS_X2, "m/s")
+    x3 = ArrayField("state", OBS_X3, "m/s^2")
+    d_hat = ArrayField("state", OBS_D_HAT, "m/s^3")
+    z3 = ArrayField("state", OBS_Z3, "the last sub-step's sign term, m/s^3")
+    y_prev = ArrayField("state", OBS_Y_PREV, "the last sample, m")
+    u_f = ArrayField("state", OBS_U_F, "the modelled spool's current, A")
+    u_peak = ArrayField("state", OBS_U_PEAK, "the current's held peak, A")
+    lip = ArrayField("state", OBS_LIP, "scheduled L, m/s^3")
+    mu1 = ArrayField("state", OBS_MU1)
+    mu2 = ArrayField("state", OBS_MU2)
+    mu3 = ArrayField("state", OBS_MU3, "m/s^3")
 
     def __init__(self, model: ThirdOrderModel, gains: ObserverGains,
                  dob: ChenDOB | None = None, valve_lag_s: float = 0.0) -> None:
-        self.a1, self.a2, self.a3, self.k_u = model.a1, model.a2, model.a3, model.k_u
-        self.mu1, self.mu2, self.mu3 = gains.mu1, gains.mu2, gains.mu3
-        # Scheduled gains (input_gain_error > 0): L(t) = lip0 + rho k_u g(t) / 1.1.
-        self.lip0 = gains.lipschitz_m_s3
-        self.rho_ku = gains.input_gain_error * model.k_u / LEVANT_COEFFS[2]
-        self.hold_s = gains.gain_hold_s
-        self.u_peak = 0.0
-        self.lip = self.lip0
-        self.substeps = gains.substeps
-        # The injection terms' powers of |e|: variant `paper` uses |e|^(1/2) in z1 and z2 (Eq. 18
-        # as printed), `levant` |e|^(2/3) and |e|^(1/3) (the homogeneous differentiator).
-        self.square_root_injection = gains.variant == "paper"
-        self.dob = dob
         if gains.model_valve_lag and not valve_lag_s > 0.0:
             raise ValueError("model_valve_lag needs the nominal spool time constant > 0")
+        co = np.zeros(OBS_COEFF_SIZE)
+        co[OBS_A1], co[OBS_A2], co[OBS_A3], co[OBS_K_U] = model.a1, model.a2, model.a3, model.k_u
+        # Scheduled gains (input_gain_error > 0): L(t) = lip0 + rho k_u g(t) / 1.1.
+        co[OBS_LIP0] = gains.lipschitz_m_s3
+        co[OBS_RHO_KU] = gains.input_gain_error * model.k_u / LEVANT_COEFFS[2]
+        co[OBS_HOLD_S] = gains.gain_hold_s
         # The third-order model omits the spool lag (docs/model.md 2); with model_valve_lag the
         # observer feeds its model the nominal spool response instead of the raw current.
-        self.tau_v = valve_lag_s if gains.model_valve_lag else 0.0
+        co[OBS_TAU_V] = valve_lag_s if gains.model_valve_lag else 0.0
+        co[OBS_SUBSTEPS] = gains.substeps
+        # The injection terms' powers of |e|: variant `paper` uses |e|^(1/2) in z1 and z2 (Eq. 18
+        # as printed), `levant` |e|^(2/3) and |e|^(1/3) (the homogeneous differentiator).
+        co[OBS_SQRT_INJECTION] = 1.0 if gains.variant == "paper" else 0.0
+        co[OBS_HAS_DOB] = 0.0 if dob is None else 1.0
+        st = np.zeros(OBS_STATE_SIZE)
+        st[OBS_MU1], st[OBS_MU2], st[OBS_MU3] = gains.mu1, gains.mu2, gains.mu3
+        st[OBS_LIP] = gains.lipschitz_m_s3
+        self.state = st
+        self.coeffs = co
+        self.dob = dob
+        # Without a DOB the kernels get unused arrays of the DOB's layout: one signature.
+        self.dob_state = dob.state if dob is not None else np.zeros(DOB_STATE_SIZE)
+        self.dob_coeffs = dob.coeffs if dob is not None else np.zeros(DOB_COEFF_SIZE)
         self.reset(0.0)
 
     def reset(self, y_m: float, x2_m_s: float = 0.0, x3_m_s2: float = 0.0,
               d_hat_m_s3: float = 0.0, u_a: float = 0.0) -> None:
         """Seed at x1 = y with the given velocity, acceleration, d^ (with a DOB) and the
         current now applied (the spool-lag state, with model_valve_lag)."""
-        self.u_f = u_a
-        self.u_peak = abs(u_a)
-        self._schedule()
-        self.y_prev = y_m
-        self.xi1 = y_m
-        self.xi2 = x2_m_s + self.a3 * y_m
-        self.xi3 = x3_m_s2 + self.a3 * x2_m_s + self.a2 * y_m
-        self.z3 = 0.0
-        if self.dob is not None:
-            self.dob.reset(d_hat_m_s3, self.xi3)
-            self.d_hat = d_hat_m_s3
-        else:
-            self.d_hat = 0.0
-        self._recover(y_m)
-
-    def _schedule(self) -> None:
-        if self.rho_ku > 0.0:
-            lip = self.lip0 + self.rho_ku * self.u_peak
-            self.lip = lip
-            k1, k2, k3 = LEVANT_COEFFS
-            c = math.cbrt(lip)
-            self.mu1, self.mu2, self.mu3 = k1 * c, k2 * c * c, k3 * lip
+        obs_reset(self.state, self.coeffs, self.dob_state, self.dob_coeffs, y_m, x2_m_s,
+                  x3_m_s2, d_hat_m_s3, u_a)
 
     def set_d_hat(self, d_hat_m_s3: float) -> None:
         """Re-seed the DOB output (bumpless start) without touching the states."""
-        if self.dob is not None:
-            self.dob.reset(d_hat_m_s3, self.xi3)
-            self.d_hat = d_hat_m_s3
-
-    def _recover(self, y: float) -> None:
-        self.x1 = self.xi1
-        self.x2 = self.xi2 - self.a3 * y
-        self.x3 = self.xi3 - self.a3 * self.x2 - self.a2 * y
+        obs_set_d_hat(self.state, self.coeffs, self.dob_state, self.dob_coeffs, d_hat_m_s3)
 
     def step(self, y_m: float, u_a: float, dt_s: float) -> None:
         """Advance from the previous sample to this one: `y_m` measured now, `u_a` applied
         over the period just ended."""
-        if self.rho_ku > 0.0:
-            au = abs(u_a)
-            held = self.u_peak * math.exp(-dt_s / self.hold_s)
-            self.u_peak = au if au > held else held
-            self._schedule()
-        a1 = self.a1
-        a2 = self.a2
-        a3 = self.a3
-        mu1 = self.mu1
-        mu2 = self.mu2
-        mu3 = self.mu3
-        square_root_injection = self.square_root_injection
-        dob = self.dob
-        n = self.substeps
-        h = dt_s / n
-        h2 = 0.5 * h * h
-        h3 = h2 * h / 3.0
-        ya = self.y_prev
-        rho = (y_m - ya) / dt_s              # slope of y over the period, m/s
-        dy = rho * h
-        ku = self.k_u
-        kuu = ku * u_a
-        tau = self.tau_v
-        if tau > 0.0:
-            alpha = math.exp(-h / tau)
-            g_avg = tau / h * (1.0 - alpha)      # mean of the lag's step response over h
-            uf = self.u_f
-        d = self.d_hat
-        xi1 = self.xi1
-        xi2 = self.xi2
-        xi3 = self.xi3
-        z3 = 0.0
-        substep = 0
-        while substep < n:
-            e = ya - xi1
-            if e > 0.0:
-                sg = 1.0
-            elif e < 0.0:
-                sg = -1.0
-            else:
-                sg = 0.0
-            ae = e * sg
-            if square_root_injection:
-                r = math.sqrt(ae)
-                z1 = mu1 * r * sg
-                z2 = mu2 * r * sg
-            else:
-                r = math.cbrt(ae)
-                z1 = mu1 * r * r * sg
-                z2 = mu2 * r * sg
-            z3 = mu3 * sg
-            if tau > 0.0:
-                kuu = ku * (u_a + (uf - u_a) * g_avg)
-                uf = u_a + (uf - u_a) * alpha
-            # Exact integration over h of the chain with z held and y = ya + rho t; a1 y is held
-            # at ya (with a1 ~ 3e4 1/s^3 its drift over h is ~1e-4 m/s^2).
-            c3 = kuu + d + z3 - a1 * ya
-            c2 = xi3 - a2 * ya + z2
-            n3 = xi3 + h * c3
-            n2 = xi2 + h * c2 + h2 * (c3 - a2 * rho)
-            n1 = xi1 + h * (xi2 - a3 * ya + z1) + h2 * (c2 - a3 * rho) + h3 * (c3 - a2 * rho)
-            if dob is not None:
-                d = dob.step(xi3, a1 * ya, kuu, h, n3)
-            xi1 = n1
-            xi2 = n2
-            xi3 = n3
-            ya += dy
-            substep += 1
-        self.xi1 = xi1
-        self.xi2 = xi2
-        self.xi3 = xi3
-        self.d_hat = d
-        self.z3 = z3
-        if tau > 0.0:
-            self.u_f = uf
-        self.y_prev = y_m
-        self._recover(y_m)
+        obs_step(self.state, self.coeffs, self.dob_state, self.dob_coeffs, y_m, u_a, dt_s)
