@@ -23,17 +23,25 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
 
+import numpy as np
+import numpy.typing as npt
+
 from rtctl.controllers.base import Controller
 from rtctl.dob import ChenDOB
 from rtctl.model import third_order_model
-from rtctl.observers import ObserverGains, SlidingModeObserver, warn_gains
+from rtctl.jit import ArrayField, kernel
+from rtctl.observers import (OBS_D_HAT, OBS_HAS_DOB, OBS_X1, OBS_X2, OBS_X3, OBS_Y_PREV,
+                             ObserverGains, SlidingModeObserver, obs_reset, obs_set_d_hat,
+                             obs_step, warn_gains)
 from rtctl.params import HydraulicParams
 from rtctl.reference import RefSample
 from rtctl.schema import Reader
 from rtctl.units import MS
 
 __all__ = ["SWITCHING", "Switching", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains",
-           "parse_smc_config", "make_smc", "SMC_NAMES"]
+           "parse_smc_config", "make_smc", "SMC_NAMES", "smc_law", "smc_reset", "smc_update"]
+
+Array = npt.NDArray[np.float64]
 
 
 class Switching(StrEnum):
@@ -99,84 +107,53 @@ def parse_smc_config(name: str, cfg: Mapping[str, Any], source: str = "<config>"
     return parse_smc_gains(name, Reader(source, cfg, f"controllers.{name}"))
 
 
-class SmcSOb(Controller):
-    """SMC with the sliding-mode state observer; d^ = 0 (paper Eq. 27 without the DOB)."""
+# The SMC's state array (`SmcSOb.state`): s (m/s^2), the switching term's current and the
+# bumpless offset applied in the last update (A), the offset for the next update (A).
+SMC_S, SMC_U_SW, SMC_U_OFF, SMC_OFF = range(4)
+SMC_STATE_SIZE = 4
+# Its coefficient array (`SmcSOb.coeffs`): the surface, c3, beta, 1/phi, the model (a1..a3,
+# k_u, 1/k_u), the valve's null bias (A), the current limit (A), the nominal period and the
+# bumpless offset's time constant (s), the margin mu3 - C_h that d^ may be seeded within
+# (m/s^3) and the switching function (SMC_SIGN, SMC_SAT, SMC_IMPLICIT).
+(SMC_C1, SMC_C2, SMC_C3, SMC_BETA, SMC_INV_PHI, SMC_A1, SMC_A2, SMC_A3, SMC_K_U, SMC_INV_KU,
+ SMC_BIAS, SMC_LIMIT, SMC_DT, SMC_BUMPLESS_TAU, SMC_SEED_MARGIN, SMC_SWITCHING) = range(16)
+SMC_COEFF_SIZE = 16
+SMC_SIGN, SMC_SAT, SMC_IMPLICIT = 0.0, 1.0, 2.0
+_SWITCHING_CODE = {Switching.SIGN: SMC_SIGN, Switching.SAT: SMC_SAT,
+                   Switching.IMPLICIT: SMC_IMPLICIT}
 
-    name: ClassVar[str] = "smc-sob"
-    term_names: ClassVar[tuple[str, ...]] = (
-        "smc_s_m_s2", "x1_hat_m", "x2_hat_m_s", "x3_hat_m_s2", "d_hat_m_s3", "u_switch_a",
-        "u_bumpless_a")
 
-    def __init__(self, nominal: HydraulicParams, cfg: SmcConfig,
-                 dt_s: float, current_limit_a: float) -> None:
-        model = third_order_model(nominal)
-        if not dt_s > 0.0 or not current_limit_a > 0.0:
-            raise ValueError("dt_s and current_limit_a must be > 0")
-        self.model = model
-        self.cfg = cfg
-        self.dt_s = dt_s
-        self.limit = current_limit_a
-        self.c1 = model.a2 if cfg.c1_1_s2 is None else cfg.c1_1_s2
-        self.c2 = model.a3 if cfg.c2_1_s is None else cfg.c2_1_s
-        self.c3 = cfg.c3_1_s
-        self.beta = cfg.beta_m_s3
-        self.inv_phi = 1.0 / cfg.boundary_layer_m_s2
-        self.switching = Switching(cfg.switching)
-        self._reaching = {Switching.SIGN: self._reach_sign, Switching.SAT: self._reach_sat,
-                          Switching.IMPLICIT: self._reach_implicit}[self.switching]
-        self.inv_ku = 1.0 / model.k_u
-        # The valve's spool is centred at -bias: the law computes the current the valve must
-        # see (which the observer's model takes as its input), the command is that minus the
-        # nominal bias.
-        self.bias = nominal.valve_null_bias_a
-        if not (math.isfinite(self.bias) and abs(self.bias) < current_limit_a):
-            raise ValueError("the model's valve null bias must be finite and inside the current limit")
-        warn_gains(cfg.observer, self.name)
-        self.obs = SlidingModeObserver(model, cfg.observer, self._make_dob(),
-                                       nominal.spool_time_constant_s)
-        self.s = 0.0
-        self.u_sw = 0.0
-        self.u_off = 0.0     # bumpless offset applied in the last update, A
-        self._off = 0.0      # offset for the next update
-
-    def _make_dob(self) -> ChenDOB | None:
-        return None
-
-    def _law(self, ref: RefSample, h: float) -> float:
-        """Control current in A from the observer's current estimates (no limits, no offset)."""
-        o = self.obs
-        c1 = self.c1
-        c2 = self.c2
-        e1 = ref.x_m - o.x1
-        e2 = ref.v_m_s - o.x2
-        e3 = ref.a_m_s2 - o.x3
-        s = e3 + c2 * e2 + c1 * e1
-        m = self.model
-        f = m.a1 * o.x1 + m.a2 * o.x2 + m.a3 * o.x3
-        beta = self.beta
-        sw, reach = self._reaching(s, h)
-        self.s = s
-        self.u_sw = beta * sw * self.inv_ku
-        # The paper's Eq. 14/27 add +d^; with d entering x3' with + (docs/model.md 2) it is subtracted.
-        return (reach + ref.j_m_s3 + c2 * e3 + c1 * e2 + f - o.d_hat) * self.inv_ku
-
-    # The reaching laws, one per `Switching`: (switching term, c3 s + beta sw or its implicit form).
-
-    def _reach_sign(self, s: float, h: float) -> tuple[float, float]:
+@kernel
+def smc_law(st: Array, co: Array, ost: Array, x_d: float, v_d: float, a_d: float, j_d: float,
+            h: float) -> float:
+    """Control current in A from the observer's estimates (`ost`) for the reference x_d and its
+    derivatives (no limits, no offset); stores s and the switching term's current."""
+    x1 = ost[OBS_X1]
+    x2 = ost[OBS_X2]
+    x3 = ost[OBS_X3]
+    c1 = co[SMC_C1]
+    c2 = co[SMC_C2]
+    c3 = co[SMC_C3]
+    beta = co[SMC_BETA]
+    e1 = x_d - x1
+    e2 = v_d - x2
+    e3 = a_d - x3
+    s = e3 + c2 * e2 + c1 * e1
+    f = co[SMC_A1] * x1 + co[SMC_A2] * x2 + co[SMC_A3] * x3
+    law = co[SMC_SWITCHING]
+    # The reaching law: switching term sw and c3 s + beta sw, or its implicit form.
+    if law == SMC_SIGN:
         sw = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-        return sw, self.c3 * s + self.beta * sw
-
-    def _reach_sat(self, s: float, h: float) -> tuple[float, float]:
-        sw = s * self.inv_phi
+        reach = c3 * s + beta * sw
+    elif law == SMC_SAT:
+        sw = s * co[SMC_INV_PHI]
         if sw > 1.0:
             sw = 1.0
         elif sw < -1.0:
             sw = -1.0
-        return sw, self.c3 * s + self.beta * sw
-
-    def _reach_implicit(self, s: float, h: float) -> tuple[float, float]:
+        reach = c3 * s + beta * sw
+    else:
         # Implicit (backward-Euler) reaching law s' = -c3 s - beta Sgn(s) (Acary & Brogliato 2010).
-        c3, beta = self.c3, self.beta
         hb = h * beta
         if hb > 0.0:
             sw = s / hb
@@ -186,66 +163,168 @@ class SmcSOb(Controller):
                 sw = -1.0
         else:
             sw = 0.0
-        return sw, c3 * (s - hb * sw) / (1.0 + h * c3) + beta * sw
+        reach = c3 * (s - hb * sw) / (1.0 + h * c3) + beta * sw
+    inv_ku = co[SMC_INV_KU]
+    st[SMC_S] = s
+    st[SMC_U_SW] = beta * sw * inv_ku
+    # The paper's Eq. 14/27 add +d^; with d entering x3' with + (docs/model.md 2) it is subtracted.
+    return (reach + j_d + c2 * e3 + c1 * e2 + f - ost[OBS_D_HAT]) * inv_ku
+
+
+@kernel
+def smc_reset(st: Array, co: Array, ost: Array, oco: Array, dst: Array, dco: Array,
+              x_d: float, v_d: float, a_d: float, j_d: float, y_m: float, u_a: float) -> None:
+    """Bumpless start (see `SmcSOb.reset`): the observer seeded at y, then d^ (with a DOB,
+    within the observer's margin) and the decaying offset chosen so that the first output
+    is `u_a`."""
+    u_a += co[SMC_BIAS]     # as the valve sees it
+    obs_reset(ost, oco, dst, dco, y_m, v_d, a_d, 0.0, u_a)
+    u0 = smc_law(st, co, ost, x_d, v_d, a_d, j_d, co[SMC_DT])
+    if oco[OBS_HAS_DOB] != 0.0:
+        # Seed d^ so that the first output equals u_a, but only within the observer's margin
+        # mu3 - C_h: a larger d - d^ than mu3 can absorb would drive the coupled pair off its
+        # sliding mode. The rest of the mismatch goes to the decaying offset, as for smc-sob.
+        margin = co[SMC_SEED_MARGIN]
+        d0 = (u0 - u_a) * co[SMC_K_U]
+        if d0 > margin:
+            d0 = margin
+        elif d0 < -margin:
+            d0 = -margin
+        obs_set_d_hat(ost, oco, dst, dco, d0)
+        st[SMC_OFF] = u_a - (u0 - d0 * co[SMC_INV_KU])
+    else:
+        # No DOB to seed: a decaying offset makes the first output equal u_a.
+        st[SMC_OFF] = u_a - u0
+
+
+@kernel
+def smc_update(st: Array, co: Array, ost: Array, oco: Array, dst: Array, dco: Array,
+               x_d: float, v_d: float, a_d: float, j_d: float, y_m: float, u_last_a: float,
+               dt_s: float) -> float:
+    """One cycle: the observer's step, the law, the bumpless offset, the bias, the limit."""
+    bias = co[SMC_BIAS]
+    obs_step(ost, oco, dst, dco, y_m, u_last_a + bias, dt_s)
+    u = smc_law(st, co, ost, x_d, v_d, a_d, j_d, dt_s)
+    off = st[SMC_OFF]
+    st[SMC_U_OFF] = off
+    if off != 0.0:
+        u += off
+        off *= math.exp(-dt_s / co[SMC_BUMPLESS_TAU])
+        st[SMC_OFF] = off if abs(off) > 1e-12 else 0.0
+    u -= bias
+    lim = co[SMC_LIMIT]
+    if u > lim:
+        u = lim
+    elif u < -lim:
+        u = -lim
+    return u
+
+
+class SmcSOb(Controller):
+    """SMC with the sliding-mode state observer; d^ = 0 (paper Eq. 27 without the DOB).
+
+    `state` and `coeffs` are the kernels' arrays (layout: the SMC_* indices); the observer
+    (`obs`) and its DOB hold theirs.
+    """
+
+    name: ClassVar[str] = "smc-sob"
+    term_names: ClassVar[tuple[str, ...]] = (
+        "smc_s_m_s2", "x1_hat_m", "x2_hat_m_s", "x3_hat_m_s2", "d_hat_m_s3", "u_switch_a",
+        "u_bumpless_a")
+
+    c1 = ArrayField("coeffs", SMC_C1, "1/s^2")
+    c2 = ArrayField("coeffs", SMC_C2, "1/s")
+    c3 = ArrayField("coeffs", SMC_C3, "1/s")
+    beta = ArrayField("coeffs", SMC_BETA, "m/s^3")
+    inv_phi = ArrayField("coeffs", SMC_INV_PHI, "1 / boundary layer, s^2/m")
+    inv_ku = ArrayField("coeffs", SMC_INV_KU, "A per m/s^3")
+    bias = ArrayField("coeffs", SMC_BIAS, "the model's valve null bias, A")
+    limit = ArrayField("coeffs", SMC_LIMIT, "current limit, A")
+    dt_s = ArrayField("coeffs", SMC_DT, "nominal period, s")
+    s = ArrayField("state", SMC_S, "sliding variable after the last update, m/s^2")
+    u_sw = ArrayField("state", SMC_U_SW, "the switching term's current, A")
+    u_off = ArrayField("state", SMC_U_OFF, "bumpless offset applied in the last update, A")
+
+    def __init__(self, nominal: HydraulicParams, cfg: SmcConfig,
+                 dt_s: float, current_limit_a: float) -> None:
+        model = third_order_model(nominal)
+        if not dt_s > 0.0 or not current_limit_a > 0.0:
+            raise ValueError("dt_s and current_limit_a must be > 0")
+        self.model = model
+        self.cfg = cfg
+        self.switching = Switching(cfg.switching)
+        # The valve's spool is centred at -bias: the law computes the current the valve must
+        # see (which the observer's model takes as its input), the command is that minus the
+        # nominal bias.
+        bias = nominal.valve_null_bias_a
+        if not (math.isfinite(bias) and abs(bias) < current_limit_a):
+            raise ValueError("the model's valve null bias must be finite and inside the current limit")
+        co = np.zeros(SMC_COEFF_SIZE)
+        co[SMC_C1] = model.a2 if cfg.c1_1_s2 is None else cfg.c1_1_s2
+        co[SMC_C2] = model.a3 if cfg.c2_1_s is None else cfg.c2_1_s
+        co[SMC_C3] = cfg.c3_1_s
+        co[SMC_BETA] = cfg.beta_m_s3
+        co[SMC_INV_PHI] = 1.0 / cfg.boundary_layer_m_s2
+        co[SMC_A1], co[SMC_A2], co[SMC_A3], co[SMC_K_U] = model.a1, model.a2, model.a3, model.k_u
+        co[SMC_INV_KU] = 1.0 / model.k_u
+        co[SMC_BIAS] = bias
+        co[SMC_LIMIT] = current_limit_a
+        co[SMC_DT] = dt_s
+        co[SMC_BUMPLESS_TAU] = cfg.bumpless_tau_s
+        g = cfg.observer
+        co[SMC_SEED_MARGIN] = max(g.mu3 - g.disturbance_bound_m_s3, 0.0)
+        co[SMC_SWITCHING] = _SWITCHING_CODE[self.switching]
+        self.coeffs = co
+        self.state = np.zeros(SMC_STATE_SIZE)
+        warn_gains(cfg.observer, self.name)
+        self.obs = SlidingModeObserver(model, cfg.observer, self._make_dob(),
+                                       nominal.spool_time_constant_s)
+        # The kernels' arguments, in their order (the arrays stay the same objects).
+        self._ost = self.obs.state
+        self._arrays = (self.state, co, self._ost, self.obs.coeffs, self.obs.dob_state,
+                        self.obs.dob_coeffs)
+        self._warm_up()
+
+    def _make_dob(self) -> ChenDOB | None:
+        return None
+
+    def _warm_up(self) -> None:
+        # Compile the kernels (or load them from the cache) now rather than in the first cycle,
+        # on copies: the state is left as constructed.
+        arrays = tuple(a.copy() for a in self._arrays)
+        smc_reset(*arrays, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        smc_update(*arrays, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.dt_s)
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
-        u_a += self.bias     # as the valve sees it
-        self.obs.reset(y_m, ref.v_m_s, ref.a_m_s2, 0.0, u_a)
-        u0 = self._law(ref, self.dt_s)
-        self._bumpless(u0, u_a)
-
-    def _bumpless(self, u0: float, u_a: float) -> None:
-        # No DOB to seed: a decaying offset makes the first output equal u_a.
-        self._off = u_a - u0
+        st, co, ost, oco, dst, dco = self._arrays
+        smc_reset(st, co, ost, oco, dst, dco, ref.x_m, ref.v_m_s, ref.a_m_s2, ref.j_m_s3, y_m, u_a)
 
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
-        self.obs.step(y_m, u_last_a + self.bias, dt_s)
-        u = self._law(ref, dt_s)
-        off = self._off
-        self.u_off = off
-        if off != 0.0:
-            u += off
-            off *= math.exp(-dt_s / self.cfg.bumpless_tau_s)
-            self._off = off if abs(off) > 1e-12 else 0.0
-        u -= self.bias
-        lim = self.limit
-        if u > lim:
-            u = lim
-        elif u < -lim:
-            u = -lim
-        return u
+        st, co, ost, oco, dst, dco = self._arrays
+        return smc_update(st, co, ost, oco, dst, dco, ref.x_m, ref.v_m_s, ref.a_m_s2,
+                          ref.j_m_s3, y_m, u_last_a, dt_s)
 
     def terms(self) -> tuple[float, ...]:
-        o = self.obs
-        return (self.s, o.x1, o.x2, o.x3, o.d_hat, self.u_sw, self.u_off)
+        st = self.state
+        ost = self._ost
+        return (st.item(SMC_S), ost.item(OBS_X1), ost.item(OBS_X2), ost.item(OBS_X3),
+                ost.item(OBS_D_HAT), st.item(SMC_U_SW), st.item(SMC_U_OFF))
 
     def innovation_m(self) -> float | None:
-        o = self.obs
-        return o.y_prev - o.x1   # the sample the observer last took minus its estimate
+        ost = self._ost
+        # the sample the observer last took minus its estimate
+        return ost.item(OBS_Y_PREV) - ost.item(OBS_X1)
 
 
 class SmcSDOb(SmcSOb):
-    """SMC with the state observer and Chen's disturbance observer coupled to it."""
+    """SMC with the state observer and Chen's disturbance observer coupled to it (`reset` seeds
+    d^ first, within the observer's margin)."""
 
     name: ClassVar[str] = "smc-sdob"
 
     def _make_dob(self) -> ChenDOB | None:
         assert self.cfg.dob_bandwidth_rad_s is not None
         return ChenDOB(self.cfg.dob_bandwidth_rad_s)
-
-    def _bumpless(self, u0: float, u_a: float) -> None:
-        # Seed d^ so that the first output equals u_a, but only within the observer's margin
-        # mu3 - C_h: a larger d - d^ than mu3 can absorb would drive the coupled pair off its
-        # sliding mode. The rest of the mismatch goes to the decaying offset, as for smc-sob.
-        g = self.cfg.observer
-        margin = max(g.mu3 - g.disturbance_bound_m_s3, 0.0)
-        d0 = (u0 - u_a) * self.model.k_u
-        if d0 > margin:
-            d0 = margin
-        elif d0 < -margin:
-            d0 = -margin
-        self.obs.set_d_hat(d0)
-        self._off = u_a - (u0 - d0 * self.inv_ku)
 
 
 def make_smc(name: str, nominal: HydraulicParams, cfg: Mapping[str, Any] | SmcConfig,
