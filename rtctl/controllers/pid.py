@@ -11,11 +11,17 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-from rtctl.params import HydraulicParams
+import numpy as np
+import numpy.typing as npt
+
 from rtctl.controllers.base import Controller
+from rtctl.jit import ArrayField, kernel
+from rtctl.params import HydraulicParams
 from rtctl.reference import RefSample
 from rtctl.schema import Reader
 from rtctl.units import MS
+
+Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +43,97 @@ def parse_pid_gains(r: Reader) -> PIDGains:
     return g
 
 
+# The PID's state array (`PID.state`), fractions of rated current unless noted: the integral
+# term for the next output, the filtered derivative term, the last normalised measurement (NaN
+# until reset or the first update), the terms of the last output, and the filter pole with the
+# period it was computed for (s).
+PID_I, PID_D, PID_Y_PREV, PID_P_OUT, PID_I_OUT, PID_D_OUT, PID_ALPHA_DT, PID_ALPHA = range(8)
+PID_STATE_SIZE = 8
+# Its coefficient array (`PID.coeffs`): the gains (1, 1/s, s), the derivative filter's time
+# constant (s), 1/stroke (1/m), the output limit and the valve's null bias (fractions of rated
+# current), the rated current (A).
+PID_KP, PID_KI, PID_KD, PID_TF, PID_INV_STROKE, PID_LIM, PID_BIAS, PID_RATED = range(8)
+PID_COEFF_SIZE = 8
+
+
+@kernel
+def pid_reset(st: Array, co: Array, x_d: float, y_m: float, u_a: float) -> None:
+    """Seed the state so that the next output, for unchanged inputs, is `u_a`."""
+    inv = co[PID_INV_STROKE]
+    kp = co[PID_KP]
+    lim = co[PID_LIM]
+    e = (x_d - y_m) * inv
+    st[PID_Y_PREV] = y_m * inv
+    st[PID_D] = 0.0
+    i = u_a / co[PID_RATED] + co[PID_BIAS] - kp * e
+    # min(max(i, -lim), lim) as Python evaluates it (NaN passes through)
+    if -lim > i:
+        i = -lim
+    if lim < i:
+        i = lim
+    st[PID_I] = i
+    st[PID_P_OUT] = kp * e
+    st[PID_I_OUT] = i
+    st[PID_D_OUT] = 0.0
+
+
+@kernel
+def pid_update(st: Array, co: Array, x_d: float, y_m: float, dt_s: float) -> float:
+    """One cycle of the PID law: the command in A."""
+    if not dt_s > 0.0:
+        raise ValueError("dt_s must be > 0")
+    inv = co[PID_INV_STROKE]
+    kp = co[PID_KP]
+    y = y_m * inv
+    e = (x_d - y_m) * inv
+    y_prev = st[PID_Y_PREV]
+    if y_prev != y_prev:  # NaN: first call without reset
+        y_prev = y
+    p = kp * e
+    # Derivative of -y through 1/(Tf s + 1), exact for y linear within the period.
+    if dt_s != st[PID_ALPHA_DT]:
+        tf = co[PID_TF]
+        st[PID_ALPHA] = math.exp(-dt_s / tf) if tf > 0.0 else 0.0
+        st[PID_ALPHA_DT] = dt_s
+    alpha = st[PID_ALPHA]
+    d = alpha * st[PID_D] - co[PID_KD] * (1.0 - alpha) * (y - y_prev) / dt_s
+    i = st[PID_I]
+    u = p + i + d
+    lim = co[PID_LIM]
+
+    # Integrate for the next cycle without driving the output further into saturation.
+    # (min/max written out as Python evaluates them: the first argument unless the second is
+    # strictly smaller/larger.)
+    i_next = i + co[PID_KI] * e * dt_s
+    if i_next > i:
+        room = lim - p - d
+        bound = room if room > i else i               # max(i, lim - p - d)
+        if bound < i_next:
+            i_next = bound                            # min(i_next, bound)
+    elif i_next < i:
+        room = -lim - p - d
+        bound = room if room < i else i               # min(i, -lim - p - d)
+        if bound > i_next:
+            i_next = bound                            # max(i_next, bound)
+    if -lim > i_next:
+        i_next = -lim
+    if lim < i_next:
+        i_next = lim
+    st[PID_I] = i_next
+
+    st[PID_D] = d
+    st[PID_Y_PREV] = y
+    st[PID_P_OUT] = p
+    st[PID_I_OUT] = i
+    st[PID_D_OUT] = d
+    out = u - co[PID_BIAS]
+    if -lim > out:
+        out = -lim
+    if lim < out:
+        out = lim
+    return out * co[PID_RATED]
+
+
 class PID(Controller):
     """Parallel PID: derivative on measurement through a first-order filter, anti-windup, bumpless.
 
@@ -48,11 +145,18 @@ class PID(Controller):
     The model's valve null bias is compensated: the command is the PID's current minus
     the bias (the valve's spool is centred at -bias), so an identified bias costs no
     integral action.
+    `state` and `coeffs` are the kernels' arrays (layout: the PID_* indices).
     """
 
     name: ClassVar[str] = "pid"
     # each term as a fraction of rated current
     term_names: ClassVar[tuple[str, ...]] = ("pid_p", "pid_i", "pid_d")
+
+    kp = ArrayField("coeffs", PID_KP)
+    ki_per_s = ArrayField("coeffs", PID_KI, "1/s")
+    kd_s = ArrayField("coeffs", PID_KD, "s")
+    derivative_filter_s = ArrayField("coeffs", PID_TF, "s")
+    rated_current_a = ArrayField("coeffs", PID_RATED, "A")
 
     def __init__(self, kp: float, ki_per_s: float, kd_s: float, derivative_filter_s: float,
                  stroke_m: float, rated_current_a: float, current_limit_a: float,
@@ -61,22 +165,27 @@ class PID(Controller):
             raise ValueError("PID gains and the derivative filter time must be >= 0")
         if stroke_m <= 0.0 or rated_current_a <= 0.0 or current_limit_a <= 0.0:
             raise ValueError("stroke_m, rated_current_a and current_limit_a must be > 0")
-        self.kp, self.ki_per_s, self.kd_s = kp, ki_per_s, kd_s
-        self.derivative_filter_s = derivative_filter_s
-        self.stroke_m, self.rated_current_a = stroke_m, rated_current_a
-        self.current_limit_a = current_limit_a
         if not (math.isfinite(null_bias_a) and abs(null_bias_a) < current_limit_a):
             raise ValueError("null_bias_a must be finite and inside the current limit")
+        self.stroke_m = stroke_m
+        self.current_limit_a = current_limit_a
         self.null_bias_a = null_bias_a
-        self._bias = null_bias_a / rated_current_a   # fraction of rated
-        self._inv_stroke = 1.0 / stroke_m
-        self._lim = current_limit_a / rated_current_a   # output limit, fraction of rated
-        self._i = 0.0            # integral term for the next output
-        self._d = 0.0            # filtered derivative term
-        self._y_prev = math.nan  # last normalised measurement; NaN until reset/first update
-        self._p_out = self._i_out = self._d_out = 0.0
-        self._alpha_dt = math.nan          # dt for which the filter pole `_alpha` was computed
-        self._alpha = 0.0
+        co = np.zeros(PID_COEFF_SIZE)
+        co[PID_KP], co[PID_KI], co[PID_KD], co[PID_TF] = kp, ki_per_s, kd_s, derivative_filter_s
+        co[PID_INV_STROKE] = 1.0 / stroke_m
+        co[PID_LIM] = current_limit_a / rated_current_a
+        co[PID_BIAS] = null_bias_a / rated_current_a
+        co[PID_RATED] = rated_current_a
+        st = np.zeros(PID_STATE_SIZE)
+        st[PID_Y_PREV] = math.nan
+        st[PID_ALPHA_DT] = math.nan
+        self.coeffs = co
+        self.state = st
+        # Compile the kernels (or load them from the cache) now rather than in the first cycle,
+        # on a copy of the state.
+        scratch = st.copy()
+        pid_reset(scratch, co, 0.0, 0.0, 0.0)
+        pid_update(scratch, co, 0.0, 0.0, 1.0)
 
     @classmethod
     def from_gains(cls, gains: PIDGains, model: HydraulicParams, current_limit_a: float) -> PID:
@@ -87,54 +196,20 @@ class PID(Controller):
 
     def reset(self, ref: RefSample, y_m: float, u_a: float) -> None:
         """Seed the state so that the next output, for unchanged inputs, is `u_a`."""
-        e = (ref.x_m - y_m) * self._inv_stroke
-        lim = self._lim
-        self._y_prev = y_m * self._inv_stroke
-        self._d = 0.0
-        self._i = min(max(u_a / self.rated_current_a + self._bias - self.kp * e, -lim), lim)
-        self._p_out, self._i_out, self._d_out = self.kp * e, self._i, 0.0
+        pid_reset(self.state, self.coeffs, ref.x_m, y_m, u_a)
 
     def restart(self, ref: RefSample, y_m: float, null_current_a: float) -> None:
         """Integrator and derivative empty: the first output is the proportional action alone
         (seeding the integrator to a null current would hold back a large error's P term,
         -kp e in the integrator taking 1/ki = 2 s to unwind)."""
         self.reset(ref, y_m, 0.0)
-        self._i = 0.0
-        self._i_out = 0.0
+        self.state[PID_I] = 0.0
+        self.state[PID_I_OUT] = 0.0
 
     def update(self, ref: RefSample, y_m: float, u_last_a: float, dt_s: float) -> float:
         """One cycle; `u_last_a` is not needed (the anti-windup uses the PID's own limit)."""
-        if not dt_s > 0.0:
-            raise ValueError("dt_s must be > 0")
-        inv = self._inv_stroke
-        y = y_m * inv
-        e = (ref.x_m - y_m) * inv
-        if self._y_prev != self._y_prev:  # NaN: first call without reset
-            self._y_prev = y
-        p = self.kp * e
-        # Derivative of -y through 1/(Tf s + 1), exact for y linear within the period.
-        if dt_s != self._alpha_dt:
-            tf = self.derivative_filter_s
-            self._alpha = math.exp(-dt_s / tf) if tf > 0.0 else 0.0
-            self._alpha_dt = dt_s
-        alpha = self._alpha
-        d = alpha * self._d - self.kd_s * (1.0 - alpha) * (y - self._y_prev) / dt_s
-        i = self._i
-        u = p + i + d
-        lim = self._lim
-
-        # Integrate for the next cycle without driving the output further into saturation.
-        i_next = i + self.ki_per_s * e * dt_s
-        if i_next > i:
-            i_next = min(i_next, max(i, lim - p - d))
-        elif i_next < i:
-            i_next = max(i_next, min(i, -lim - p - d))
-        self._i = min(max(i_next, -lim), lim)
-
-        self._d = d
-        self._y_prev = y
-        self._p_out, self._i_out, self._d_out = p, i, d
-        return min(max(u - self._bias, -lim), lim) * self.rated_current_a
+        return pid_update(self.state, self.coeffs, ref.x_m, y_m, dt_s)
 
     def terms(self) -> tuple[float, ...]:
-        return (self._p_out, self._i_out, self._d_out)
+        st = self.state
+        return (st.item(PID_P_OUT), st.item(PID_I_OUT), st.item(PID_D_OUT))
