@@ -5,7 +5,9 @@ beside it.
     python -m benchmarks.controllers [--repeats N] [--config PATH]
 
 Every controller sees the same pre-computed cycle inputs (a tracking reference and a
-quantised position a few counts off it), so only `update()` itself is timed.
+quantised position a few counts off it), so only `update()` itself is timed. `kernels` says
+whether the control laws ran compiled (`RTCTL_JIT=0` times them as Python), and
+`<name>_vs_simple_pid` is each median over simple-pid's of the same run.
 """
 
 from __future__ import annotations
@@ -39,14 +41,17 @@ def _median_us(samples_ns: list[int]) -> float:
     return s[len(s) // 2] * 1e-3
 
 
-def bench_controllers(repeats: int = 20000, config_path: str | Path | None = None) -> dict[str, float]:
+def bench_controllers(repeats: int = 20000,
+                      config_path: str | Path | None = None) -> dict[str, float | str]:
     """Median and 99th-percentile `update()` times (us) of pid, smc-sob, smc-sdob and of
-    `simple_pid.PID(sample_time=None)` on the same inputs, in one run; with each controller
-    the median time of the loop's runaway check on its output (`<name>_runaway_check_median_us`)."""
+    `simple_pid.PID(sample_time=None)` on the same inputs, in one run, and each median's ratio
+    to simple-pid's; with each controller the median time of the loop's runaway check on its
+    output (`<name>_runaway_check_median_us`)."""
     from simple_pid import PID as SimplePID
 
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
+    from rtctl.jit import jit_status
     from rtctl.runaway import RunawayMonitor
 
     cfg = load_config(config_path or default_config_path())
@@ -56,7 +61,8 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
     times_rw = [0] * repeats
     safety = cfg.safety
     clock = time.perf_counter_ns
-    out: dict[str, float] = {"repeats": float(repeats), "rate_hz": cfg.loop.rate_hz}
+    out: dict[str, float | str] = {"repeats": float(repeats), "rate_hz": cfg.loop.rate_hz,
+                                   "kernels": jit_status()}
 
     for name in ("pid", "smc-sob", "smc-sdob"):
         ctl = make_controller(name, cfg.controllers, cfg.model, dt, cfg.limits.current_limit_a)
@@ -91,8 +97,11 @@ def bench_controllers(repeats: int = 20000, config_path: str | Path | None = Non
         base.setpoint = sp
         base(yn, dt)
         times[k] = clock() - t0
-    out["simple_pid_median_us"] = _median_us(times)
+    base_us = _median_us(times)
+    out["simple_pid_median_us"] = base_us
     out["simple_pid_p99_us"] = sorted(times)[int(0.99 * (repeats - 1))] * 1e-3
+    for key in ("pid", "smc_sob", "smc_sdob"):
+        out[f"{key}_vs_simple_pid"] = round(float(out[f"{key}_median_us"]) / base_us, 3)
     return out
 
 
