@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 from rtctl.params import HydraulicParams
 
@@ -27,3 +29,79 @@ def make_params(**overrides: float) -> HydraulicParams:
 
 def quantise(x_m: float, resolution_m: float = RESOLUTION_M) -> float:
     return math.floor(x_m / resolution_m + 0.5) * resolution_m
+
+
+def kernel_trace(config_path: str, cycles: int = 1500) -> list[list[float]]:
+    """Every controller kernel in closed loop on the exact-ZOH nominal model: one row per
+    controller and cycle (the command, the terms, the innovation, the observer's states;
+    NaN-padded to 16 columns).
+
+    The shipped pid, smc-sob and smc-sdob, and smc-sdob with the other switching functions
+    and with the paper's observer (square-root injection), each through a reset, a restart,
+    a large bumpless start (d^ clipped to the margin) and periods of 0.5 and 2 x nominal; the
+    first PID update comes without a reset. Deterministic: the same rows compiled or not.
+    """
+    import warnings
+    from dataclasses import replace
+
+    from rtctl.config import load_config
+    from rtctl.controllers import Controller, make_controller
+    from rtctl.controllers.smc import SmcSDOb
+    from rtctl.model import third_order_model
+    from rtctl.observers import ObserverGains
+    from rtctl.reference import RefSample, Sine
+    from rtctl.tuning import exact_zoh
+
+    cfg = load_config(config_path)
+    dt = 1.0 / cfg.loop.rate_hz
+    lim = cfg.limits.current_limit_a
+    res = cfg.encoder.resolution_m
+    m = third_order_model(cfg.model)
+    phi, gam = (a.tolist() for a in exact_zoh(m, dt))
+    phi2, gam2 = (a.tolist() for a in exact_zoh(m, 2.0 * dt))
+    phih, gamh = (a.tolist() for a in exact_zoh(m, 0.5 * dt))
+    sdob = cfg.controllers["smc-sdob"]
+    paper = ObserverGains("paper", 13.6, 3.11e4, 1.1e5, 3e4, 4, True)
+
+    def shipped(name: str) -> Callable[[], Controller]:
+        return lambda: make_controller(name, cfg.controllers, cfg.model, dt, lim)
+
+    def sdob_with(**changes: Any) -> Callable[[], Controller]:
+        return lambda: SmcSDOb(cfg.model, replace(sdob, **changes), dt, lim)
+
+    makers = [shipped("pid"), shipped("smc-sob"), shipped("smc-sdob"),
+              sdob_with(switching="sign"), sdob_with(switching="implicit"),
+              sdob_with(switching="implicit", beta_m_s3=1e6), sdob_with(observer=paper)]
+    sine = Sine(0.0375, 0.02, 0.5, 0.0, 1.0)
+    rows: list[list[float]] = []
+    for make in makers:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)   # the paper gains' Eq. 22 warning
+            ctl = make()
+        ref = RefSample()
+        x = [0.03, 0.0, 0.0]
+        u = 0.0
+        t = 0.0
+        for k in range(cycles):
+            h = 2.0 * dt if k % 97 == 5 else (0.5 * dt if k % 131 == 7 else dt)
+            p, g = (phi2, gam2) if h > dt else ((phih, gamh) if h < dt else (phi, gam))
+            d = m.k_u * u - 3000.0 * math.sin(7.0 * t)
+            x = [p[i][0] * x[0] + p[i][1] * x[1] + p[i][2] * x[2] + g[i] * d for i in range(3)]
+            t += h
+            y = quantise(x[0], res)
+            sine.sample(t, ref)
+            if k == 0 and ctl.name != "pid":
+                ctl.reset(ref, y, 1e-3)
+            elif k == cycles // 3:
+                ctl.restart(ref, y, 2e-4)
+            elif k == 2 * cycles // 3:
+                ctl.reset(ref, y, 0.015)
+            uc = ctl.update(ref, y, u, h)
+            inn = ctl.innovation_m()
+            obs = getattr(ctl, "obs", None)
+            extra = [] if obs is None else [obs.xi1, obs.xi2, obs.xi3, obs.z3, obs.u_f,
+                                            obs.u_peak, obs.mu3]
+            row = [uc, *ctl.terms(), math.nan if inn is None else inn, *extra]
+            rows.append(row + [math.nan] * (16 - len(row)))
+            u = min(max(uc, -lim), lim)
+    return rows

@@ -257,3 +257,38 @@ def test_bench_reports_every_controller(config):
     out = bench_controllers(repeats=300, config_path=CONFIG_PATH)
     for key in ("pid", "smc_sob", "smc_sdob", "simple_pid"):
         assert out[f"{key}_median_us"] > 0.0 and math.isfinite(out[f"{key}_median_us"])
+
+
+# --- one law, compiled or not ----------------------------------------------------------------
+
+def test_compiled_kernels_match_the_interpreted_ones_bit_for_bit(tmp_path):
+    """The same closed-loop trace (every controller, switching function and observer variant,
+    resets and period jitter) from the compiled kernels here and from the same functions run
+    as Python (RTCTL_JIT=0) in a subprocess: identical to the last bit."""
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from rtctl.jit import JIT_ENABLED
+    from smc_support import kernel_trace
+
+    if not JIT_ENABLED:
+        pytest.skip("the kernels are not compiled in this process (RTCTL_JIT=0 or no numba)")
+    out = tmp_path / "interpreted.npy"
+    tests = Path(__file__).resolve().parent
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np; "
+            "from rtctl.jit import JIT_ENABLED; assert not JIT_ENABLED; "
+            "from smc_support import kernel_trace; "
+            "np.save(sys.argv[3], np.array(kernel_trace(sys.argv[2]), dtype=np.float64))")
+    env = {**os.environ, "RTCTL_JIT": "0"}
+    proc = subprocess.run([sys.executable, "-c", code, str(tests), str(CONFIG_PATH), str(out)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    interpreted = np.load(out)
+    compiled = np.array(kernel_trace(str(CONFIG_PATH)), dtype=np.float64)
+    assert compiled.shape == interpreted.shape
+    assert np.all(np.isfinite(compiled[:, 0]))
+    differ = compiled.view(np.uint64) != interpreted.view(np.uint64)
+    assert not differ.any(), f"{differ.sum()} values differ, first at {np.argwhere(differ)[0]}"
