@@ -7,7 +7,7 @@ imports the config.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Union
 
@@ -57,13 +57,10 @@ class ControllersConfig(Mapping[str, Gains]):
 
 def parse_controller_section(name: str, r: Reader) -> Gains:
     """Validate one `controllers.<name>` section into that controller's frozen gains object."""
-    if name == "pid":
-        from rtctl.controllers.pid import parse_pid_gains
-        return parse_pid_gains(r)
-    if name in ("smc-sob", "smc-sdob"):
-        from rtctl.controllers.smc import parse_smc_gains
-        return parse_smc_gains(name, r)
-    raise r.error(None, f"unknown controller; choose one of {', '.join(CONTROLLER_NAMES)}")
+    kind = KINDS.get(name)
+    if kind is None:
+        raise r.error(None, f"unknown controller; choose one of {', '.join(CONTROLLER_NAMES)}")
+    return kind.parse(name, r)
 
 
 def parse_controllers(r: Reader, parsed: object = None) -> ControllersConfig:
@@ -76,32 +73,46 @@ def make_controller(name: str, controllers: ControllersConfig, model: HydraulicP
                     current_limit_a: float) -> Controller:
     """Build controller `name` from its gains, designed on the nominal `model`, for the loop
     period `dt_s` and the loop's current limit."""
-    if name not in CONTROLLER_NAMES:
+    kind = KINDS.get(name)
+    if kind is None:
         raise ConfigError(_unknown(name))
     if name not in controllers:
         raise ConfigError(f"{controllers.source}: controllers.{name}: missing (no gains configured)")
-    gains = controllers[name]
-    if name == "pid":
-        from rtctl.controllers.pid import PID
-        return PID.from_gains(gains, model, current_limit_a)
-    from rtctl.controllers.smc import make_smc
-    return make_smc(name, model, gains, dt_s, current_limit_a)
+    return kind.build(name, controllers[name], model, dt_s, current_limit_a)
 
 
 def term_names_of(name: str) -> tuple[str, ...]:
     """The per-cycle terms controller `name` reports (its class's `term_names`), unbuilt."""
-    if name == "pid":
-        from rtctl.controllers.pid import PID
-        return PID.term_names
-    from rtctl.controllers.smc import SmcSDOb, SmcSOb
-    if name not in CONTROLLER_NAMES:
+    kind = KINDS.get(name)
+    if kind is None:
         raise ConfigError(_unknown(name))
-    return (SmcSOb if name == "smc-sob" else SmcSDOb).term_names
+    return kind.term_names
 
 
-def all_term_names() -> tuple[str, ...]:
-    """The union of every controller's terms, in CONTROLLER_NAMES order: the log's term columns."""
-    names: list[str] = []
-    for n in CONTROLLER_NAMES:
-        names.extend(t for t in term_names_of(n) if t not in names)
-    return tuple(names)
+@dataclass(frozen=True, slots=True)
+class ControllerKind:
+    """How one controller of CONTROLLER_NAMES is parsed from its section, built, and logged."""
+
+    parse: Callable[[str, Reader], Gains]
+    build: Callable[[str, Gains, HydraulicParams, float, float], Controller]
+    term_names: tuple[str, ...]
+
+
+# The laws' modules import nothing of this package's own namespace, so they load here, after it.
+from rtctl.controllers.pid import PID, parse_pid_gains  # noqa: E402
+from rtctl.controllers.smc import SmcSDOb, SmcSOb, make_smc, parse_smc_gains  # noqa: E402
+
+
+
+def _build_smc(name: str, gains: Gains, model: HydraulicParams, dt_s: float, limit_a: float) -> Controller:
+    return make_smc(name, model, gains, dt_s, limit_a)
+
+
+KINDS: dict[str, ControllerKind] = {
+    "pid": ControllerKind(lambda name, r: parse_pid_gains(r),
+                          lambda name, gains, model, dt_s, limit_a: PID.from_gains(gains, model, limit_a),
+                          PID.term_names),
+    "smc-sob": ControllerKind(parse_smc_gains, _build_smc, SmcSOb.term_names),
+    "smc-sdob": ControllerKind(parse_smc_gains, _build_smc, SmcSDOb.term_names),
+}
+assert tuple(KINDS) == CONTROLLER_NAMES

@@ -140,7 +140,7 @@ class TelemetryRing:
 
 def log_ring(capacity: int) -> TelemetryRing:
     """A ring in the log's columns: the fixed columns, then every controller's terms
-    (rtctl.controllers.all_term_names), whichever controllers a run uses."""
+    (rtctl.controllers.term_names_of), whichever controllers a run uses."""
     from rtctl.controllers import CONTROLLER_NAMES, term_names_of
     from rtctl.runtime.supervisor import controller_id
 
