@@ -217,3 +217,33 @@ def test_run_rejects_a_bad_daemon_section(tmp_path):
     bad.write_text(yaml.safe_dump(data))
     proc = run_cli("run", "--config", str(bad), "--socket", str(tmp_path / "s.sock"))
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "daemon.spin_us" in proc.stderr
+
+
+@pytest.mark.parametrize("signame", ["SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGINT"])
+def test_every_stop_signal_ends_the_daemon_as_sigterm_does(tmp_path, signame):
+    """A stop signal: the safe current first, the log whole (every row complete, the last on
+    the safe current), the socket removed, exit 0 and the signal named in the stop line.
+    SIGPIPE is ignored (a broken pipe is an EPIPE error where it happens): the daemon runs on."""
+    sock, log = tmp_path / "s", tmp_path / "run.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),
+                             "--socket", str(sock), "--log", str(log)],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        wait_up(sock, proc)
+        proc.send_signal(signal.SIGPIPE)
+        assert ctl(sock, "status")["ok"]                      # still serving after SIGPIPE
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    assert f"stopped (signal {signame})" in err and "Traceback" not in err
+    assert not sock.exists()
+    header, rows = read_csv(log)
+    col = {name: rows[:, i] for i, name in enumerate(header)}
+    cycles = int(err.split("cycles=")[1].split()[0])
+    assert len(col["t_s"]) == cycles + 1 and log.read_text().endswith("\n")   # every cycle, then the stop
+    assert col["state_id"][-1] == STOPPING
+    assert col["u_ma"][-1] == pytest.approx(shipped_config().limits.safe_current_a * 1e3)

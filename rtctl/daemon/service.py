@@ -14,7 +14,8 @@ daemon arms at start and holds the measured position until a reference request;
 `rtctl ctl reference --scenario NAME` plays a scenario's reference (after a min-snap
 lead-in from the current reference) and, on the loopback plant only, switches that
 scenario's disturbance on from the moment its reference starts.
-SIGTERM / SIGINT: the next cycle sends the safe current, the log is flushed, exit 0.
+SIGTERM, SIGINT, SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2 (STOP_SIGNALS): the next cycle sends the
+safe current, the log is flushed, the socket removed, exit 0.
 A run that ends with a fault latched exits 4; a lost link (the driver's read failing in
 every cycle for a housekeeping interval) ends the run with exit 3, for the service manager
 to restart it. A reset
@@ -55,6 +56,14 @@ from rtctl.telemetry.writer import TelemetryRing, TelemetryWriter
 from rtctl.core.units import MM
 
 log = logging.getLogger("rtctl.daemon.service")
+
+# Each ends the daemon as SIGTERM does: the next cycle sends the safe current, the log is
+# written whole, the socket removed, exit 0 (a fault latched before it: 4). SIGHUP (the
+# terminal went away), SIGQUIT and SIGUSR1/2 would otherwise kill the process at once with
+# the valve at its last current until the DSP's watchdog. SIGPIPE stays ignored, as Python
+# sets it: a closed pipe is an EPIPE error where it happens (a telemetry send, a socket reply).
+STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT,
+                                            signal.SIGUSR1, signal.SIGUSR2)
 
 
 
@@ -206,7 +215,7 @@ class Daemon:
 
     def run(self) -> int:
         """Run until stopped (signal, `rtctl ctl stop`, or the duration); 0 when it ended cleanly."""
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        previous = {s: signal.signal(s, self._on_signal) for s in STOP_SIGNALS}
         try:
             self._open()
             self._run_loop()
