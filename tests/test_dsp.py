@@ -306,5 +306,5 @@ def test_sigkill_of_the_controller_puts_the_dsp_in_its_safe_state():
 
 
 def test_serial_frames_are_small():
-    assert len(serial_codec.encode_message(protocol.FEEDBACK)) <= 13
-    assert len(serial_codec.encode_message(protocol.COMMAND)) <= 11
+    assert len(serial_codec.encode_frame(protocol.CMD_FEEDBACK, protocol.FEEDBACK.encode({}))) <= 13
+    assert len(serial_codec.encode_frame(protocol.CMD_COMMAND, protocol.COMMAND.encode({}))) <= 11

@@ -23,7 +23,7 @@ def test_counts_round_to_nearest() -> None:
     assert enc.counts(-0.0000051) == -1
     assert enc.counts(0.0) == 0
     assert isinstance(enc.counts(0.01), int)
-    assert enc.position_from_counts(3000) == pytest.approx(0.03, abs=1e-15)
+    assert 3000 * RES == pytest.approx(0.03, abs=1e-15)
 
 
 def test_quantisation_error_bounded_and_zero_mean() -> None:
@@ -34,7 +34,7 @@ def test_quantisation_error_bounded_and_zero_mean() -> None:
         x = rng.uniform(0.0, 0.075)
         y = enc.sample(x)
         c = enc.last_counts
-        assert y == enc.position_from_counts(c)
+        assert y == c * RES
         errs.append(y - x)
     errs = np.array(errs)
     assert np.max(np.abs(errs)) <= 0.5 * RES * (1 + 1e-9)

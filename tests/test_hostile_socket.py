@@ -388,9 +388,9 @@ def test_huge_and_deep_json_is_a_malformed_request_not_an_internal_error():
     """Row 10 at the parser: a 5000-digit integer and 20000-deep nesting are malformed requests
     (Python's json raised ValueError / RecursionError there, which came out as internal errors
     with a traceback in the daemon's log)."""
-    from rtctl.daemon.control_socket import reply_to
+    from rtctl.daemon.control_socket import RequestError, parse_request
 
     for line in (b'{"cmd":"reference","position_mm":' + b"9" * 5000 + b"}", b"[" * 20000 + b"]" * 20000):
         with hostile("control socket: parser, huge and deep"):
-            reply = reply_to(line, lambda req: {})
-            assert reply["ok"] is False and reply["error"].startswith("malformed request"), reply
+            with pytest.raises(RequestError, match="^malformed request"):
+                parse_request(line)

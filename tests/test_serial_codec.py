@@ -118,8 +118,8 @@ def test_random_bytes_never_raise(data):
 
 def test_crc_and_decode_errors_are_counted_and_stream_resyncs():
     decoder, out = collect()
-    good = serial_codec.encode_message(protocol.HEARTBEAT, state=1, faults=2, rx_ok=0x0505,
-                                       rx_errors=0x0606, watchdog_trips=0x0707)
+    good = serial_codec.encode_frame(protocol.CMD_HEARTBEAT, protocol.HEARTBEAT.encode(dict(
+        state=1, faults=2, rx_ok=0x0505, rx_errors=0x0606, watchdog_trips=0x0707)))
     assert len(good) == 13 and good[0] == 12      # no zero inside: byte 3 is data, not a COBS code
     bad_crc = bytearray(good)
     bad_crc[3] ^= 0x40
@@ -131,7 +131,7 @@ def test_crc_and_decode_errors_are_counted_and_stream_resyncs():
 
 def test_bytes_before_the_first_delimiter_are_dropped_silently():
     decoder, out = collect()
-    good = serial_codec.encode_message(protocol.FEEDBACK, position=42)
+    good = serial_codec.encode_frame(protocol.CMD_FEEDBACK, protocol.FEEDBACK.encode({"position": 42}))
     decoder.feed(good[4:] + good)
     assert len(out) == 1 and decoder.crc_errors == decoder.decode_errors == 0
 

@@ -73,8 +73,8 @@ def peer():
 
 
 def feedback(position: int, seq: int, t: float = 0.0) -> bytes:
-    return serial_codec.encode_message(protocol.FEEDBACK, position=position, seq=seq, cmd_seq=0,
-                                       faults=0, time=t)
+    return serial_codec.encode_frame(protocol.CMD_FEEDBACK, protocol.FEEDBACK.encode(
+        {"position": position, "seq": seq, "cmd_seq": 0, "faults": 0, "time": t}))
 
 
 def test_resync_after_garbage_counts_crc_errors_and_keeps_newest(peer):

@@ -50,11 +50,6 @@ def frame(cmd_id: int, payload: bytes | bytearray | memoryview) -> bytes:
     return cobs.encode(raw) + b"\x00"
 
 
-def encode_message(msg: protocol.Message, **values: float) -> bytes:
-    """Wire frame of a message given its physical values."""
-    return encode_frame(msg.cmd_id, msg.encode(values))
-
-
 def decode_frame(frame: bytes | bytearray | memoryview) -> tuple[int, bytes]:
     """(cmd_id, payload) of one frame without its delimiter.
 

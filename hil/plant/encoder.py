@@ -47,10 +47,6 @@ class Encoder:
         """Noise-free, undelayed count of position x_m."""
         return math.floor(x_m * self._inv_res + 0.5)
 
-    def position_from_counts(self, c: int) -> float:
-        """Position (m) reported for count c."""
-        return c * self._res
-
     def sample_counts(self, x_true_m: float) -> int:
         """One period's reading in counts (noisy, delayed).
 

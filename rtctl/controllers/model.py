@@ -34,10 +34,6 @@ class ThirdOrderModel:
         """Steady piston speed per ampere, k_u / a2 (a1 ~ 0)."""
         return self.k_u / self.a2
 
-    def to_canonical(self, x1: float, x2: float, x3: float) -> tuple[float, float, float]:
-        """Observer-canonical coordinates (docs/model.md 4): xi2 = x2 + a3 x1, xi3 = x3 + a3 x2 + a2 x1."""
-        return x1, x2 + self.a3 * x1, x3 + self.a3 * x2 + self.a2 * x1
-
 
 def third_order_model(p: HydraulicParams, load_pressure_pa: float = 0.0) -> ThirdOrderModel:
     """a1..a3 and k_u of docs/model.md section 2.

@@ -103,15 +103,6 @@ def parse_request(line: bytes) -> dict[str, Any]:
     return obj
 
 
-def reply_to(line: bytes, handler: Handler) -> dict[str, Any]:
-    """The reply to one request line (never raises)."""
-    try:
-        req = parse_request(line)
-    except RequestError as exc:
-        return {"ok": False, "error": str(exc)}
-    return serve(req, handler)
-
-
 def serve(req: dict[str, Any], handler: Handler) -> dict[str, Any]:
     """The reply to one parsed request (never raises)."""
     try:

@@ -27,7 +27,6 @@ from __future__ import annotations
 import logging
 import math
 import signal
-import sys
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -253,23 +252,20 @@ class Daemon:
             self.house.start()
 
     def _run_loop(self) -> None:
-        """The loop in this thread, with the real-time settings applied for its run only."""
-        switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(self.cfg.gil_switch_interval_s)
-        # After the helpers started: scheduling and affinity apply to this (the loop's) thread.
-        rt_state = self.rt_state = rt_os.apply(self.cfg.rt)
+        """The loop in this thread, with the real-time settings applied for its run only
+        (rt_os.loop_thread; after the helpers started: scheduling and affinity apply to this,
+        the loop's, thread)."""
         try:
-            duration = self.options.duration_s if self.options.duration_s is not None else math.inf
-            for name, why in self.unavailable.items():
-                log.info("controller %s not available: %s", name, why)
-            log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s",
-                     self.driver_name, self.loop.controller.name, self.config.loop.rate_hz,
-                     self.socket_path if self.server is not None else "-", self.log_path or "-")
-            self.loop.run(duration)
+            with rt_os.loop_thread(self.cfg.rt, self.cfg.gil_switch_interval_s) as rt_state:
+                self.rt_state = rt_state
+                duration = self.options.duration_s if self.options.duration_s is not None else math.inf
+                for name, why in self.unavailable.items():
+                    log.info("controller %s not available: %s", name, why)
+                log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s",
+                         self.driver_name, self.loop.controller.name, self.config.loop.rate_hz,
+                         self.socket_path if self.server is not None else "-", self.log_path or "-")
+                self.loop.run(duration)
         finally:
-            if rt_state is not None:
-                rt_os.restore(rt_state)
-            sys.setswitchinterval(switch_interval)
             self.house.stop()
 
     def _exit_code(self) -> int:
