@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import hashlib
 import json
+import math
 import os
 import sys
 import threading
@@ -90,6 +91,19 @@ def run_task(task: Task) -> dict[str, Any]:
     return out
 
 
+def run_batch(tasks: Sequence[Task]) -> list[dict[str, Any]]:
+    """Several tasks in one call to a worker: the hand-out, the pickling of the config the tasks
+    share (pickled once per batch) and the result's return are paid per batch, not per run."""
+    return [run_task(t) for t in tasks]
+
+
+def batches(n_tasks: int, workers: int) -> list[range]:
+    """Consecutive index ranges: BATCHES_PER_WORKER per worker, so that a worker that finishes
+    early still finds work (a campaign mixes fast and slow runs), each as large as that allows."""
+    size = max(1, math.ceil(n_tasks / (max(1, workers) * BATCHES_PER_WORKER)))
+    return [range(a, min(a + size, n_tasks)) for a in range(0, n_tasks, size)]
+
+
 def config_payload(config: Config) -> tuple[dict[str, Any], str]:
     """The config as a plain mapping the workers re-parse, and its digest."""
     data = plain(config.raw)
@@ -115,6 +129,9 @@ def default_workers() -> int:
 
 
 Progress = Callable[[int], None]
+# Batches handed to each worker: 4 keeps two workers within a quarter of a batch of each
+# other at the end of a campaign while a batch of a 600-run campaign still holds ~75 runs.
+BATCHES_PER_WORKER = 4
 
 
 def process_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
@@ -143,13 +160,32 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
                 progress(i + 1)
         return results  # type: ignore[return-value]
     cf = concurrent.futures
+    parts = batches(len(tasks), workers)
+    warm_kernels(tasks[0])
     with process_pool(workers) as ex:
-        futures = {ex.submit(run_task, t): i for i, t in enumerate(tasks)}
-        for done, fut in enumerate(cf.as_completed(futures), 1):
-            results[futures[fut]] = fut.result()
+        futures = {ex.submit(run_batch, [tasks[i] for i in part]): part for part in parts}
+        done = 0
+        for fut in cf.as_completed(futures):
+            part = futures[fut]
+            for i, res in zip(part, fut.result()):
+                results[i] = res
+            done += len(part)
             if progress:
                 progress(done)
     return results  # type: ignore[return-value]
+
+
+def warm_kernels(task: Task) -> None:
+    """Load the compiled kernels (the plant's and every controller's) in this process before the
+    pool forks, so that no worker loads them again (about 0.5 s each from the disk cache)."""
+    from rtctl.controllers import make_controller
+    from rtctl.hil.plant.hydraulics import Plant
+
+    config = _config(task)
+    Plant(config.plant, 0.5 * config.plant.stroke_m)
+    for name in config.controllers:
+        make_controller(name, config.controllers, config.model, config.loop.period_s,
+                        config.limits.current_limit_a)
 
 
 def _import_distributed():
@@ -170,11 +206,14 @@ def _run_dask(tasks: Sequence[Task], address: str, timeout_s: float,
                             f"({type(exc).__name__})") from None
     try:
         # pure=False: two equal tasks are still two runs (the key is not a content hash)
-        futures = client.map(run_task, list(tasks), pure=False)
+        parts = batches(len(tasks), max(1, sum(client.nthreads().values())))
+        futures = client.map(run_batch, [[tasks[i] for i in part] for part in parts], pure=False)
         if progress:
-            for done, _ in enumerate(distributed.as_completed(futures), 1):
+            done = 0
+            for fut in distributed.as_completed(futures):
+                done += len(parts[futures.index(fut)])
                 progress(done)
-        return client.gather(futures)
+        return [res for batch in client.gather(futures) for res in batch]
     finally:
         client.close()
 
