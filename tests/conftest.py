@@ -10,11 +10,57 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+from support import tiers
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 # The scenario names the package ships, from the folder itself (so a new scenario needs no test edit).
 SHIPPED_SCENARIOS = sorted(p.stem for p in (CONFIGS / "scenarios").glob("*.yaml"))
+
+
+# Hypothesis profiles: `ci` (every suite at the size it was built for: what scripts/test runs)
+# and `fast` (a fifth of it, for the inner loop: scripts/test --fast). Both are derandomised
+# (the same examples every run: a failure is reproducible, a pass is not luck) and keep no
+# example database. A suite states its size as `examples(n)`, n examples under `ci`.
+_PROFILE_SCALE = {"ci": 1.0, "fast": 0.2}
+for _name in _PROFILE_SCALE:
+    settings.register_profile(_name, max_examples=100, derandomize=True, database=None, deadline=None,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+_profile = ["ci"]
+
+
+def examples(n: int) -> int:
+    """The example count of a suite sized `n` under the `ci` profile, in the profile loaded."""
+    return max(1, round(n * _PROFILE_SCALE[_profile[0]]))
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--fast", action="store_true",
+                     help="the in-process tier only (no process, realtime, slow or wheel tests), "
+                          "the fast Hypothesis profile; a test that starts a process fails")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    for tier, what in (("process", "starts another process"), ("realtime", "runs on the wall clock"),
+                       ("slow", f"over {tiers.SLOW_S:g} s on a quiet machine")):
+        config.addinivalue_line("markers", f"{tier}: {what} (tests/support/tiers.py)")
+    if config.getoption("fast"):
+        _profile[0] = "fast"
+        if not config.option.markexpr:
+            config.option.markexpr = tiers.FAST_EXPRESSION
+    settings.load_profile(_profile[0])
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    tiers.mark_items(items)
+
+
+@pytest.fixture(autouse=True)
+def _fast_tier_starts_no_process(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    if request.config.getoption("fast"):
+        tiers.refuse_processes(monkeypatch, request.node.nodeid)
 
 
 @functools.cache

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
+
+from conftest import examples
 from hypothesis import strategies as st
 
 from rtctl.drivers.wire import can_codec, protocol
@@ -12,8 +14,7 @@ from rtctl.drivers.backends import slcan_device
 from rtctl.drivers.base import ProtocolError
 from tests.test_protocol import physical, raw_values
 
-FAST = settings(max_examples=200, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=examples(200))
 
 
 @FAST

@@ -16,10 +16,10 @@ from typing import Any
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, build_controller, run_cli
+from conftest import CONFIGS, build_controller, examples, run_cli
 from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.config import load_config
 from rtctl.reference.scenario import load_scenario, make_reference
@@ -27,8 +27,7 @@ from rtctl.core.schema import ConfigError, load_yaml
 
 CONFIG_FILES = ("testbed.yaml", "serial-dsp.yaml", "can-dsp.yaml")
 SCENARIO_FILES = tuple(sorted(p.name for p in (CONFIGS / "scenarios").glob("*.yaml")))
-FUZZ = settings(max_examples=150, derandomize=True, database=None, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=examples(150))
 
 NASTY: tuple[Any, ...] = (None, True, False, 0, -1, 1, 3, 10**30, -1e-300, 1e308, math.nan, math.inf,
                           -math.inf, "", "abc", "pid", "12", [], [1, 2], ["watchdog"], {}, {"x": 1},
@@ -144,8 +143,7 @@ def test_mutated_configs_load_or_fail_with_one_line(workdir, name, seed, n, text
         assert_one_clear_line(exc, target)
 
 
-@settings(max_examples=60, derandomize=True, database=None, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60))
 @given(name=st.sampled_from(SCENARIO_FILES), seed=st.integers(0, 2**32 - 1), n=st.integers(1, 3),
        text_level=st.booleans())
 def test_mutated_scenarios_load_or_fail_with_one_line(workdir, name, seed, n, text_level):

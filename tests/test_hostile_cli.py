@@ -14,14 +14,13 @@ import math
 import time
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import hostile, run_cli, run_main
+from conftest import examples, hostile, run_cli, run_main
 from rtctl.cli import build_parser
 
-HOSTILE = settings(max_examples=300, derandomize=True, database=None, deadline=None,
-                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+HOSTILE = settings(max_examples=examples(300))
 
 
 @pytest.mark.parametrize("args", [
@@ -100,7 +99,7 @@ def test_fuzz_numeric_arguments(capsys, value, which):
             assert spec.duration_s > 0 and (math.isinf(spec.duration_s) or spec.duration_s <= MAX_FAULT_TIME_S)
 
 
-@settings(max_examples=12, derandomize=True, database=None, deadline=None)
+@settings(max_examples=examples(12))
 @given(rate=st.sampled_from(["50", "333.3", "1000", "5000", "20000"]),
        start=st.sampled_from(["0", "0.05", "3600"]))
 def test_accepted_arguments_give_a_run_that_ends(rate, start):

@@ -22,18 +22,17 @@ from typing import Any
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, hostile, run_cli, run_main
+from conftest import CONFIGS, examples, hostile, run_cli, run_main
 from rtctl.config import parse_config
 from rtctl.hil.plant.hydraulics import Plant
 from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import ConfigError, load_yaml
 from rtctl.studies.hil_run import run_hil
 
-HOSTILE = settings(max_examples=150, derandomize=True, database=None, deadline=None,
-                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+HOSTILE = settings(max_examples=examples(150))
 # A fuzzed run simulates this long; with the sub-step bound it takes well under a second at 1 kHz.
 RUN_S = 0.3
 # Wall-time bound of one such run: the sub-step bound (1000 per period, ~4 us each) makes

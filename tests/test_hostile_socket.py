@@ -30,14 +30,13 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, ROOT, daemon_config, hostile, run_cli, wait_daemon_running
+from conftest import CONFIGS, ROOT, daemon_config, examples, hostile, run_cli, wait_daemon_running
 from rtctl.daemon.control_socket import ControlSocketError, request
 
-HOSTILE = settings(max_examples=100, derandomize=True, database=None, deadline=None,
-                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+HOSTILE = settings(max_examples=examples(100))
 QUIET_S = 1.0          # the baseline window
 REPLY_TIMEOUT_S = 5.0
 

@@ -7,14 +7,15 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
+
+from conftest import examples
 from hypothesis import strategies as st
 
 from rtctl.drivers.wire import can_codec, protocol
 from rtctl.drivers.base import ProtocolError
 
-FAST = settings(max_examples=150, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=examples(150))
 
 
 def raw_values(msg: protocol.Message) -> st.SearchStrategy[dict[str, int]]:
