@@ -1,18 +1,19 @@
-"""Loopback driver: the simulated plant in the driver's slot, advanced in lockstep.
+"""Loopback driver: the simulated servo in the driver's slot, advanced in lockstep.
 
-Each `write()` holds the current over one loop period and integrates the plant across
+Each `write()` holds the current over one loop period and steps the simulated servo
+(rtctl.hil.plant.servo: the device core, the plant, the encoder, the water-flow force) by
 it; the next `read()` returns the encoder sample taken at the end of that period. A run
 is therefore deterministic and as fast as the host computes it.
 
-The device end is the virtual DSP's device core (rtctl.hil.plant.device: state machine,
-watchdog, current clamp, feedback frame, device-side faults), run on the clock
-cycle x period. Faults scheduled with `faults=` (rtctl.hil.plant.faults) are injected at
-whole device cycles: cycle c is the period that starts with sample c, so a fault at
-cycle c spoils the sample the host reads in its cycle c (or the command it writes then).
-The link faults are this driver's own: a frame lost on the link (rx-drop, link-loss,
-corrupt) is not counted by the host, so the feedback's sequence number counts the
-frames that arrived. A cycle without an active fault allocates nothing; corrupted
-frames are really encoded, damaged and decoded (serial codec).
+The device end is the virtual DSP's (rtctl.hil.plant.device: state machine, watchdog,
+current clamp, feedback frame, device-side faults), run on the clock cycle x period.
+Faults scheduled with `faults=` (rtctl.hil.plant.faults) are injected at whole device
+cycles: cycle c is the period that starts with sample c, so a fault at cycle c spoils the
+sample the host reads in its cycle c (or the command it writes then). The link faults are
+this driver's own: a frame lost on the link (rx-drop, link-loss, corrupt) is not counted
+by the host, so the feedback's sequence number counts the frames that arrived. A cycle
+without an active fault allocates nothing; corrupted frames are really encoded, damaged
+and decoded (serial codec).
 
 The host's view of an invalid reading (nan) is a NaN position without FAULT_SENSOR: the
 device core reports the bit, as the virtual DSP does on the wire, but here the host sees
@@ -30,10 +31,9 @@ from rtctl.hil.plant import faults as F
 from rtctl.drivers.wire import protocol, serial_codec
 from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback, ProtocolError
 from rtctl.drivers.wire.protocol import FAULT_SENSOR
-from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME, DeviceCore
+from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME
 from rtctl.hil.plant.disturbance import DelayedDisturbance, Disturbance
-from rtctl.hil.plant.encoder import Encoder
-from rtctl.hil.plant.hydraulics import Plant
+from rtctl.hil.plant.servo import SimulatedServo
 from rtctl.core.params import DisturbanceParams, EncoderParams, HydraulicParams
 
 IDLE, ENABLED, SAFE_FAULT = protocol.STATE_IDLE, protocol.STATE_ENABLED, protocol.STATE_SAFE_FAULT
@@ -56,14 +56,13 @@ class LoopbackDriver(Driver):
                  faults: Sequence[F.FaultSpec] = (), safe_current_a: float = 0.0,
                  watchdog_s: float = DEFAULT_WATCHDOG_S,
                  stall: Callable[[float], None] = time.sleep, seed: int = 0) -> None:
-        self.device = DeviceCore(plant, encoder, safe_current_a=safe_current_a, watchdog_s=watchdog_s)
+        self.servo = SimulatedServo(plant, encoder, period_s, disturbance, x0_m,
+                                    safe_current_a=safe_current_a, watchdog_s=watchdog_s)
+        self.device = self.servo.device
+        self.plant = self.servo.plant
         self.params = plant
         self.period_s = period_s
         self.x0_m = x0_m
-        self.plant = Plant(plant, x0_m, period_s=period_s)
-        self.encoder = Encoder(encoder)
-        self.disturbance: Disturbance | DelayedDisturbance = Disturbance(
-            disturbance or DisturbanceParams(), period_s)
         self.feedback = Feedback()
         self.schedule = F.FaultSchedule(faults, period_s)
         self.stall = stall              # consumes host time for an injected overrun
@@ -71,14 +70,10 @@ class LoopbackDriver(Driver):
         self._status = DriverStatus(name=self.name)
         self._res = encoder.resolution_m
         self._cmd_buf = bytearray(_COMMAND.length)
-        self._seq = 0
-        self._force_n = 0.0
-        self._x_sampled_m = x0_m
         self._truth = (x0_m, 0.0)
-        self._reset_device()
+        self._reset_link()
 
-    def _reset_device(self) -> None:
-        self.device.reset()
+    def _reset_link(self) -> None:
         self.safe_cycle = -1            # first cycle, once a fault was injected, with the valve safe
         self._mask = 0
         self._rx_cycle = 0
@@ -87,21 +82,17 @@ class LoopbackDriver(Driver):
         self._rng = random.Random(self.seed)
 
     def open(self) -> None:
-        self.plant.reset(self.x0_m)
-        self.encoder.reset()
-        self.disturbance.reset()
+        self.servo.reset()
         self.schedule.reset()
-        self._reset_device()
-        self._seq = 0
+        self._reset_link()
         self.feedback.seq = -1
-        self._force_n = self.disturbance.force_n(0.0)
-        self._sample()
+        self._deliver()
         self._status.open = True
 
     @property
     def cycle(self) -> int:
         """Device cycles (loop periods) since open()."""
-        return self._seq
+        return self.servo.steps
 
     # The device's state, as tests and the session read it.
     @property
@@ -126,19 +117,25 @@ class LoopbackDriver(Driver):
 
     def start_disturbance(self, params: DisturbanceParams, t0_s: float) -> None:
         """From device time t0_s on, the water-flow force of `params` (zero before)."""
-        self.disturbance = DelayedDisturbance(Disturbance(params, self.period_s), t0_s)
+        self.servo.disturbance = DelayedDisturbance(Disturbance(params, self.period_s), t0_s)
 
-    # -- device side -------------------------------------------------------------------
-    def _sample(self) -> None:
-        """The encoder sample at the end of the period, as it reaches the host."""
-        cycle = self._seq
+    # -- the world and the link ----------------------------------------------------------
+    def _advance(self) -> None:
+        """One period of the world (the servo's step), then its sample to the host."""
+        servo = self.servo
+        self._truth = (servo.sample_x_m, servo.force_n)
+        cycle = servo.steps
+        servo.step()
+        if self.safe_cycle < 0 and self.device.state != ENABLED and self.schedule.onset >= 0:
+            self.safe_cycle = cycle
+        self._deliver()
+
+    def _deliver(self) -> None:
+        """The servo's last sample on its way to the host, through this cycle's faults."""
+        cycle = self.servo.steps
         device = self.device
         mask = self.schedule.step(cycle) if self.schedule.events else 0
         self._mask = mask
-        x = self.plant.x_m
-        self._x_sampled_m = x
-        counts = self.encoder.sample_counts(x)
-        device.set_end_stop(self.plant.at_end_stop)
         if mask or device.injected or device.stalled:
             device.inject(mask)
             device.stalled = bool(mask & F.DSP_STALL)
@@ -147,7 +144,7 @@ class LoopbackDriver(Driver):
             if mask & _LINK_DROPS_FEEDBACK:
                 self._nothing_arrived(cycle)
                 return
-        frame = device.feedback(counts, cycle * self.period_s)
+        frame = self.servo.feedback()
         if frame == NO_FRAME:
             self._nothing_arrived(cycle)
             return
@@ -212,19 +209,7 @@ class LoopbackDriver(Driver):
             self.device.rx_error()
             return
         w = int.from_bytes(got[1], "little")
-        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self._seq * self.period_s)
-
-    def _advance(self) -> None:
-        """One period of the world: device watchdog, plant step, new sample."""
-        device = self.device
-        device.check_watchdog(self._seq * self.period_s)
-        if self.safe_cycle < 0 and device.state != ENABLED and self.schedule.onset >= 0:
-            self.safe_cycle = self._seq
-        self._truth = (self._x_sampled_m, self._force_n)
-        self.plant.step(device.current_a, self._force_n, self.period_s)
-        self._seq += 1
-        self._force_n = self.disturbance.force_n(self._seq * self.period_s)
-        self._sample()
+        self.device.command(_CMD_SEQ.raw(w), _CMD_EN.raw(w) == 1, _CMD_CUR.value(w), self.servo.time_s)
 
     # -- host side ---------------------------------------------------------------------
     def read(self) -> Feedback:
@@ -261,7 +246,7 @@ class LoopbackDriver(Driver):
             if mask & F.CORRUPT:
                 self._corrupt_command(seq, enable, current_a)
             else:
-                self.device.command(seq, enable, current_a, self._seq * self.period_s)
+                self.device.command(seq, enable, current_a, self.servo.time_s)
         self._status.frames_tx += 1
         self._advance()
 

@@ -1,6 +1,7 @@
-"""The servo drive's logic, once for every simulated device: the loopback driver runs it in
-lockstep with its plant (its clock: cycle count x period), the virtual DSP process on its
-wall clock (`rtctl.hil.dsp.runner`). No I/O and no clock of its own: the time is passed in.
+"""The servo drive's logic, once for every simulated device: the simulated servo
+(`rtctl.hil.plant.servo`) runs it with its plant on device time (whole periods), and the
+loopback driver and the virtual DSP (`rtctl.hil.dsp.runner`) step that servo. No I/O and no
+clock of its own: the time is passed in.
 
 State machine (docs/protocol.md, "Device states"): IDLE -> ENABLED on a command with
 enable = 1; ENABLED -> IDLE on enable = 0; ENABLED -> SAFE_FAULT when the watchdog trips
