@@ -88,7 +88,7 @@ def test_watchdog_seen_by_the_driver_and_cleared_by_an_enable_edge(channel):
             time.sleep(0.005)
         assert d.feedback.device_faults & FAULT_WATCHDOG
         spin(d, 150, 0.001)                            # enable=1 alone does not re-arm
-        assert core.state == protocol.STATE_SAFE_FAULT and d.device_state == protocol.STATE_SAFE_FAULT
+        assert core.device.state == protocol.STATE_SAFE_FAULT and d.device_state == protocol.STATE_SAFE_FAULT
         spin(d, 5, 0.0, enable=False)
         assert spin_until(d, lambda: d.device_state == protocol.STATE_ENABLED, 0.001)
         assert not d.feedback.device_faults & FAULT_WATCHDOG

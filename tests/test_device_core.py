@@ -19,6 +19,8 @@ from rtctl.drivers.wire import protocol, serial_codec
 from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.drivers.wire.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
                                     STATE_ENABLED, STATE_IDLE, STATE_NAMES, STATE_SAFE_FAULT)
+from rtctl.core.params import DisturbanceParams
+from rtctl.hil.dsp.runner import DspCore, DspSettings
 from rtctl.hil.plant.device import INVALID_COUNTS, NEW_FRAME, NO_FRAME, REPEATED_FRAME, DeviceCore
 from test_dsp import DspProcess, parse
 
@@ -139,6 +141,39 @@ def test_the_loopback_has_the_devices_rules():
     for _ in range(150):
         d.send_command(9, True, 0.001)                            # the same frame over and over
     assert d.device_state == STATE_SAFE_FAULT and d.read().device_faults & FAULT_WATCHDOG
+
+
+def test_both_device_ends_step_the_servo_alike():
+    """The same commands, one per period, through the loopback (lockstep) and the DSP's core
+    (a tick at each period boundary): the same readings at the same device times, bit for
+    bit, under a turbulent force, however the DSP's feedback rate divides its loop rate."""
+    force = DisturbanceParams(constant_n=150.0, sine_amplitude_n=60.0, sine_frequency_hz=3.0,
+                              turbulence_rms_n=40.0, turbulence_bandwidth_hz=20.0, seed=3)
+    currents = [0.004 * math.sin(0.013 * k) + 0.001 for k in range(600)]
+    lb = LoopbackDriver(CFG.plant, CFG.encoder, T, force, 0.03, watchdog_s=0.05)
+    lb.open()
+    lockstep = []
+    for seq, current in enumerate(currents, 1):
+        fb = lb.read()
+        lockstep.append((round(fb.position_m / RES_M), fb.device_time_s))
+        lb.send_command(seq, True, current)
+    for div in (1, 3):
+        sent: list[bytes] = []
+        dsp = DspCore(CFG.plant, CFG.encoder, DspSettings(feedback_rate_hz=1 / (div * T), x0_m=0.03,
+                                                          watchdog_s=0.05),
+                      lambda cid, p: sent.append(p) if cid == protocol.CMD_FEEDBACK else None,
+                      disturbance=force)
+        dsp.start(0.0)
+        buf = bytearray(protocol.COMMAND.length)
+        for seq, current in enumerate(currents, 1):
+            protocol.pack_command(buf, 0, seq, True, current)
+            dsp.receive(protocol.CMD_COMMAND, bytes(buf), seq * T - T)
+            dsp.tick(seq * T - T)
+        words = [protocol.FEEDBACK.decode(p) for p in sent]
+        assert [(w["position"], w["time"]) for w in words] == [
+            (c, pytest.approx(t, abs=1e-9)) for c, t in lockstep[::div]]
+    assert lockstep[-1][0] != lockstep[0][0]          # it moved
+    assert lb.device_state == dsp.device.state == STATE_ENABLED and dsp.overruns == 0
 
 
 def test_a_serial_or_can_run_imports_nothing_of_the_simulator():

@@ -154,7 +154,7 @@ def test_enabled_current_moves_the_piston_and_echoes_seq(core):
         command(core, k & 0xFF, True, 0.005, t)
         core.tick(t)
         t += core.period_s
-    assert core.state == protocol.STATE_ENABLED
+    assert core.device.state == protocol.STATE_ENABLED
     last = protocol.FEEDBACK.decode(core.sent[-1][1] if core.sent[-1][0] == protocol.CMD_FEEDBACK
                                     else core.sent[-2][1])
     assert last["position"] > 3000 + 50        # moved > 0.5 mm in 0.2 s at a quarter of rated current
@@ -165,25 +165,26 @@ def test_watchdog_trips_latches_and_needs_an_enable_edge(core):
     t = 100.0
     command(core, 1, True, 0.004, t)
     t = run_ticks(core, t, 1)
-    assert core.state == protocol.STATE_ENABLED and core.current_a == 0.004
+    assert core.device.state == protocol.STATE_ENABLED and core.device.current_a == 0.004
     t = run_ticks(core, t, int(WATCHDOG_S / core.period_s) + 2)
-    assert core.state == protocol.STATE_SAFE_FAULT
-    assert core.current_a == 0.0 and core.faults & FAULT_WATCHDOG and core.watchdog_trips == 1
+    assert core.device.state == protocol.STATE_SAFE_FAULT
+    d = core.device
+    assert d.current_a == 0.0 and d.faults & FAULT_WATCHDOG and d.watchdog_trips == 1
     assert "reason=watchdog" in core.events[-1]
     for seq in range(2, 20):                      # a host that keeps sending enable=1 ...
         command(core, seq, True, 0.004, t)
         t = run_ticks(core, t, 1)
-    assert core.state == protocol.STATE_SAFE_FAULT and core.current_a == 0.0  # ... stays safe
+    assert core.device.state == protocol.STATE_SAFE_FAULT and core.device.current_a == 0.0  # ... stays safe
     command(core, 20, False, 0.0, t)
-    assert core.state == protocol.STATE_IDLE and not core.faults & FAULT_WATCHDOG
+    assert core.device.state == protocol.STATE_IDLE and not core.device.faults & FAULT_WATCHDOG
     command(core, 21, True, 0.004, t)
-    assert core.state == protocol.STATE_ENABLED and core.current_a == 0.004
+    assert core.device.state == protocol.STATE_ENABLED and core.device.current_a == 0.004
 
 
 def test_watchdog_trips_no_earlier_than_its_time(core):
     command(core, 1, True, 0.001, 100.0)
     run_ticks(core, 100.0, int(WATCHDOG_S / core.period_s) - 1)
-    assert core.state == protocol.STATE_ENABLED
+    assert core.device.state == protocol.STATE_ENABLED
 
 
 def test_repeated_command_does_not_feed_the_watchdog(core):
@@ -192,22 +193,22 @@ def test_repeated_command_does_not_feed_the_watchdog(core):
         command(core, 7, True, 0.001, t)          # the same frame over and over
         core.tick(t)
         t += core.period_s
-    assert core.state == protocol.STATE_SAFE_FAULT and core.repeats > 0
+    assert core.device.state == protocol.STATE_SAFE_FAULT and core.device.repeats > 0
 
 
 def test_overcurrent_is_clamped_and_flagged(core, testbed_config):
     command(core, 1, True, 0.5, 100.0)
-    assert core.current_a == testbed_config.plant.rated_current_a
-    assert core.faults & FAULT_OVERCURRENT
+    assert core.device.current_a == testbed_config.plant.rated_current_a
+    assert core.device.faults & FAULT_OVERCURRENT
     command(core, 2, True, -0.001, 100.001)
-    assert core.current_a == -0.001 and not core.faults & FAULT_OVERCURRENT
+    assert core.device.current_a == -0.001 and not core.device.faults & FAULT_OVERCURRENT
 
 
 def test_end_stop_fault_bit(testbed_config):
     c = DspCore(testbed_config.plant, testbed_config.encoder, DspSettings(x0_m=0.0), lambda *a: None)
     c.start(0.0)
     c.tick(0.0)
-    assert c.faults & FAULT_END_STOP
+    assert c.device.faults & FAULT_END_STOP
 
 
 def test_version_and_param_read_back(core, testbed_config):

@@ -14,10 +14,10 @@ enters SAFE_FAULT, which only a command with enable = 0 (then enable = 1) leaves
 
 Events (ready, state changes, exit) are printed as one `dsp: key=value ...` line each.
 
-This module is the command line (the only part that reads an rtctl config); the device
-logic is rtctl.hil.plant.device, the firmware and its loop rtctl.hil.dsp.runner, the links
-rtctl.hil.dsp.links over the ports of rtctl.hil.dsp.ports, the injected faults
-rtctl.hil.dsp.faults.
+This module is the command line (the only part that reads an rtctl config); the simulated
+servo (device logic, plant, encoder, disturbance) is rtctl.hil.plant.servo, the firmware and
+its loop rtctl.hil.dsp.runner, the links rtctl.hil.dsp.links over the ports of
+rtctl.hil.dsp.ports, the injected faults rtctl.hil.dsp.faults.
 """
 
 from __future__ import annotations
@@ -163,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         code = 1
     finally:
         link.close()
-    _print_event(f"event=exit rx_ok={core.rx_ok} rx_errors={core.rx_errors} "
-                 f"watchdog_trips={core.watchdog_trips} overruns={core.overruns} plant_periods={core.plant_steps}")
+    device = core.device
+    _print_event(f"event=exit rx_ok={device.rx_ok} rx_errors={device.rx_errors} "
+                 f"watchdog_trips={device.watchdog_trips} overruns={core.overruns} plant_periods={core.plant_steps}")
     return code
 
 

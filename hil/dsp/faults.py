@@ -1,5 +1,5 @@
 """Fault injection in the virtual DSP (rtctl.hil.plant.faults), for tests and demonstrations:
-the link faults here, the device-side ones handed to the device core (rtctl.hil.plant.device)."""
+the link faults here, the device-side ones handed to the DSP's device core (rtctl.hil.plant.device)."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class FaultyLink:
     def _step(self, now_s: float) -> int:
         core = self.core
         if self._base < 0:
-            if core.state != protocol.STATE_ENABLED:
+            if core.device.state != protocol.STATE_ENABLED:
                 return 0
             self._base = round(core.uptime_s / core.period_s)
         sched = self.schedule
@@ -96,7 +96,7 @@ class FaultyLink:
         ended = old & ~mask
         if ended:
             core.on_event(f"event=inject_end mask={ended} cycle={sched.cycle} t_mono={now_s:.6f}")
-        core.inject(mask)
+        core.device.inject(mask)
         if self.noisy is not None:
             self.noisy.active = bool(mask & CORRUPT)
         if sched.rising & LINK_LOSS and not self._dead:

@@ -1,7 +1,7 @@
 """The virtual DSP's links to the host: COBS/CRC frames over a byte port (`SerialLink`),
 an slcan adapter's device end (`SlcanLink`) and a python-can bus (`CanLink`). Each takes
-the frames addressed to its node to the device (`DspCore.receive`) and counts the rejected
-ones (`rx_error`)."""
+the frames addressed to its node to the DSP (`DspCore.receive`) and counts the rejected
+ones (`DspCore.rx_error`)."""
 
 from __future__ import annotations
 
