@@ -75,6 +75,9 @@ class Driver(ABC):
     # section; rtctl.drivers.registry.check_options checks them, and the names and types
     # against __init__, without opening anything.
     OPTION_RANGES: dict[str, tuple[float, float]] = {}
+    # The __init__ arguments the run gives, never the `driver:` section (rtctl.drivers.registry:
+    # `make_driver`'s `run`): a simulated device's world, from the config's other sections.
+    RUN_OPTIONS: frozenset[str] = frozenset()
 
     name: str = "driver"
     capabilities: DriverCapabilities = DriverCapabilities()   # each driver class declares its own

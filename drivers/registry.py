@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from rtctl.drivers.base import Driver, DriverInitError
@@ -27,11 +28,15 @@ def driver_class(name: str) -> type[Driver]:
     return getattr(importlib.import_module(module_name), class_name)
 
 
-def make_driver(name: str, **options: Any) -> Driver:
-    """Instantiate the backend `name` with its options (from the config's `driver:` section)."""
+def make_driver(name: str, run: Mapping[str, Any] | None = None, **options: Any) -> Driver:
+    """Instantiate the backend `name` with its options (from the config's `driver:` section)
+    and, of what the run knows (`run`: the period, the plant, ...), the arguments the backend
+    takes from it (its RUN_OPTIONS; a backend of a real link takes none)."""
     cls = driver_class(name)
+    kwargs = {k: v for k, v in run.items() if k in cls.RUN_OPTIONS} if run else {}
+    kwargs.update(options)
     try:
-        return cls(**options)
+        return cls(**kwargs)
     except TypeError as exc:  # an unknown or missing option in the config's driver: section
         raise DriverInitError(f"driver {name!r}: {exc}".replace(f"{cls.__name__}.__init__() ", "")) from None
 
@@ -46,22 +51,21 @@ class DriverOptionError(DriverInitError):
 
 def check_options(name: str, options: dict[str, Any]) -> None:
     """Check a backend's options as the config gives them, opening nothing: names and
-    required ones against its __init__ (a port given on the command line may complete
-    them later, so a missing one is not an error here), numbers against its OPTION_RANGES,
-    then the backend's own checks by building (never opening) it when all are present.
+    required ones against its __init__ less its RUN_OPTIONS (a port given on the command
+    line may complete them later, so a missing one is not an error here), numbers against
+    its OPTION_RANGES, then the backend's own checks by building (never opening) it when
+    all are present (so never one that needs arguments from the run: the loopback).
     DriverOptionError names the offending key."""
     cls = driver_class(name)
-    if name == "loopback":  # the daemon builds the loopback plant from the config itself
-        for key in options:
-            raise DriverOptionError(key, "unknown option (the loopback driver takes none)")
-        return
     params = inspect.signature(cls.__init__).parameters
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    known = sorted(k for k, p in params.items() if k != "self" and k not in cls.RUN_OPTIONS
+                   and p.kind is not inspect.Parameter.VAR_KEYWORD)
     for key, value in options.items():
-        if key not in params or key == "self":
+        if key not in params or key == "self" or key in cls.RUN_OPTIONS:
             if not (takes_any and key.startswith("bus_")):
-                known = sorted(k for k in params if k != "self" and params[k].kind is not inspect.Parameter.VAR_KEYWORD)
-                raise DriverOptionError(key, f"unknown option; {name} takes {', '.join(known)}"
+                what = "given by the run, not an option" if key in cls.RUN_OPTIONS else "unknown option"
+                raise DriverOptionError(key, f"{what}; {name} takes {', '.join(known) or 'none'}"
                                         + (" and bus_* (passed to the bus)" if takes_any else ""))
         bounds = cls.OPTION_RANGES.get(key)
         if bounds is not None and value is not None:

@@ -52,6 +52,22 @@ def test_fallback_none_and_initial_position():
     assert d.fallback_controller is None and d.loopback_initial_position_m == pytest.approx(0.01)
 
 
+def test_the_daemon_builds_the_loopback_through_the_registry():
+    """The run's world (plant, encoder, period, start, safe current) and the driver: section's
+    options reach the loopback as they reach any backend; a start outside the stroke is the
+    user's mistake."""
+    data = dict(load_yaml(CONFIGS / "testbed.yaml"))
+    data["driver"] = {"type": "loopback", "watchdog_s": 0.25}
+    cfg = parse_config(data, "t.yaml")
+    drv = Daemon(cfg, RunOptions(serve=False, initial_position_m=0.02)).driver
+    assert (drv.name, drv.watchdog_s, drv.x0_m, drv.period_s) == ("loopback", 0.25, 0.02, cfg.loop.period_s)
+    assert drv.params is cfg.plant and drv.device.safe_current_a == cfg.limits.safe_current_a
+    drv = Daemon(shipped_config(), RunOptions(serve=False)).driver
+    assert drv.x0_m == shipped_config().daemon.loopback_initial_position_m
+    with pytest.raises(ConfigError, match="initial position 80 mm is outside the stroke 0..75 mm"):
+        Daemon(shipped_config(), RunOptions(serve=False, initial_position_m=0.08))
+
+
 def test_notifier_sends_datagrams_and_is_a_noop_outside_systemd(tmp_path):
     rx = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     rx.bind(str(tmp_path / "n.sock"))

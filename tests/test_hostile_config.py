@@ -186,6 +186,8 @@ def test_a_5000_digit_integer_in_a_config_is_one_line(tmp_path):
     ({"type": "can", "interface": "virtual", "channel": "x", "node_id": 999}, "driver.node_id"),
     ({"type": "serial", "port": "/dev/ttyUSB0", "baud": 10**9}, "driver.baud"),
     ({"type": "loopback", "port": "/dev/ttyUSB0"}, "driver.port"),
+    ({"type": "loopback", "watchdog_s": 0.0}, "driver.watchdog_s"),
+    ({"type": "loopback", "plant": "testbed"}, "driver.plant"),     # the run's, not the section's
 ])
 def test_check_config_validates_driver_options(tmp_path, driver, key):
     data = shipped_data()
@@ -198,6 +200,9 @@ def test_driver_options_are_checked_without_opening_anything(tmp_path):
     data["driver"] = {"type": "serial", "port": str(tmp_path / "no-such-tty"), "baud": 115200}
     proc = run_main("check-config", str(write(tmp_path, data)))
     assert proc.returncode == 0 and "driver: serial" in proc.stdout, proc.stderr
+    data["driver"] = {"type": "loopback", "watchdog_s": 0.2}      # the loopback's own option
+    proc = run_main("check-config", str(write(tmp_path, data)))
+    assert proc.returncode == 0 and "driver: loopback" in proc.stdout, proc.stderr
 
 
 # --- fuzz: every key, extreme values --------------------------------------------------------------

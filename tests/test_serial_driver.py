@@ -150,6 +150,10 @@ def test_open_errors_are_driver_init_errors():
         SerialDriver("loop://", baud=-1)
     with pytest.raises(DriverInitError, match="unexpected keyword argument 'bogus'"):
         make_driver("serial", port="loop://", bogus=1)
+    # the run's world is for a backend that simulates it: a real link's backend takes none of it
+    d = make_driver("serial", {"period_s": 1e-3, "x0_m": 0.03}, port="loop://", handshake=False,
+                    resolution_mm=0.01)
+    assert isinstance(d, SerialDriver) and not d.RUN_OPTIONS
     with pytest.raises(DriverInitError, match="resolution_mm is required"):
         SerialDriver("loop://", handshake=False)
 

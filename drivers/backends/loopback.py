@@ -18,6 +18,10 @@ and decoded (serial codec).
 The host's view of an invalid reading (nan) is a NaN position without FAULT_SENSOR: the
 device core reports the bit, as the virtual DSP does on the wire, but here the host sees
 the reading itself (its non-finite check, not the device-fault check, trips).
+
+Registered as any backend (rtctl.drivers.registry): its world (plant, encoder, period,
+disturbance, start, safe current, and for a study the faults) comes from the run
+(RUN_OPTIONS), the device's watchdog time may come from the config's `driver:` section.
 """
 
 from __future__ import annotations
@@ -50,6 +54,9 @@ class LoopbackDriver(Driver):
 
     name = "loopback"
     capabilities = DriverCapabilities(lockstep=True, truth=True, disturbance=True)
+    OPTION_RANGES = {"watchdog_s": (1e-3, 10.0)}
+    RUN_OPTIONS = frozenset({"plant", "encoder", "period_s", "disturbance", "x0_m", "safe_current_a",
+                             "faults", "stall", "seed"})
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,

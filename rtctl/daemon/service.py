@@ -171,26 +171,24 @@ class Daemon(ControlRequests):
         return make_controller(name, c.controllers, c.model, self.period_s, c.limits.current_limit_a)
 
     def _make_driver(self) -> Driver:
-        name = self.driver_name
-        if name == "loopback":
-            from rtctl.drivers.backends.loopback import LoopbackDriver
-
-            x0 = self.options.initial_position_m
-            if x0 is None:
-                x0 = self.cfg.loopback_initial_position_m
-            if x0 is None:
-                x0 = 0.5 * self.config.plant.stroke_m
-            if not 0.0 <= x0 <= self.config.plant.stroke_m:
-                raise ConfigError(f"initial position {x0 / MM:g} mm is outside the stroke "
-                                  f"0..{self.config.plant.stroke_m / MM:g} mm")
-            return LoopbackDriver(self.config.plant, self.config.encoder, self.period_s, DisturbanceParams(), x0,
-                                  safe_current_a=self.config.limits.safe_current_a)
         from rtctl.drivers.registry import make_driver
 
+        name = self.driver_name
         opts = dict(self.config.driver.options) if name == self.config.driver.name else {}
         if self.options.port is not None:
             opts["channel" if name == "can" else "port"] = self.options.port
-        return make_driver(name, **opts)
+        x0 = self.options.initial_position_m
+        if x0 is None:
+            x0 = self.cfg.loopback_initial_position_m
+        if x0 is None:
+            x0 = 0.5 * self.config.plant.stroke_m
+        # The world as the config knows it, for a backend that simulates it (its RUN_OPTIONS).
+        run = {"plant": self.config.plant, "encoder": self.config.encoder, "period_s": self.period_s,
+               "disturbance": DisturbanceParams(), "x0_m": x0, "safe_current_a": self.config.limits.safe_current_a}
+        try:
+            return make_driver(name, run, **opts)
+        except ValueError as exc:   # a value the simulated world cannot take: a start outside the stroke
+            raise ConfigError(str(exc)) from None
 
     # --- control requests (control-socket thread; the rest in rtctl.daemon.requests) --------
 
