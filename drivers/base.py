@@ -33,25 +33,14 @@ class Feedback:
     age_s: float = float("inf")   # host time since the frame arrived
     device_faults: int = 0
     fresh: bool = False           # a new frame arrived since the previous read()
-
-
-@dataclass(frozen=True, slots=True)
-class DriverCapabilities:
-    """What a driver class offers beyond open / read / write / close / status (declared, not probed).
-
-    `heartbeat`: the device sends heartbeats and `heartbeat_rx_s` (time.monotonic of the newest,
-    -inf before any) says when the last one arrived; the safety checks trip when it is too old.
-    `lockstep`: the device advances one loop period per command, in step with a simulated clock
-    (the loop may run faster than real time). `truth`: `truth()` returns the true position (m)
-    and the disturbance force (N) of a simulated plant, for the record beside the measurement.
-    `disturbance`: the driver simulates the water-flow force too, and `start_disturbance(params,
-    t0_s)` starts a scenario's from device time `t0_s` (a real rig has its own water).
-    """
-
-    heartbeat: bool = False
-    lockstep: bool = False
-    truth: bool = False
-    disturbance: bool = False
+    # time.monotonic() when the device's newest heartbeat arrived: -inf before the first, NaN
+    # for a device that sends none (the simulated one); the safety checks judge its age.
+    heartbeat_rx_s: float = float("nan")
+    # A simulated device's truth at this sample, for the record beside the measurement: the
+    # true piston position (m) and the disturbance force held over the period it starts (N);
+    # NaN on a real rig.
+    true_position_m: float = float("nan")
+    force_n: float = float("nan")
 
 
 @dataclass(slots=True)
@@ -80,8 +69,11 @@ class Driver(ABC):
     RUN_OPTIONS: frozenset[str] = frozenset()
 
     name: str = "driver"
-    capabilities: DriverCapabilities = DriverCapabilities()   # each driver class declares its own
     feedback: Feedback   # the object read() returns, kept up to date by the driver
+
+    def start_disturbance(self, params: object, t0_s: float) -> None:
+        """Start a scenario's water-flow force (rtctl.core.params.DisturbanceParams) from
+        device time `t0_s`: the simulated device does; a real rig has its own water."""
 
     @abstractmethod
     def open(self) -> None:

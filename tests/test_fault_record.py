@@ -1,5 +1,5 @@
 """One Fault record (rtctl/core/fault.py) kept by the supervisor, which owns the loop's state and
-controller; declared driver capabilities instead of probes."""
+controller; what a driver offers beyond the interface in its Feedback."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import pytest
 from conftest import build_controller, shipped_config
 from rtctl.core import fault
 from rtctl.runtime.clock import MonotonicClock, SimClock
-from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback
-from rtctl.drivers.backends.can_driver import CanDriver
+from rtctl.drivers.base import Driver, DriverIOError, DriverStatus, Feedback
 from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.drivers.backends.serial_driver import SerialDriver
 from rtctl.runtime.loop import ControlLoop
@@ -118,7 +117,7 @@ def test_a_failing_controller_without_fallback_latches_a_controller_fault():
 def test_the_safety_checks_name_their_fault_code():
     cfg = shipped_config()
     drv = Plant()
-    loop, sup = _loop(drv, checks=(SafetyMonitor(cfg, DT, drv),))
+    loop, sup = _loop(drv, checks=(SafetyMonitor(cfg, DT),))
     drv.inner.feedback.position_m = 1.0   # far outside the stroke
     loop.run(0.01)
     assert sup.latched.code == fault.OUT_OF_RANGE and str(sup.latched).startswith("out-of-range: ")
@@ -136,29 +135,33 @@ def test_the_supervisor_owns_the_active_controller():
         loop.controller = build_controller("pid", cfg, DT)   # read-only: only the supervisor sets it
 
 
-def test_each_driver_declares_its_capabilities():
-    assert SerialDriver.capabilities == DriverCapabilities(heartbeat=True)
-    assert CanDriver.capabilities == DriverCapabilities(heartbeat=True)
-    assert LoopbackDriver.capabilities == DriverCapabilities(lockstep=True, truth=True, disturbance=True)
-    assert Driver.capabilities == DriverCapabilities()
-
-
-def test_the_heartbeat_check_follows_the_declaration_not_the_attribute():
-    class Silent(Plant):
-        heartbeat_rx_s = -math.inf    # an attribute alone: not a declared heartbeat
-
-    class Beating(Silent):
-        capabilities = DriverCapabilities(heartbeat=True)
-
+def test_what_a_driver_offers_beyond_the_interface_is_in_its_feedback():
+    """The side channels are fields of `Feedback`: NaN where a device has none (no flags)."""
+    assert not hasattr(Driver, "capabilities")
     cfg = shipped_config()
-    for cls, trips in ((Silent, False), (Beating, True)):
-        drv = cls()
+    sim = LoopbackDriver(cfg.plant, cfg.encoder, DT, None, 0.03)
+    sim.open()
+    fb = sim.read()
+    assert math.isnan(fb.heartbeat_rx_s)                        # the simulated device sends none
+    assert fb.true_position_m == pytest.approx(0.03) and fb.force_n == 0.0
+    rig = SerialDriver("/dev/null", handshake=False, resolution_mm=0.01)
+    assert rig.feedback.heartbeat_rx_s == -math.inf              # none yet
+    assert math.isnan(rig.feedback.true_position_m) and math.isnan(rig.feedback.force_n)
+
+
+def test_the_heartbeat_check_follows_the_feedback():
+    cfg = shipped_config()
+    for last, trips in ((math.nan, False), (-math.inf, True)):
+        drv = Plant()
         drv.open()
-        mon = SafetyMonitor(cfg, DT, drv)
+        mon = SafetyMonitor(cfg, DT)
         fb = drv.read()
+        fb.heartbeat_rx_s = last
         assert mon(fb, 0.0, 0.0) is None
         mon._t_first -= 10.0   # ten seconds without a heartbeat
-        cause = mon(drv.read(), DT, 0.0)
+        fb = drv.read()
+        fb.heartbeat_rx_s = last
+        cause = mon(fb, DT, 0.0)
         assert (cause is not None and cause.code == fault.HEARTBEAT) == trips
 
 

@@ -276,7 +276,7 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         else:
             drv = Stall(dsp.port, stall_at_s=stall[0], stall_s=stall[1], open_timeout_s=10.0)
         drv.open()
-        mon = SafetyMonitor(cfg, SP, drv)
+        mon = SafetyMonitor(cfg, SP)
         sup = Supervisor(stop_on_fault=False)
         gaps = Gaps()
         loop = ControlLoop(drv, build_controller("pid", cfg, SP), MinSnapStep(0.03, 0.05, 0.1, 0.5),

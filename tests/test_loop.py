@@ -37,8 +37,7 @@ def _loop(clock, controller="pid", recorder=None):
     drv.open()
     ctl = build_controller(controller, cfg, DT)
     ref = MinSnapStep(0.02, 0.03, 0.05, 0.2)
-    return ControlLoop(drv, ctl, ref, clock, period_s=DT, limits=cfg.limits, recorder=recorder,
-                       truth=drv.truth), drv
+    return ControlLoop(drv, ctl, ref, clock, period_s=DT, limits=cfg.limits, recorder=recorder), drv
 
 
 def test_lockstep_runs_are_identical():

@@ -125,7 +125,7 @@ def _loop(controller: Controller | None = None, *, fallback: Controller | None =
     ring = TelemetryRing(20000, terms)
     hold = ReferenceProgram(target_m, 0.05)
     sup.request_reference(hold)
-    loop = ControlLoop(drv, ctl, hold, SimClock(), period_s=DT, limits=cfg.limits, truth=drv.inner.truth,
+    loop = ControlLoop(drv, ctl, hold, SimClock(), period_s=DT, limits=cfg.limits,
                        supervisor=sup, checks=(*checks, finite_position), sink=ring)
     return loop, sup, drv, ring
 

@@ -149,7 +149,7 @@ def test_writer_keeps_up_with_a_real_time_loop_without_drops(tmp_path):
     ctl = build_controller("pid", cfg, dt)
     ring = TelemetryRing(300, {0: ctl.term_names})
     loop = ControlLoop(drv, ctl, ReferenceProgram(0.035, 0.05), MonotonicClock(), period_s=dt,
-                       limits=cfg.limits, truth=drv.truth, sink=ring)
+                       limits=cfg.limits, sink=ring)
     w = TelemetryWriter(ring, csv_path=tmp_path / "log.csv", gate=SlackGate(loop))
     w.start()
     res = loop.run(2.0)

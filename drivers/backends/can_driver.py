@@ -12,7 +12,7 @@ import time
 from typing import Any
 
 from rtctl.drivers.wire import can_codec, protocol
-from rtctl.drivers.base import DriverCapabilities, DriverInitError, DriverIOError, ProtocolError
+from rtctl.drivers.base import DriverInitError, DriverIOError, ProtocolError
 from rtctl.drivers.backends.host_protocol import ProtocolDriver, _is_num, _option
 from rtctl.core.text import exception_line
 
@@ -26,7 +26,6 @@ class CanDriver(ProtocolDriver):
     """Host end of the CAN link to one DSP node."""
 
     name = "can"
-    capabilities = DriverCapabilities(heartbeat=True)
     # 10 kbit/s (the slowest CiA rate) to 8 Mbit/s (a CAN FD data phase).
     OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "bitrate": (10_000, 8_000_000),
                      "node_id": (0, protocol.MAX_NODE_ID), "tx_timeout_s": (0.0, 10.0)}

@@ -105,7 +105,7 @@ class ProtocolDriver(Driver):
         self.device_rx_ok = 0
         self.device_rx_errors = 0
         self.device_watchdog_trips = 0
-        self._hb_rx_s = -math.inf
+        self.feedback.heartbeat_rx_s = -math.inf   # this device sends heartbeats: none yet
         self.version: tuple[int, int, int, int] | None = None
         self.params: dict[int, float] = {}
         self.foreign_frames = 0
@@ -199,7 +199,7 @@ class ProtocolDriver(Driver):
         ex["device_rx_ok"] = float(self.device_rx_ok)
         ex["device_rx_errors"] = float(self.device_rx_errors)
         ex["device_watchdog_trips"] = float(self.device_watchdog_trips)
-        ex["heartbeat_age_s"] = time.monotonic() - self._hb_rx_s
+        ex["heartbeat_age_s"] = time.monotonic() - self.feedback.heartbeat_rx_s
         ex["rtt_s"] = self.rtt_s
         ex["feedback_lost"] = float(self._fb_lost)
         ex["foreign_frames"] = float(self.foreign_frames)
@@ -244,7 +244,7 @@ class ProtocolDriver(Driver):
             self.device_rx_ok = _HB_RX_OK.raw(w)
             self.device_rx_errors = _HB_RX_ERR.raw(w)
             self.device_watchdog_trips = _HB_TRIPS.raw(w)
-            self._hb_rx_s = rx_s
+            self.feedback.heartbeat_rx_s = rx_s
         elif cmd_id == CMD_FW_VERSION:
             v = FW_VERSION.decode(payload)
             self.version = (int(v["protocol"]), int(v["fw_major"]), int(v["fw_minor"]),
@@ -260,11 +260,6 @@ class ProtocolDriver(Driver):
     def cmd_seq(self) -> int:
         """Sequence number of the last command sent."""
         return self._cmd_seq
-
-    @property
-    def heartbeat_rx_s(self) -> float:
-        """time.monotonic() when the newest HEARTBEAT arrived (-inf before any)."""
-        return self._hb_rx_s
 
     @property
     def echo_seq(self) -> int:

@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 
 from rtctl.hil.plant import faults as F
 from rtctl.drivers.wire import protocol, serial_codec
-from rtctl.drivers.base import Driver, DriverCapabilities, DriverIOError, DriverStatus, Feedback, ProtocolError
+from rtctl.drivers.base import Driver, DriverIOError, DriverStatus, Feedback, ProtocolError
 from rtctl.drivers.wire.protocol import FAULT_SENSOR
 from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME
 from rtctl.hil.plant.disturbance import DelayedDisturbance, Disturbance
@@ -53,7 +53,6 @@ class LoopbackDriver(Driver):
     """The simulated water-jet servo, stepped by one `period_s` per command."""
 
     name = "loopback"
-    capabilities = DriverCapabilities(lockstep=True, truth=True, disturbance=True)
     OPTION_RANGES = {"watchdog_s": (1e-3, 10.0)}
     RUN_OPTIONS = frozenset({"plant", "encoder", "period_s", "disturbance", "x0_m", "safe_current_a",
                              "faults", "stall", "seed"})
@@ -77,7 +76,6 @@ class LoopbackDriver(Driver):
         self._status = DriverStatus(name=self.name)
         self._res = encoder.resolution_m
         self._cmd_buf = bytearray(_COMMAND.length)
-        self._truth = (x0_m, 0.0)
         self._reset_link()
 
     def _reset_link(self) -> None:
@@ -130,7 +128,6 @@ class LoopbackDriver(Driver):
     def _advance(self) -> None:
         """One period of the world (the servo's step), then its sample to the host."""
         servo = self.servo
-        self._truth = (servo.sample_x_m, servo.force_n)
         cycle = servo.steps
         servo.step()
         if self.safe_cycle < 0 and self.device.state != ENABLED and self.schedule.onset >= 0:
@@ -139,7 +136,12 @@ class LoopbackDriver(Driver):
 
     def _deliver(self) -> None:
         """The servo's last sample on its way to the host, through this cycle's faults."""
-        cycle = self.servo.steps
+        servo = self.servo
+        cycle = servo.steps
+        fb = self.feedback
+        # the simulator's truth at this sample, whatever reaches the host: the record's
+        fb.true_position_m = servo.sample_x_m
+        fb.force_n = servo.force_n
         device = self.device
         mask = self.schedule.step(cycle) if self.schedule.events else 0
         self._mask = mask
@@ -151,11 +153,10 @@ class LoopbackDriver(Driver):
             if mask & _LINK_DROPS_FEEDBACK:
                 self._nothing_arrived(cycle)
                 return
-        frame = self.servo.feedback()
+        frame = servo.feedback()
         if frame == NO_FRAME:
             self._nothing_arrived(cycle)
             return
-        fb = self.feedback
         if frame == NEW_FRAME:
             counts = device.frame_counts
             if mask & F.CORRUPT:
@@ -272,7 +273,3 @@ class LoopbackDriver(Driver):
         ex["device_rx_errors"] = float(self.device.rx_errors)
         ex["faults_active"] = float(self._mask)
         return self._status
-
-    def truth(self) -> tuple[float, float]:
-        """True position (m) when the last command's feedback was sampled, and the force (N) held over its period."""
-        return self._truth

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from rtctl.drivers.wire import serial_codec
-from rtctl.drivers.base import DriverCapabilities, DriverInitError, DriverIOError, DriverStatus
+from rtctl.drivers.base import DriverInitError, DriverIOError, DriverStatus
 from rtctl.drivers.backends.host_protocol import ProtocolDriver, _is_num, _option
 from rtctl.core.text import exception_line
 
@@ -20,7 +20,6 @@ class SerialDriver(ProtocolDriver):
     """Host end of the serial link to the DSP."""
 
     name = "serial"
-    capabilities = DriverCapabilities(heartbeat=True)
     # 50 baud to the 12 Mbaud of the fastest USB-serial bridges.
     OPTION_RANGES = {**ProtocolDriver.OPTION_RANGES, "baud": (50, 12_000_000), "write_timeout_s": (0.0, 10.0)}
 

@@ -97,11 +97,11 @@ class ControlRequests:
         else:
             program, dist = self._scenario(req["scenario"])
             driver = self.daemon.driver
-            if driver.capabilities.disturbance:
 
-                def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
-                    # Runs in the loop at commit: the force starts with the scenario's reference.
-                    driver.start_disturbance(dist, driver.feedback.device_time_s + program.move_s)
+            def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
+                # Runs in the loop at commit: a simulated device's force starts with the
+                # scenario's reference (a real rig has its own water).
+                driver.start_disturbance(dist, driver.feedback.device_time_s + program.move_s)
         r = self.supervisor.request_reference(program, on_commit)
         self._wait(r, "reference")
         return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}

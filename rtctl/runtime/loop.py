@@ -46,7 +46,6 @@ if TYPE_CHECKING:
     from rtctl.runtime.safety import OutputLimits
     from rtctl.telemetry.writer import TelemetryRing
 
-Truth = Callable[[], tuple[float, float]]
 # A feedback check, called with (feedback, loop time t_s, current applied since the last read):
 # None when the feedback is acceptable, else the fault's Cause.
 Check = Callable[[Feedback, float, float], "Cause | None"]
@@ -103,7 +102,7 @@ class ControlLoop:
 
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
                  *, period_s: float, limits: LimitsConfig, recorder: ArrayRecorder | None = None,
-                 truth: Truth | None = None, supervisor: Supervisor | None = None,
+                 supervisor: Supervisor | None = None,
                  checks: Sequence[Check] | None = None, output_limits: OutputLimits | None = None,
                  timing_check: TimingCheck | None = None, sink: TelemetryRing | None = None) -> None:
         if not period_s > 0.0:
@@ -113,7 +112,6 @@ class ControlLoop:
         self.period_s = period_s
         self.limits = limits
         self.recorder = recorder
-        self.truth = truth
         self.supervisor = supervisor if supervisor is not None else Supervisor(stop_on_fault=True)
         self.supervisor.attach(controller, reference)
         self.checks: tuple[Check, ...] = tuple(checks) if checks is not None else DEFAULT_CHECKS
@@ -143,7 +141,8 @@ class ControlLoop:
         self._new_sample = True
         self._held_controller: Controller | None = None   # the controller whose output is held
         self._held_command_a = math.nan
-        self._truth_now: tuple[float, float] = (math.nan, math.nan)
+        self._x_true_m = math.nan           # a simulated device's truth at the last sample read
+        self._force_n = math.nan
         self._measure_overshoot = self.clock.realtime   # a wall clock's sleep ends late by its overshoot
         self.t_s = 0.0
 
@@ -261,6 +260,8 @@ class ControlLoop:
             self._dt_s = gap if 0.0 < gap <= self._max_gap_s else self.period_s
             self._t_device_s = t_device
             self.y_m = y
+            self._x_true_m = fb.true_position_m
+            self._force_n = fb.force_n
             # --- feedback checks: the one place where feedback is judged ---
             u_last = self.u_a
             for check in self.checks:
@@ -270,6 +271,9 @@ class ControlLoop:
             return None
         except DriverError as exc:
             self.y_m = math.nan
+            fb = self.driver.feedback    # a simulated world goes on without the link: its truth
+            self._x_true_m = fb.true_position_m
+            self._force_n = fb.force_n
             return Cause(LINK, str(exc))
 
     def _commit_requests(self, cycle: int, t_s: float, y_m: float) -> bool:
@@ -370,11 +374,7 @@ class ControlLoop:
         sup = self.supervisor
         ctl = sup.controller
         terms = ctl.terms() if active else _NO_TERMS
-        truth = self.truth
-        if truth is not None:
-            x_true, force = self._truth_now = truth()
-        else:
-            x_true, force = self._truth_now
+        x_true, force = self._x_true_m, self._force_n
         recorder = self.recorder
         if recorder is not None:
             recorder.record(t_s, self.ref, y_m, x_true, force, u_cmd_a, u_a,
@@ -428,7 +428,6 @@ class ControlLoop:
         except DriverError:
             pass
         if self.sink is not None:
-            x_true, force = self._truth_now
-            self.sink.record(t_s, self.ref, self.y_m, x_true, force, math.nan, self.u_a,
+            self.sink.record(t_s, self.ref, self.y_m, self._x_true_m, self._force_n, math.nan, self.u_a,
                              sup.controller_id, sup.state, self.result.overruns, math.nan, math.nan,
                              _NO_TERMS, sup.runaway_code)

@@ -18,7 +18,7 @@ import math
 import time
 from collections.abc import Callable
 
-from rtctl.drivers.base import Driver, Feedback
+from rtctl.drivers.base import Feedback
 from rtctl.drivers.wire.protocol import FAULT_END_STOP
 from rtctl.core.fault import (DEVICE_FAULT, FROZEN, HEARTBEAT, JUMP, NON_FINITE, OK, OUT_OF_RANGE, OVERRUN,
                               STALE_AGE, STALE_SEQ, Cause)
@@ -237,18 +237,18 @@ class SafetyMonitor:
                     timing_check=monitor.timing)
 
     A hook returns None, or the fault's `Cause` (its code and detail, formatted only then;
-    `on_trip()` is called then too). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
-    missing heartbeat trips too; the time before the first one counts from the first check.
+    `on_trip()` is called then too). With a device that sends heartbeats (the feedback's
+    `heartbeat_rx_s` is not NaN) a missing heartbeat trips too; the time before the first one
+    counts from the first check.
     """
 
-    def __init__(self, config: Config, period_s: float, driver: Driver | None = None,
-                 cfg: SafetyConfig | None = None, on_trip: Callable[[], None] | None = None) -> None:
+    def __init__(self, config: Config, period_s: float, cfg: SafetyConfig | None = None,
+                 on_trip: Callable[[], None] | None = None) -> None:
         cfg = cfg if cfg is not None else config.safety
         self.cfg = cfg
         self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
                                   config.limits.safe_current_a)
         self.limits = OutputLimits(cfg, config.limits, period_s)
-        self._hb_driver = driver if driver is not None and driver.capabilities.heartbeat else None
         self._t_first = math.nan
         self.on_trip = on_trip
 
@@ -264,12 +264,11 @@ class SafetyMonitor:
 
     def __call__(self, fb: Feedback, t_s: float, u_last_a: float) -> Cause | None:
         hb_age = 0.0
-        drv = self._hb_driver
-        if drv is not None:
+        last = fb.heartbeat_rx_s
+        if last == last:    # not NaN: the device sends heartbeats
             now = time.monotonic()
             if self._t_first != self._t_first:
                 self._t_first = now
-            last = drv.heartbeat_rx_s
             hb_age = now - (last if last > self._t_first else self._t_first)
         code = self.inputs.check(fb, u_last_a, t_s, hb_age)
         return None if code == OK else self._cause(code)

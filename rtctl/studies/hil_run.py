@@ -138,9 +138,9 @@ def hil_loop(driver: LoopbackDriver, controller: Controller, reference: Referenc
     is finite, a plain clamp to the current limit: a tuning study)."""
     if safety is None:
         return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
-                           recorder=recorder, truth=driver.truth, supervisor=supervisor, sink=sink)
+                           recorder=recorder, supervisor=supervisor, sink=sink)
     return ControlLoop(driver, controller, reference, clock, period_s=period_s, limits=limits,
-                       recorder=recorder, truth=driver.truth, supervisor=supervisor, checks=(safety,),
+                       recorder=recorder, supervisor=supervisor, checks=(safety,),
                        output_limits=safety.limits, timing_check=safety.timing, sink=sink)
 
 
