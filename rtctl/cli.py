@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from rtctl import __version__
 from rtctl.commands.common import error
@@ -19,8 +20,28 @@ from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_INTERNAL, EXIT_LINK, EXIT_OK
 from rtctl.core.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
-COMMANDS: tuple[str, ...] = ("hil", "compare", "robustness", "identify", "run", "ctl", "check_config", "list",
-                             "dbc", "completion")
+COMMANDS: tuple[str, ...] = ("run", "ctl", "hil", "compare", "robustness", "report", "identify", "identify_study",
+                             "tune", "tune_robust", "dsp", "check_config", "list", "dbc", "completion")
+
+DESCRIPTION = ("rtctl controls the hydraulic servo of a USV water-jet nozzle in real time (PID, SMC S-Ob or "
+               "SMC S/D-Ob) and studies it on a simulated plant. `run` drives the servo through its DSP "
+               "board (or the simulated plant) and `ctl` talks to the running controller; `hil`, `compare` "
+               "and `robustness` (with `report`) run the controllers on the simulated plant, one rig or "
+               "many; `identify` fits the plant's model to a logged run; `identify-study`, `tune` and "
+               "`tune-robust` are the studies behind the shipped model and gains; `dsp` plays the DSP "
+               "board for testing without the hardware.")
+EPILOG = ("`rtctl COMMAND --help` describes each command; `rtctl list` names the scenarios, controllers, "
+          "faults, drivers and configs. Exit codes: 0 ok, 1 internal error, 2 bad config, scenario or "
+          "arguments, 3 link or device failure, 4 the run stopped on a fault.")
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr (exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_CONFIG, f"{self.prog}: error: {first_line(message, 'bad arguments')} "
+                               f"(`{self.prog} --help` shows the usage)\n")
+
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows an option's default unless it has none (None/False) or its help already says it."""
@@ -50,9 +71,7 @@ def _apply_formatter(parser: argparse.ArgumentParser, depth: int = 0) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rtctl", description=first_line(__doc__),
-                                     epilog="`rtctl COMMAND --help` describes each command; "
-                                            "`rtctl list` names the scenarios, controllers, faults and drivers.")
+    parser = Parser(prog="rtctl", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"rtctl {__version__}")
     _add_loudness(parser, False)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
