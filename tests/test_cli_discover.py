@@ -69,10 +69,10 @@ def test_every_subcommand_has_a_description_and_shows_its_defaults():
 
 
 def test_quiet_and_verbose(tmp_path):
-    loud = run_cli("run", "--duration", "0.3", "--socket", str(tmp_path / "a"), timeout=60)
-    quiet = run_cli("-q", "run", "--duration", "0.3", "--socket", str(tmp_path / "b"), timeout=60)
-    quiet_after = run_cli("run", "-q", "--duration", "0.3", "--socket", str(tmp_path / "c"), timeout=60)
-    verbose = run_cli("run", "-v", "--duration", "0.3", "--socket", str(tmp_path / "d"), timeout=60)
+    loud = run_cli("run", "--duration-s", "0.3", "--socket", str(tmp_path / "a"), timeout=60)
+    quiet = run_cli("-q", "run", "--duration-s", "0.3", "--socket", str(tmp_path / "b"), timeout=60)
+    quiet_after = run_cli("run", "-q", "--duration-s", "0.3", "--socket", str(tmp_path / "c"), timeout=60)
+    verbose = run_cli("run", "-v", "--duration-s", "0.3", "--socket", str(tmp_path / "d"), timeout=60)
     for proc in (loud, quiet, quiet_after, verbose):
         assert_daemon_ran(proc)   # the log levels are judged here, not the loop's timing
     assert " INFO " in loud.stderr and " DEBUG " not in loud.stderr
@@ -117,7 +117,7 @@ def no_matplotlib(tmp_path, monkeypatch):
 
 
 def test_plot_without_matplotlib_is_one_line_before_the_run(no_matplotlib, tmp_path):
-    proc = run_cli("hil", "--realtime", "--duration", "30", "--plot", str(tmp_path / "x.png"), timeout=30)
+    proc = run_cli("hil", "--realtime", "--duration-s", "30", "--plot", str(tmp_path / "x.png"), timeout=30)
     _one_line_exit_2(proc, "--plot", "pip install 'rtctl[plot]'")
     assert proc.stdout == ""
     proc = run_cli("compare", "--out", str(tmp_path / "figs"), timeout=30)
@@ -126,6 +126,6 @@ def test_plot_without_matplotlib_is_one_line_before_the_run(no_matplotlib, tmp_p
 
 
 def test_runs_without_matplotlib_when_no_plot_is_asked(no_matplotlib, tmp_path):
-    proc = run_cli("hil", "--duration", "0.5", "--json", "--log", str(tmp_path / "x.csv"))
+    proc = run_cli("hil", "--duration-s", "0.5", "--json", "--log", str(tmp_path / "x.csv"))
     assert proc.returncode == 0, proc.stderr
     assert run_cli("compare", "--scenario", "disturbance-step", "--rate-hz", "500").returncode == 0

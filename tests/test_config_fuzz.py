@@ -207,7 +207,7 @@ def test_cli_hil_on_a_mutated_config_runs_or_fails_with_one_line(workdir):
         target = write_case(workdir, "testbed.yaml", seed, 1, False)
         case = workdir / f"hil-{i}.yaml"
         target.rename(case)
-        proc = run_cli("hil", "--config", str(case), "--duration", "0.3", "--json", timeout=60)
+        proc = run_cli("hil", "--config", str(case), "--duration-s", "0.3", "--json", timeout=60)
         assert "Traceback" not in proc.stderr
         assert proc.returncode in (0, 2, 4), proc.stderr
         if proc.returncode == 2:

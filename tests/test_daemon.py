@@ -193,7 +193,7 @@ def test_ctl_stop_and_duration(tmp_path):
     sock, log = tmp_path / "c.sock", tmp_path / "r.csv"
     cfg = str(daemon_config(tmp_path))   # a run that faults exits 4: the overrun trip raised, as above
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", cfg, "--socket", str(sock),
-                             "--log", str(log), "--initial-position-mm", "20", "--duration", "30"],
+                             "--log", str(log), "--initial-position-mm", "20", "--duration-s", "30"],
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
         st = wait_up(sock, proc)
@@ -206,7 +206,7 @@ def test_ctl_stop_and_duration(tmp_path):
     assert "stopped (stop request)" in proc.stderr.read()
     header, rows = read_csv(log)
     assert rows[-1, header.index("state_id")] == STOPPING
-    proc = run_cli("run", "--config", cfg, "--socket", str(sock), "--duration", "0.3", timeout=30)
+    proc = run_cli("run", "--config", cfg, "--socket", str(sock), "--duration-s", "0.3", timeout=30)
     assert proc.returncode == 0 and "stopped (end of duration): cycles=" in proc.stderr
 
 

@@ -169,7 +169,7 @@ def test_loopback_latch_holds_after_the_fault_is_gone():
 
 
 def test_cli_inject_lists_each_fault_in_json():
-    proc = run_cli("hil", "--duration", "0.8", "--json", "--inject", f"rx-drop@0.2:{PERIOD}",
+    proc = run_cli("hil", "--duration-s", "0.8", "--json", "--inject", f"rx-drop@0.2:{PERIOD}",
                    "--inject", f"jump@{T_INJECT}", timeout=60)
     assert proc.returncode == 4, proc.stderr
     import json
@@ -189,7 +189,7 @@ def test_cli_bad_inject_and_config_errors_are_one_line_exit_2(tmp_path):
     data["safety"] = dict(data["safety"], soft_stroke_min_mm=80.0)
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(data))
-    proc = run_cli("hil", "--config", str(bad), "--duration", "0.1")
+    proc = run_cli("hil", "--config", str(bad), "--duration-s", "0.1")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert "safety.soft_stroke_min_mm: must be < 75" in proc.stderr
     table("cli", "config error", "no run: exit 2, one line", proc.stderr.strip().split(": ", 2)[2])

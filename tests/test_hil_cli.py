@@ -47,7 +47,7 @@ def test_pid_step_json_log_and_plot(tmp_path):
 
 
 def test_rate_and_duration_flags():
-    proc = run_cli("hil", "--scenario", "tracking", "--duration", "1.5", "--rate-hz", "2000", "--json")
+    proc = run_cli("hil", "--scenario", "tracking", "--duration-s", "1.5", "--rate-hz", "2000", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["cycles"] == 3000 and out["rate_hz"] == 2000.0 and out["scenario"] == "tracking"
@@ -60,7 +60,7 @@ def test_unknown_scenario_one_line():
 
 
 def test_duration_before_the_evaluation_window_is_a_usage_error():
-    proc = run_cli("hil", "--scenario", "step", "--duration", "0.05")
+    proc = run_cli("hil", "--scenario", "step", "--duration-s", "0.05")
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("rtctl: duration 0.05 s ends before the evaluation of scenario step "
                                    "starts (t = 0.2 s)")

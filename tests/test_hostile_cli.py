@@ -1,7 +1,7 @@
-"""Hostile numeric arguments: `--rate-hz`, `--duration`, `--inject FAULT@T[:D]` and `ctl --timeout`
+"""Hostile numeric arguments: `--rate-hz`, `--duration-s`, `--inject FAULT@T[:D]` and `ctl --timeout-s`
 are checked by the argument parser (exit 2, one line) before anything is built or allocated.
 
-Regression test of issue 11, row 8 (`--rate-hz 1e9`, `--duration 1e308`, `--inject
+Regression test of issue 11, row 8 (`--rate-hz 1e9`, `--duration-s 1e308`, `--inject
 jump@1e308` gave MemoryError / OverflowError, exit 1). The fuzz feeds the parser numbers of
 every size and text that is not a number; whatever it accepts must lie in the documented
 range, and a short run with it must finish within its bound.
@@ -26,9 +26,9 @@ HOSTILE = settings(max_examples=300, derandomize=True, database=None, deadline=N
 
 @pytest.mark.parametrize("args", [
     ("hil", "--rate-hz", "1e9"), ("hil", "--rate-hz", "1e-9"), ("hil", "--rate-hz", "nan"),
-    ("hil", "--duration", "1e308"), ("hil", "--duration", "inf"), ("hil", "--duration", "-1"),
+    ("hil", "--duration-s", "1e308"), ("hil", "--duration-s", "inf"), ("hil", "--duration-s", "-1"),
     ("hil", "--inject", "jump@1e308"), ("hil", "--inject", "overrun@1:1e308"), ("hil", "--inject", "nan@nan"),
-    ("compare", "--rate-hz", "1e9"), ("ctl", "--timeout", "1e308", "status"),
+    ("compare", "--rate-hz", "1e9"), ("ctl", "--timeout-s", "1e308", "status"),
 ])
 def test_absurd_numbers_are_usage_errors_before_any_work(args):
     t0 = time.monotonic()
@@ -39,7 +39,7 @@ def test_absurd_numbers_are_usage_errors_before_any_work(args):
 
 
 def test_rate_and_duration_within_range_but_too_many_cycles_is_refused_before_allocation():
-    proc = run_main("hil", "--rate-hz", "20000", "--duration", "3600")
+    proc = run_main("hil", "--rate-hz", "20000", "--duration-s", "3600")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "cycles" in proc.stderr, proc.stderr
 
 
@@ -67,8 +67,8 @@ def parse(argv: list[str]):
 
 
 @HOSTILE
-@given(value=NUMBER_TEXT, which=st.sampled_from(["--rate-hz", "--duration", "inject-start",
-                                                 "inject-duration", "--timeout"]))
+@given(value=NUMBER_TEXT, which=st.sampled_from(["--rate-hz", "--duration-s", "inject-start",
+                                                 "inject-duration", "--timeout-s"]))
 def test_fuzz_numeric_arguments(capsys, value, which):
     from rtctl.config import LOOP_RATE_HZ_RANGE
     from rtctl.hil.plant.faults import MAX_FAULT_TIME_S
@@ -79,8 +79,8 @@ def test_fuzz_numeric_arguments(capsys, value, which):
             argv = ["hil", "--inject", f"jump@{value}"]
         elif which == "inject-duration":
             argv = ["hil", "--inject", f"rx-drop@0.1:{value}"]
-        elif which == "--timeout":
-            argv = ["ctl", "--timeout", value, "status"]
+        elif which == "--timeout-s":
+            argv = ["ctl", "--timeout-s", value, "status"]
         else:
             argv = ["hil", which, value]
         args = parse(argv)
@@ -90,10 +90,10 @@ def test_fuzz_numeric_arguments(capsys, value, which):
             return
         if which == "--rate-hz":
             assert LOOP_RATE_HZ_RANGE[0] <= args.rate_hz <= LOOP_RATE_HZ_RANGE[1]
-        elif which == "--duration":
-            assert 0 < args.duration <= MAX_TIME_S
-        elif which == "--timeout":
-            assert 0 < args.timeout <= 3600
+        elif which == "--duration-s":
+            assert 0 < args.duration_s <= MAX_TIME_S
+        elif which == "--timeout-s":
+            assert 0 < args.timeout_s <= 3600
         else:
             (spec,) = args.inject
             assert 0 <= spec.start_s <= MAX_FAULT_TIME_S
@@ -109,12 +109,12 @@ def test_accepted_arguments_give_a_run_that_ends(rate, start):
 
     with hostile("cli: accepted numbers run"):
         t0 = time.monotonic()
-        rc = main(["hil", "--scenario", "tracking", "--rate-hz", rate, "--duration", "0.2",
+        rc = main(["hil", "--scenario", "tracking", "--rate-hz", rate, "--duration-s", "0.2",
                    "--inject", f"jump@{start}", "--json"])
         assert rc in (0, 4) and time.monotonic() - t0 < 60.0
 
 
 def test_as_a_user_runs_it():
     """One of the above in a fresh interpreter: exit 2 and the usage line, no traceback."""
-    proc = run_cli("hil", "--rate-hz", "1e9", "--duration", "1e308", timeout=60)
+    proc = run_cli("hil", "--rate-hz", "1e9", "--duration-s", "1e308", timeout=60)
     assert proc.returncode == 2 and "error: argument --rate-hz" in proc.stderr and "Traceback" not in proc.stderr

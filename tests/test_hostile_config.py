@@ -106,7 +106,7 @@ def test_a_stiff_plant_within_every_key_bound_is_refused_by_the_substep_bound(tm
     except ConfigError as exc:
         cfg_err = str(exc)
     assert cfg_err is not None and cfg_err.startswith("x: plant: needs") and "sub-steps" in cfg_err
-    proc = run_main("hil", "--config", str(write(tmp_path, data)), "--duration", "0.5")
+    proc = run_main("hil", "--config", str(write(tmp_path, data)), "--duration-s", "0.5")
     assert_exit_2_naming(proc, "plant: needs")
 
 

@@ -277,7 +277,7 @@ def test_a_second_daemon_leaves_the_first_ones_log_alone(daemon, tmp_path):
     never truncates the live log."""
     before = daemon.log.read_bytes()[:4096]
     size = daemon.log.stat().st_size
-    proc = run_cli("run", "--socket", str(daemon.sock), "--log", str(daemon.log), "--duration", "1", timeout=60)
+    proc = run_cli("run", "--socket", str(daemon.sock), "--log", str(daemon.log), "--duration-s", "1", timeout=60)
     assert proc.returncode == 2 and "another rtctl is listening" in proc.stderr, proc.stderr
     time.sleep(0.3)
     after = daemon.log.read_bytes()
@@ -363,7 +363,7 @@ def test_a_request_queued_during_start_up_waits_for_the_first_cycles(tmp_path):
 
     sock, log = tmp_path / "s.sock", tmp_path / "r.csv"
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),
-                             "--socket", str(sock), "--log", str(log), "--duration", "2"],
+                             "--socket", str(sock), "--log", str(log), "--duration-s", "2"],
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
         end = time.monotonic() + 30

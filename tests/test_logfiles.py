@@ -37,10 +37,10 @@ def _one_line_exit_2(proc, *words: str) -> None:
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("logs")
-    hil = run_cli("hil", "--controller", "smc-sdob", "--scenario", "step", "--duration", "1.0",
+    hil = run_cli("hil", "--controller", "smc-sdob", "--scenario", "step", "--duration-s", "1.0",
                   "--log", str(tmp / "hil.csv"))
     assert hil.returncode == 0, hil.stderr
-    run = run_cli("run", "--duration", "1.0", "--socket", str(tmp / "ctl.sock"), "--log", str(tmp / "run.csv"),
+    run = run_cli("run", "--duration-s", "1.0", "--socket", str(tmp / "ctl.sock"), "--log", str(tmp / "run.csv"),
                   timeout=60)
     assert_daemon_ran(run)   # the logs are judged here, not the timing
     return {"hil": tmp / "hil.csv", "run": tmp / "run.csv"}
@@ -95,11 +95,11 @@ def test_mode_holds_whatever_the_umask(tmp_path):
 def test_an_existing_log_is_refused_then_replaced_with_overwrite(tmp_path):
     log = tmp_path / "run.csv"
     log.write_text("precious\n")
-    for args in (("hil", "--duration", "0.5"), ("run", "--duration", "0.5", "--socket", str(tmp_path / "s"))):
+    for args in (("hil", "--duration-s", "0.5"), ("run", "--duration-s", "0.5", "--socket", str(tmp_path / "s"))):
         proc = run_cli(*args, "--log", str(log))
         _one_line_exit_2(proc, str(log), "exists", "--overwrite")
         assert log.read_text() == "precious\n"
-    proc = run_cli("hil", "--duration", "0.5", "--log", str(log), "--overwrite")
+    proc = run_cli("hil", "--duration-s", "0.5", "--log", str(log), "--overwrite")
     assert proc.returncode == 0, proc.stderr
     assert read_metadata(log)["command"] == "hil" and len(pd.read_csv(log, **READ)) == 501
 
@@ -119,7 +119,7 @@ def _quick_refusal(*args: str, words: tuple[str, ...] = ()) -> None:
     ("--log", "/dev/full", ("/dev/full", "not a regular file")),
 ])
 def test_hil_output_paths_are_checked_before_the_run(option, path, words):
-    _quick_refusal("hil", "--realtime", "--duration", "30", option, path, words=words)
+    _quick_refusal("hil", "--realtime", "--duration-s", "30", option, path, words=words)
 
 
 def test_compare_out_in_proc_is_refused_before_the_runs():
@@ -128,7 +128,7 @@ def test_compare_out_in_proc_is_refused_before_the_runs():
 
 def test_run_log_on_dev_full_is_refused_before_the_run(tmp_path):
     sock = tmp_path / "s.sock"
-    _quick_refusal("run", "--duration", "30", "--socket", str(sock), "--log", "/dev/full")
+    _quick_refusal("run", "--duration-s", "30", "--socket", str(sock), "--log", "/dev/full")
     assert not sock.exists()
 
 
@@ -140,7 +140,7 @@ def test_a_symlinked_log_is_refused(tmp_path, command):
     link.symlink_to(target)
     extra = ("--socket", str(tmp_path / "s")) if command == "run" else ()
     for overwrite in ((), ("--overwrite",)):
-        proc = run_cli(command, "--duration", "0.5", *extra, "--log", str(link), *overwrite)
+        proc = run_cli(command, "--duration-s", "0.5", *extra, "--log", str(link), *overwrite)
         _one_line_exit_2(proc, "symbolic link")
         assert target.read_text() == "keep\n"
 
@@ -210,7 +210,7 @@ def test_rotation_keys_are_validated(tmp_path):
 
 
 def test_daemon_log_name_takes_the_utc_start_time(tmp_path):
-    proc = run_cli("run", "--duration", "0.3", "--socket", str(tmp_path / "s"),
+    proc = run_cli("run", "--duration-s", "0.3", "--socket", str(tmp_path / "s"),
                    "--log", str(tmp_path / "run-%Y%m%dT%H%M%SZ.csv"), timeout=60)
     assert_daemon_ran(proc)
     (log,) = tmp_path.glob("run-*Z.csv")

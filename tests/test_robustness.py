@@ -199,7 +199,7 @@ def test_bad_arguments_give_one_line_and_exit_2(args, needle):
 def test_unreachable_scheduler_gives_one_line_exit_3():
     pytest.importorskip("distributed")
     # port 9 (discard) on loopback: nothing listens, the connection is refused
-    p = run_cli("robustness", "--samples", "2", "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "2")
+    p = run_cli("robustness", "--samples", "2", "--dask", "tcp://127.0.0.1:9", "--dask-timeout-s", "2")
     assert p.returncode == 3, (p.returncode, p.stderr)
     lines = [x for x in p.stderr.splitlines() if x.strip() and not x.startswith("runs ")]
     assert len(lines) == 1 and "Dask scheduler" in lines[0], p.stderr
@@ -213,7 +213,7 @@ def test_unreachable_scheduler_fails_after_the_connect_timeout():
     pytest.importorskip("distributed")
     start = time.perf_counter()
     p = run_cli("robustness", "--samples", "2", "--scenario", "step", "--controller", "pid",
-                "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "1")
+                "--dask", "tcp://127.0.0.1:9", "--dask-timeout-s", "1")
     elapsed = time.perf_counter() - start
     assert p.returncode == 3 and "cannot reach the Dask scheduler" in p.stderr, p.stderr
     assert elapsed < 20.0, elapsed

@@ -80,10 +80,10 @@ def import_chains(stderr: str) -> dict[str, list[str]]:
 
 
 def rtctl_run(tmp: Path, *args: str) -> tuple[subprocess.CompletedProcess, list[str]]:
-    """`rtctl run ARGS --duration --socket --log` in a new interpreter; the run and its sys.modules."""
+    """`rtctl run ARGS --duration-s --socket --log` in a new interpreter; the run and its sys.modules."""
     modules = tmp / "sys_modules.json"
     proc = subprocess.run([sys.executable, "-X", "importtime", "-c", WRAPPER, str(modules), "run", *args,
-                           "--duration", str(DURATION_S), "--socket", str(tmp / "ctl.sock"),
+                           "--duration-s", str(DURATION_S), "--socket", str(tmp / "ctl.sock"),
                            "--log", str(tmp / "run.csv"), "--overwrite"],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert modules.exists(), f"rtctl exited without writing sys.modules (rc {proc.returncode}):\n{proc.stderr[-3000:]}"

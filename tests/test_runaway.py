@@ -337,7 +337,7 @@ def test_wrong_model_trips_in_the_daemon_and_pid_holds(tmp_path, controller):
     sock, log = tmp_path / "c.sock", tmp_path / "run.csv"
     target_mm = 56.25
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(path), "--controller",
-                             controller, "--socket", str(sock), "--log", str(log), "--duration", "30"],
+                             controller, "--socket", str(sock), "--log", str(log), "--duration-s", "30"],
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
         _wait_running(sock, proc)

@@ -110,7 +110,7 @@ def test_daemon_sends_status_on_each_state_change(tmp_path):
     # the daemon as the service runs it, SCHED_FIFO (conftest.daemon_config): this test is about
     # the STATUS= lines, not about a stalled shared host (the overrun trip has its own tests)
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(daemon_config(tmp_path)),
-                             "--duration", "6", "--socket", str(ctl_sock)],
+                             "--duration-s", "6", "--socket", str(ctl_sock)],
                             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 20

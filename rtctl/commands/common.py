@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+from pathlib import Path
 
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.text import first_line
@@ -26,6 +28,30 @@ def add_rate_arg(p: argparse.ArgumentParser) -> None:
 def add_controller_arg(p: argparse.ArgumentParser, default: str | None = "pid") -> None:
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=default,
                    help=f"controller (default: {default})")
+
+
+# Bounds of the campaign options (robustness, tune-robust, identify-study).
+MAX_SAMPLES = 1_000_000
+MAX_WORKERS = 1024
+
+
+def add_samples_arg(p: argparse.ArgumentParser, default: int, what: str = "Latin-hypercube samples") -> None:
+    p.add_argument("--samples", type=whole_number(1, MAX_SAMPLES), default=default, metavar="N",
+                   help=f"{what} (default: {default})")
+
+
+def add_seed_arg(p: argparse.ArgumentParser, default: int, what: str = "sampling seed") -> None:
+    p.add_argument("--seed", type=whole_number(0), default=default, metavar="S", help=f"{what} (default: {default})")
+
+
+def add_workers_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=whole_number(1, MAX_WORKERS), metavar="K",
+                   help="local worker processes (default: the CPUs available)")
+
+
+def add_duration_arg(p: argparse.ArgumentParser, what: str, parse=None) -> None:
+    """`--duration-s S` (seconds; by default at most a scenario's longest duration_s)."""
+    p.add_argument("--duration-s", type=parse or duration_float, metavar="S", help=what)
 
 
 def positive_float(text: str) -> float:
@@ -65,7 +91,7 @@ def whole_number(lo: int, hi: int | None = None):
 
 
 def duration_float(text: str) -> float:
-    """argparse type of `hil --duration`: seconds, at most a scenario's longest duration_s."""
+    """argparse type of `--duration-s`: seconds, at most a scenario's longest duration_s."""
     from rtctl.reference.scenario import MAX_TIME_S
 
     return bounded_float(0.0, MAX_TIME_S)(text)
@@ -81,3 +107,42 @@ def load(args: argparse.Namespace):
 def error(message: str) -> None:
     """The one line a user sees for a failure."""
     print(f"rtctl: {first_line(message, 'unknown error')}", file=sys.stderr)
+
+
+def input_file(path: str, what: str = "") -> Path:
+    """`path` as a readable regular file, or a ConfigError (one line, headed by the option
+    `what` when given) saying why not."""
+    from rtctl.core.schema import ConfigError
+
+    name = f"{what} {path}" if what else str(path)
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{name}: file not found")
+    if p.is_dir():
+        raise ConfigError(f"{name}: is a directory, not a file")
+    if not p.is_file():
+        raise ConfigError(f"{name}: not a regular file")
+    if not os.access(p, os.R_OK):
+        raise ConfigError(f"{name}: not readable")
+    return p
+
+
+MAX_JSON_BYTES = 256 << 20
+
+
+def read_json(path: str, what: str = "") -> object:
+    """The JSON document of file `path` (ConfigError, one line, if it is not one)."""
+    import json
+
+    from rtctl.core.schema import ConfigError
+
+    p = input_file(path, what)
+    name = f"{what} {path}" if what else str(path)
+    try:
+        if p.stat().st_size > MAX_JSON_BYTES:
+            raise ConfigError(f"{name}: larger than {MAX_JSON_BYTES >> 20} MiB; not a file of rtctl's")
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, ValueError) as exc:   # JSONDecodeError is a ValueError
+        raise ConfigError(f"{name}: not JSON: {exc}") from None

@@ -14,7 +14,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "Exit 0 when the daemon accepted it, 2 when it refused, 3 when unreachable.")
     add_config_arg(p)
     p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
-    p.add_argument("--timeout", type=bounded_float(0.0, 3600.0), default=5.0, metavar="S", help="reply timeout (default 5 s)")
+    p.add_argument("--timeout-s", type=bounded_float(0.0, 3600.0), default=5.0, metavar="S",
+                   help="seconds to wait for the reply (default: 5)")
     cmds = p.add_subparsers(dest="ctl_command", required=True, metavar="REQUEST")
     cmds.add_parser("status", help="controller, state, cycles, overruns, latency, position, current, faults")
     sw = cmds.add_parser("switch", help="switch the controller (bumpless)")
@@ -62,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
         error(str(exc))
         return EXIT_CONFIG
     try:
-        reply = request(socket_path(args), req, timeout_s=args.timeout)
+        reply = request(socket_path(args), req, timeout_s=args.timeout_s)
     except ControlSocketError as exc:
         error(str(exc))
         return EXIT_LINK

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, add_controller_arg, add_rate_arg, duration_float, load
+from rtctl.commands.common import add_config_arg, add_controller_arg, add_duration_arg, add_rate_arg, load
 from rtctl.core.text import dump_json, format_figure
 
 
@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="step", help="a shipped scenario's name (rtctl list scenarios) or a YAML path")
     add_config_arg(p)
     add_rate_arg(p)
-    p.add_argument("--duration", type=duration_float, metavar="S", help="seconds (default: the scenario's)")
+    add_duration_arg(p, "seconds (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="run against the wall clock instead of simulated time")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.add_argument("--log", metavar="CSV", help="write one row per cycle (`#` metadata lines, then the "
@@ -89,7 +89,7 @@ def _run_logged(args: argparse.Namespace, config, scenario):
                                 scenario=f"{scenario.name} ({scenario.source})", driver="loopback",
                                 start_s=time.time())
             write_header(log_file, meta, csv_header(log_ring(2).columns), name=f"log {args.log}")
-        run = run_hil(config, scenario, args.controller, rate_hz=args.rate_hz, duration_s=args.duration,
+        run = run_hil(config, scenario, args.controller, rate_hz=args.rate_hz, duration_s=args.duration_s,
                       realtime=args.realtime, faults=args.inject, log=log_file is not None)
         if log_file is not None and run.ring is not None:
             ring = run.ring

@@ -6,15 +6,10 @@ import argparse
 import shlex
 import sys
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, load, positive_float, whole_number
-from rtctl.core.text import dump_json
+from rtctl.commands.common import (add_config_arg, add_duration_arg, add_rate_arg, add_samples_arg, add_seed_arg,
+                                   add_workers_arg, load, positive_float)
 from rtctl.controllers import CONTROLLER_NAMES
-from rtctl.core.text import format_figure
-
-MAX_SAMPLES = 1_000_000
-
-
-MAX_WORKERS = 1024
+from rtctl.core.text import dump_json, format_figure
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,17 +25,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="controller (repeatable; default: all three)")
     p.add_argument("--scenario", action="append",
                    help="scenario name in configs/scenarios/ or a YAML path (repeatable; default: step)")
-    p.add_argument("--samples", type=whole_number(1, MAX_SAMPLES), default=200, help="Latin-hypercube samples (default: 200)")
-    p.add_argument("--seed", type=whole_number(0), default=1, help="sampling seed (default: 1)")
-    p.add_argument("--workers", type=whole_number(1, MAX_WORKERS), help="local worker processes (default: the CPUs available)")
+    add_samples_arg(p, 200)
+    add_seed_arg(p, 1)
+    add_workers_arg(p)
     add_config_arg(p)
     add_rate_arg(p)
-    p.add_argument("--duration", type=positive_float, help="seconds per run (default: the scenario's)")
+    add_duration_arg(p, "seconds per run (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", help="write report.md, campaign.json, samples.csv and figures")
     p.add_argument("--dask", metavar="ADDRESS", help="run on this Dask distributed scheduler "
                    "(e.g. tcp://host:8786) instead of local processes")
-    p.add_argument("--dask-timeout", type=positive_float, default=5.0, metavar="S",
+    p.add_argument("--dask-timeout-s", type=positive_float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler (default: 5)")
     p.add_argument("--variant", metavar="K", help="rerun sample K (0..samples-1 of this --samples and "
                    "--seed) alone, or 'nominal', and print its factors and every run's summary")
@@ -73,6 +68,11 @@ def main(args: argparse.Namespace) -> int:
         return _one_variant(args, config, scenarios, controllers)
     if args.write_variant:
         return _write_variant(args, config, scenarios)
+    if args.out:   # before the campaign: a report that cannot be written costs no run
+        from rtctl.studies.plotting import require_matplotlib
+        from rtctl.telemetry.logfile import check_output_dir
+        require_matplotlib("--out")
+        check_output_dir(args.out, "--out")
     if args.dask:
         from rtctl.studies.robustness import _import_distributed
         try:
@@ -85,8 +85,8 @@ def main(args: argparse.Namespace) -> int:
     progress = None if args.no_progress else ProgressBar(total)
     try:
         campaign = run_campaign(config, scenarios, controllers, args.samples, args.seed, workers=workers,
-                                dask_address=args.dask, dask_timeout_s=args.dask_timeout,
-                                rate_hz=args.rate_hz, duration_s=args.duration, progress=progress)
+                                dask_address=args.dask, dask_timeout_s=args.dask_timeout_s,
+                                rate_hz=args.rate_hz, duration_s=args.duration_s, progress=progress)
     except CampaignError as exc:
         error(str(exc))
         return EXIT_LINK
@@ -133,7 +133,7 @@ def _one_variant(args, config, scenarios, controllers) -> int:
     runs = []
     for sc in scenarios:
         v = select_variant(config, sc, args.variant, args.samples, args.seed)
-        for task in make_tasks(config, sc, controllers, [v], rate_hz=args.rate_hz, duration_s=args.duration):
+        for task in make_tasks(config, sc, controllers, [v], rate_hz=args.rate_hz, duration_s=args.duration_s):
             runs.append(run_task(task))
     out = {"sample": "nominal" if variant.index < 0 else variant.index, "samples": args.samples,
            "seed": args.seed, "values": dict(variant.values), "factors": dict(variant.factors), "runs": runs}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, positive_float
+from rtctl.commands.common import add_config_arg, add_duration_arg, positive_float
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -13,7 +13,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("run", help="run the controller daemon (real time; control socket, CSV log)",
                        description="Run the control loop in real time until SIGTERM/SIGINT, "
-                                   "`rtctl ctl stop` or --duration. Logs go to stderr.")
+                                   "`rtctl ctl stop` or --duration-s. Logs go to stderr.")
     add_config_arg(p)
     p.add_argument("--driver", choices=DRIVER_NAMES,
                    help="transport (default: the config's driver.type; loopback when none)")
@@ -24,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "strftime fields such as %%Y%%m%%dT%%H%%M%%SZ take the UTC start; rotated every "
                    "telemetry.rotate_mb; an existing file is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true", help="replace an existing log file")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: run until stopped)")
+    add_duration_arg(p, "stop after S seconds (default: run until stopped)", positive_float)
     p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
     p.add_argument("--initial-position-mm", type=float, metavar="MM",
                    help="loopback only: where the simulated piston starts (default: daemon.loopback_"
@@ -45,6 +45,6 @@ def main(args: argparse.Namespace) -> int:
     config = load(args)
     x0 = args.initial_position_mm * MM if args.initial_position_mm is not None else None
     options = RunOptions(driver=args.driver, port=args.port, controller=args.controller, log_path=args.log,
-                         duration_s=args.duration, socket_path=args.socket, initial_position_m=x0,
+                         duration_s=args.duration_s, socket_path=args.socket, initial_position_m=x0,
                          overwrite=args.overwrite)
     return run_daemon(config, options)
