@@ -366,6 +366,36 @@ def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command:
     return [out / "report.md", out / "campaign.json", out / "samples.csv", *figures]
 
 
+def check_campaign(agg: Any) -> None:
+    """ValueError naming the first thing missing unless `agg` has what the tables read of
+    `aggregate`'s result (a campaign.json read back)."""
+    number = (int, float, type(None))
+
+    def need(obj: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
+        if not isinstance(obj, dict) or key not in obj:
+            raise ValueError(f"{where}: no {key!r}")
+        if not isinstance(obj[key], kind) or isinstance(obj[key], bool):
+            raise ValueError(f"{where}.{key}: not the type a campaign has there")
+        return obj[key]
+
+    need(agg, "resolution_mm", (int, float), "campaign")
+    need(agg, "samples", int, "campaign")
+    need(agg, "controllers", list, "campaign")
+    for i, e in enumerate(need(agg, "results", list, "campaign")):
+        where = f"campaign.results[{i}]"
+        for key, kind in (("scenario", str), ("controller", str), ("samples", int), ("metrics", dict),
+                          ("not_available", list), ("worst", dict)):
+            need(e, key, kind, where)
+        need(e["worst"], "sample", int, f"{where}.worst")
+        for cnt in COUNTS:
+            if need(e, cnt.name, (dict, type(None)), where) is not None:
+                need(e[cnt.name], "samples", int, f"{where}.{cnt.name}")
+        for key in e["metrics"]:
+            for q in ("nominal", *(f"p{q}" for q in PERCENTILES), "max"):
+                need(e["metrics"][key], q, number, f"{where}.metrics.{key}")
+            need(e["metrics"][key], "missing", int, f"{where}.metrics.{key}")
+
+
 # The README's over-the-set results: (scenario, metric) rows, in order.
 HEADLINE: tuple[tuple[str, str], ...] = (
     ("step", "final_rms_error_mm"), ("step", "steady_state_error_mm"), ("step", "max_abs_error_mm"),
@@ -399,11 +429,3 @@ def headline_table(agg: dict[str, Any]) -> str:
             lines.append(f"| {scen} | {m.label} | {LABELS.get(name, name)} | " + " | ".join(cells)
                          + f" | {events} | {'-' if paper is None else f'{paper:g}'} |")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":   # python -m rtctl.studies.robustness_report CAMPAIGN.json: the README rows
-    import json
-    import sys
-
-    with open(sys.argv[1], encoding="utf-8") as f:
-        print(headline_table(json.load(f)))
