@@ -100,16 +100,16 @@ controllers:
   pid:
     # Paper gains, applied to normalised signals: error as a fraction of full
     # stroke, output as a fraction of rated current (docs/model.md 3.1), but for ki, lowered over
-    # the uncertainty set (python -m rtctl.studies.tuning_robust). The command subtracts the model's
+    # the uncertainty set (rtctl tune-robust). The command subtracts the model's
     # valve_null_bias_ma (so do the SMCs).
     kp: 2.0                          # paper; checked over the set
     ki: 0.3                          # 1/s; tuned over the set: the paper's 0.5 overshoots the tracking's 2.5 mm turn into the 1.5 mm soft zone (x1.4 disturbance, -0.33 mA bias: min 1.4996 mm; 0.3: 2.19 mm); the step's error at 3 s grows
     kd: 0.1                          # s; paper; checked over the set
     derivative_filter_ms: 10.0       # first-order filter on the derivative of the measurement; checked over the set
   smc-sob:
-    # Surface, c3, beta, phi: tuned by `python -m rtctl.studies.tuning` (one change at a time) on the
+    # Surface, c3, beta, phi: tuned by `rtctl tune` (one change at a time) on the
     # documented plant at 1 kHz, then checked over the uncertainty set; the observer's schedule
-    # (input_gain_error, gain_hold_ms) tuned over the set (`python -m rtctl.studies.tuning_robust`).
+    # (input_gain_error, gain_hold_ms) tuned over the set (`rtctl tune-robust`).
     surface: hydraulic               # c1 = a2, c2 = a3: s ~ a2 x position error, the ~450 Hz hydraulic mode left in place (placing the poles at 100 rad/s instead goes unstable)
     c3_1_s: 100.0                    # position-loop bandwidth, 5x below the spool's 1/tau_v = 500 rad/s; 50..200 all meet the targets, 200 doubles sum|du|
     beta_m_s3: 1.1e4                 # ~ sup|d| (Eq. 16): 31.4 m/s^3 per N of F_d x (150 + 80 + 3 x 40 N)
@@ -125,8 +125,8 @@ controllers:
       substeps: 4                    # 4 internal steps per period: sum|du| 38x lower than with 1; ~6 us per update
       model_valve_lag: true          # the observer's model sees the current through the nominal tau_v (docs/model.md 2 leaves it out): without it smc-sob fails at L = 3e4
   smc-sdob:
-    # As smc-sob except for the DOB and what it relieves (tuned by `python -m rtctl.studies.tuning` on the
-    # documented plant, the observer's schedule over the uncertainty set by rtctl.studies.tuning_robust).
+    # As smc-sob except for the DOB and what it relieves (tuned by `rtctl tune` on the documented
+    # plant, the observer's schedule over the uncertainty set by `rtctl tune-robust`).
     surface: hydraulic               # as smc-sob
     c3_1_s: 100.0                    # as smc-sob, so that the two differ by the DOB only
     beta_m_s3: 3000.0                # ~ sup|d - d^|: the turbulence above kd and the 0.3 Hz swing's lag

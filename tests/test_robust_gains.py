@@ -1,6 +1,6 @@
 """The shipped SMC gains over the uncertainty set: the observer's gains scheduled on the current
 (observers.py, `input_gain_error`) keep it on its sliding mode when the valve's flow gain differs
-from the model's; `rtctl.studies.tuning_robust` judges a candidate on many rigs."""
+from the model's; `rtctl tune-robust` (rtctl.studies.tuning_robust) judges a candidate on many rigs."""
 
 from __future__ import annotations
 

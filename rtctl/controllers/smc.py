@@ -12,7 +12,7 @@ innovation a2 (y - x1^), the error of the canonical state xi3 = x3 + a3 x2 + a2 
 surface leaves the lightly damped hydraulic mode (~450 Hz, just below the 500 Hz Nyquist limit
 of a 1 kHz loop) where it is and closes a position loop of bandwidth ~ c3 + beta/phi. The noisy
 estimates x2^, x3^ then cancel out of u. A surface that places those poles itself (cancelling
-the hydraulic mode) is not realisable at 1 kHz: see `python -m rtctl.studies.tuning`.
+the hydraulic mode) is not realisable at 1 kHz: see `rtctl tune`.
 """
 
 from __future__ import annotations

@@ -1,20 +1,19 @@
-"""Reproducible tuning study and loop-rate checks for smc-sob / smc-sdob.
+"""Reproducible tuning study and loop-rate checks for smc-sob / smc-sdob (`rtctl tune`).
 
-    python -m rtctl.studies.tuning [--config PATH] [--quick]
-
-checks the configured smc-sdob observer + DOB pair at the loop rate, then runs the paper's step
-and tracking scenarios on the loopback plant for the configured gains and for the variations
-that justify them (switching term, observer sub-steps, spool-lag model, L, variant, surface, c3,
-DOB bandwidth), one line per case. Off-line code: numpy and scipy are fine here.
+`study_lines` checks the configured smc-sdob observer + DOB pair at the loop rate, then runs
+the paper's step and tracking scenarios on the loopback plant for the configured gains and for
+the variations that justify them (switching term, observer sub-steps, spool-lag model, L,
+variant, surface, c3, DOB bandwidth), one line per case. Off-line code: numpy and scipy are
+fine here.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,7 +31,7 @@ from rtctl.studies.hil_run import evaluate, hil_loop, run_on_loopback
 from rtctl.telemetry.records import ArrayRecorder
 
 __all__ = ["CaseResult", "run_case", "CoupledCheck", "coupled_observer_check", "exact_zoh",
-           "main"]
+           "study_lines", "STUDIED"]
 
 
 @dataclass
@@ -192,38 +191,41 @@ def _fmt(v: Any) -> str:
     return f"{v:7.4g}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    from rtctl.config import default_config_path
+# The controllers whose gains the study varies (their sections of the config).
+STUDIED = ("smc-sob", "smc-sdob")
+
+
+def study_lines(config_path: str | Path, rate_hz: float | None = None, quick: bool = False) -> Iterator[str]:
+    """The study's output, a line at a time as each case completes. The config (a path or a
+    shipped name) is read and checked before the first line (ConfigError)."""
+    from rtctl.config import load_config_data, parse_config, resolve_config_path
     from rtctl.controllers.smc import make_smc
+    from rtctl.core.schema import ConfigError
     from rtctl.reference.scenario import load_scenario
-    from rtctl.core.schema import load_yaml
 
-    ap = argparse.ArgumentParser(prog="python -m rtctl.studies.tuning", description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(default_config_path()))
-    ap.add_argument("--quick", action="store_true", help="configured gains and switching terms only")
-    ap.add_argument("--rate-hz", type=float, default=None)
-    args = ap.parse_args(argv)
-
-    from rtctl.config import parse_config
-    data = load_yaml(args.config)
-    cfg = parse_config(data, args.config)
-    rate = args.rate_hz or cfg.loop.rate_hz
+    path = resolve_config_path(config_path)
+    data = load_config_data(path, (path.resolve(),))
+    cfg = parse_config(data, str(path))
+    sections = data.get("controllers") or {}
+    for name in STUDIED:
+        if not isinstance(sections.get(name), Mapping):
+            raise ConfigError(f"{path}: controllers: no {name} section (the study varies its gains)")
+    rate = rate_hz or cfg.loop.rate_hz
     limit = cfg.limits.current_limit_a
     scenarios = [load_scenario(n, cfg.plant.stroke_m) for n in ("step", "tracking")]
     m = third_order_model(cfg.model)
-    print(f"nominal model: a1 = {m.a1:.4g} 1/s^3, a2 = {m.a2:.4g} 1/s^2, a3 = {m.a3:.4g} 1/s, "
-          f"k_u = {m.k_u:.4g} m/s^3/A; omega_h = {m.omega_h_rad_s:.4g} rad/s, "
-          f"Nyquist = {math.pi * rate:.4g} rad/s at {rate:g} Hz")
+    yield (f"nominal model: a1 = {m.a1:.4g} 1/s^3, a2 = {m.a2:.4g} 1/s^2, a3 = {m.a3:.4g} 1/s, "
+           f"k_u = {m.k_u:.4g} m/s^3/A; omega_h = {m.omega_h_rad_s:.4g} rad/s, "
+           f"Nyquist = {math.pi * rate:.4g} rad/s at {rate:g} Hz")
     g = cfg.controllers["smc-sdob"]
     chk = coupled_observer_check(m, g.observer, g.dob_bandwidth_rad_s, 1.0 / rate)
-    print(f"smc-sdob observer + DOB on the nominal model at {rate:g} Hz: stable = {chk.stable}, "
-          f"accurate = {chk.accurate}, RMS |d - d^| = {chk.d_err_rms_m_s3:.4g} m/s^3, "
-          f"max |e1| = {chk.e1_max_m * 1e3:.4g} mm")
-    print(f"{'controller / case':50s} | step: rise_s  sse_mm  maxe_mm  sumdu_mA | "
-          f"track: maxe_mm  rms_mm  sumdu_mA | end-stop hits")
-    for name in ("smc-sob", "smc-sdob"):
-        base = data["controllers"][name]
-        for label, section in _variants(base, name, args.quick):
+    yield (f"smc-sdob observer + DOB on the nominal model at {rate:g} Hz: stable = {chk.stable}, "
+           f"accurate = {chk.accurate}, RMS |d - d^| = {chk.d_err_rms_m_s3:.4g} m/s^3, "
+           f"max |e1| = {chk.e1_max_m * 1e3:.4g} mm")
+    yield (f"{'controller / case':50s} | step: rise_s  sse_mm  maxe_mm  sumdu_mA | "
+           f"track: maxe_mm  rms_mm  sumdu_mA | end-stop hits")
+    for name in STUDIED:
+        for label, section in _variants(sections[name], name, quick):
             cells = []
             hits = ""
             for sc in scenarios:
@@ -234,9 +236,4 @@ def main(argv: list[str] | None = None) -> int:
                 hits += f" {r.end_stop_hits}" + (" FAULT" if r.fault else "")
                 keys = _STEP_KEYS if sc.step is not None else _TRACK_KEYS
                 cells.append(" ".join(_fmt(r.metrics.get(k)) for k in keys))
-            print(f"{name + ' / ' + label:50s} | {cells[0]} | {cells[1]} |{hits}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+            yield f"{name + ' / ' + label:50s} | {cells[0]} | {cells[1]} |{hits}"

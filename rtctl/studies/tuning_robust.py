@@ -1,8 +1,8 @@
 """Worst-case tuning over the uncertainty set: a candidate's gains are judged on many rigs.
 
-    python -m rtctl.studies.tuning_robust [--config PATH] [--controller NAME ...] [--scenario NAME ...]
-                                  [--samples N] [--seed S] [--workers K] [--set KEY=VALUE ...]
-                                  [--model KEY=VALUE ...] [--duration-s T] [--json]
+    rtctl tune-robust [--config FILE] [--controller NAME ...] [--scenario NAME ...]
+                      [--samples N] [--seed S] [--workers K] [--set KEY=VALUE ...]
+                      [--model KEY=VALUE ...] [--duration-s S] [--json]
 
 runs every (controller, scenario, variant) of a Latin hypercube of the config's `uncertainty:`
 set with the controllers designed on `model:` (only the simulated rig changes, as in
@@ -41,7 +41,6 @@ on step, step-raw, tracking, disturbance-step, nor of the PID on tracking and st
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -54,11 +53,11 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.core.text import first_line
 from rtctl.core.units import MA, MM
 
 __all__ = ["Candidate", "RunFigures", "run_figures", "evaluate_candidate", "read_log", "objective",
-           "summarise", "main", "LOST_MM", "FAIL_PENALTY", "TARGETS_MM"]
+           "summarise", "parse_overrides", "result_document", "report_lines", "LOST_MM", "FAIL_PENALTY",
+           "TARGETS_MM"]
 
 LOST_MM = 5.0          # step: error at the end beyond which the controller has lost the reference
 TRACK_LOST_MM = 30.0   # tracking: an error near the 35 mm amplitude is a runaway, not a lag
@@ -310,12 +309,13 @@ def objective(runs: Sequence[RunFigures]) -> float:
     return total
 
 
-def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """KEY=VALUE items as a mapping (a number, true/false, else the text); ValueError if one is not."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"tuning_robust: {item!r}: expected KEY=VALUE")
+            raise ValueError(f"{item!r}: expected KEY=VALUE")
         try:
             out[key] = float(value)
         except ValueError:
@@ -323,53 +323,17 @@ def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    from rtctl.config import default_config_path
+def result_document(runs: Sequence[RunFigures], cand: Candidate, samples: int, seed: int) -> dict[str, Any]:
+    """The campaign's result as one JSON-able object: the candidate, the objective, the summary."""
+    return {"samples": samples, "seed": seed, "candidate": {"gains": dict(cand.gains), "model": dict(cand.model)},
+            "objective": objective(runs), "summary": summarise(runs)}
 
-    ap = argparse.ArgumentParser(prog="python -m rtctl.studies.tuning_robust",
-                                 description=first_line(__doc__))
-    ap.add_argument("--config", default=str(default_config_path()))
-    ap.add_argument("--controller", action="append", default=None)
-    ap.add_argument("--scenario", action="append", default=None)
-    ap.add_argument("--samples", type=int, default=32)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--duration-s", type=float, default=None,
-                    help="shorten the runs (search only; a step keeps its final window)")
-    ap.add_argument("--set", action="append", default=[], metavar="CTL.KEY=VALUE")
-    ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--nominal", action="store_true", help="the documented plant only")
-    ap.add_argument("--first", type=int, default=0, help="resume from this variant index")
-    ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
-    ap.add_argument("--json-out", default=None, metavar="FILE", help="also write the JSON to FILE")
-    ap.add_argument("--log", default=None, metavar="FILE", help="append one JSON line per run")
-    ap.add_argument("--summarise", default=None, metavar="FILE",
-                    help="summarise the runs of a --log FILE instead of running")
-    args = ap.parse_args(argv)
-    if args.samples < 1 or args.workers < 1 or not 0 <= args.first < args.samples:
-        print("tuning_robust: --samples and --workers must be >= 1, --first in 0..samples-1",
-              file=sys.stderr)
-        return 2
-    controllers = args.controller or ["pid", "smc-sob", "smc-sdob"]
-    scenarios = args.scenario or ["step", "tracking"]
-    cand = Candidate(_parse_kv(args.set), _parse_kv(args.model))
-    if args.summarise:
-        runs = read_log(args.summarise)
-    else:
-        runs = evaluate_candidate(args.config, cand, controllers, scenarios, args.samples,
-                                  args.seed, args.workers, args.duration_s, args.nominal,
-                                  progress=True, log_path=args.log, first=args.first)
-    summary = summarise(runs)
-    obj = objective(runs)
-    doc = {"samples": args.samples, "seed": args.seed, "candidate": {"gains": cand.gains,
-           "model": cand.model}, "objective": obj, "summary": summary}
-    if args.json_out:
-        with open(args.json_out, "w", encoding="utf-8") as f:
-            json.dump(doc, f, indent=1)
-    if args.json:
-        print(json.dumps(doc, indent=1))
-        return 0
-    for c, per in summary.items():
+
+def report_lines(doc: Mapping[str, Any]) -> list[str]:
+    """`result_document` as text: a line per controller and scenario (p50/p95/worst of each
+    figure, the failures, the worst variant), then the objective."""
+    lines = []
+    for c, per in doc["summary"].items():
         for s, row in per.items():
             cells = []
             for k in ("max_error_mm", "final_rms_mm", "iae_mm_s", "sum_abs_du_ma"):
@@ -379,10 +343,6 @@ def main(argv: list[str] | None = None) -> int:
             fails = f"failed {row['failed']}/{row['runs']}"
             if row["failed"]:
                 fails += f" {row['causes']} variants {row['failed_variants'][:8]}"
-            print(f"{c:9s} {s:16s} {'  '.join(cells)}  {fails}  worst #{row['worst_variant']}")
-    print(f"objective {obj:.4g}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+            lines.append(f"{c:9s} {s:16s} {'  '.join(cells)}  {fails}  worst #{row['worst_variant']}")
+    lines.append(f"objective {doc['objective']:.4g}")
+    return lines
