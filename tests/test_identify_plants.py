@@ -9,7 +9,7 @@ each plant (with its water-flow disturbance) with the identified model: step ste
 S/D-Ob misses them even with the plant itself as its model (then the identified model must
 still beat the nominal one), or one that needs the hydraulic mode the log cannot show (bulk
 modulus and mass, held at nominal: the identified model with the plant's own must meet them).
-`python -m rtctl.studies.identification.study 8 2026` prints the per-plant table.
+`rtctl identify-study --samples 8 --seed 2026` prints the per-plant table.
 """
 
 from __future__ import annotations

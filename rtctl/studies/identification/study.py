@@ -4,20 +4,18 @@ For each plant drawn from the config's uncertainty set (the fit is not told it):
 `identify` scenario under PID on it, fit, validate on a PID run of the `tracking` reference
 with the flow off, then run S/D-Ob on the step and tracking scenarios (with the plant's
 water-flow disturbance) once with the shipped nominal model and once with the identified one.
-`python -m rtctl.studies.identification.study [N] [SEED]` prints the table.
+`rtctl identify-study [--samples N] [--seed S]` prints the table.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
-import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
 
-from rtctl.config import Config, default_config_path, load_config
+from rtctl.config import Config, load_config
 from rtctl.core.params import DisturbanceParams
 from rtctl.studies.robustness import process_pool
 from rtctl.studies.identification.fit import FitResult, held_spread, identify
@@ -102,8 +100,9 @@ def study_rows(config_path: str, n: int, seed: int, *, indices: Sequence[int] | 
 
 def table(rows: list[dict[str, Any]]) -> str:
     head = ("| plant | flow true / id (L/min) | err | bias true / id (mA) | tau true / id (ms) | delay | "
-            "val. fit | step ss err nominal / identified (mm) | tracking max err nominal / identified (mm) | fit s |")
-    lines = [head, "|" + "---|" * 10]
+            "val. fit | step ss err nominal / identified (mm) | tracking max err nominal / identified (mm) | "
+            "step / tracking with the plant as model (mm) | fit s |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         t, v = r["truth"], r["values"]
         lines.append(
@@ -116,19 +115,3 @@ def table(rows: list[dict[str, Any]]) -> str:
             + (f"{r['true']['step']:.4f} / {r['true']['tracking']:.3f} | " if r["true"] else "- | ")
             + f"{r['fit'].wall_s:.1f} |")
     return "\n".join(lines)
-
-
-def main(argv: list[str]) -> int:
-    n = int(argv[0]) if argv else 8
-    seed = int(argv[1]) if len(argv) > 1 else 2026
-    rows = []
-    for row in study_rows(str(default_config_path()), n, seed, workers=os.cpu_count() or 1,
-                          with_true_model=True):
-        rows.append(row)
-        print(table(rows[-1:]).splitlines()[-1], flush=True)
-    print(table(rows))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
