@@ -1,6 +1,6 @@
 # rtctl configuration: the USV water-jet test bed behind the DSP board on CAN.
 # Everything but `driver:` comes from testbed.yaml (`extends:`); docs/protocol.md explains each key.
-#   virtual DSP on slcan:  python -m rtctl.hil.dsp --config configs/can-dsp.yaml --transport slcan --port pty
+#   virtual DSP on slcan:  rtctl dsp --config can-dsp.yaml --transport slcan --port pty
 #   real board:            interface: socketcan, channel: can0 (or pcan, kvaser, ...)
 extends: testbed.yaml
 

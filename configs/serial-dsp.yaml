@@ -1,6 +1,6 @@
 # rtctl configuration: the USV water-jet test bed behind the DSP board on a serial link.
 # Everything but `driver:` comes from testbed.yaml (`extends:`); docs/protocol.md explains each key.
-#   virtual DSP:  python -m rtctl.hil.dsp --config configs/serial-dsp.yaml --transport serial --port pty
+#   virtual DSP:  rtctl dsp --config serial-dsp.yaml --transport serial --port pty
 #                 then set `port:` below (or pass --port) to the path it prints.
 extends: testbed.yaml
 

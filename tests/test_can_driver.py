@@ -125,7 +125,7 @@ def test_open_errors_are_one_line_driver_init_errors():
 
 
 def test_slcan_on_a_pty_to_the_dsp_process():
-    with DspProcess("--transport", "slcan", "--port", "pty", "--x0-mm", "30", "--node-id", "3",
+    with DspProcess("--transport", "slcan", "--port", "pty", "--initial-position-mm", "30", "--node-id", "3",
                     "--watchdog-ms", "2000") as p, \
             make_driver("can", interface="slcan", channel=p.port, bitrate=500000, node_id=3,
                         bus_sleep_after_open=0) as d:

@@ -323,7 +323,7 @@ def test_one_fault_script_gives_the_same_device_states_on_both_devices():
     lockstep_states, lockstep_frames = run_loopback()
     assert lockstep_states == EXPECTED_STATES
     assert lockstep_frames == EXPECTED_FRAMES
-    with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", "37.5", "--watchdog-ms",
+    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "37.5", "--watchdog-ms",
                     str(WATCHDOG_S * 1e3), *[f"--inject={spec}" for spec in INJECT]) as dsp:
         wall_states, wall_frames, gap = run_dsp(dsp)
     if gap >= WATCHDOG_S - SETTLE_S:

@@ -25,6 +25,8 @@ WATCHDOG_S = 0.1
 class DspProcess:
     """`python -m rtctl.hil.dsp ... --port pty` in a subprocess; its event lines in a queue."""
 
+    COMMAND: tuple[str, ...] = ("-m", "rtctl.hil.dsp.cli")   # `rtctl dsp`: ("-m", "rtctl", "dsp")
+
     def __init__(self, *args: str) -> None:
         # SCHED_FIFO, as the real DSP's firmware runs unpreempted: on a shared machine a plain
         # process is preempted for milliseconds, which a test of the wire must not take for a
@@ -32,7 +34,7 @@ class DspProcess:
         # shares the DSP's two CPUs and must not be preempted by the device it serves.
         if "--sched-fifo" not in args:
             args = (*args, "--sched-fifo", "49")
-        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl.hil.dsp.cli", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, *self.COMMAND, *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         ready = self.proc.stdout.readline()
@@ -247,7 +249,7 @@ def test_bad_port_gives_one_line_error():
     out = subprocess.run([sys.executable, "-m", "rtctl.hil.dsp", "--transport", "serial", "--port",
                           "/nonexistent/tty"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
-    assert out.stderr.startswith("dsp: error:") and out.stderr.count("\n") == 1
+    assert out.stderr.startswith("rtctl: ") and out.stderr.count("\n") == 1
     assert "Traceback" not in out.stderr
 
 
@@ -267,7 +269,7 @@ CONTROLLER = textwrap.dedent("""
 
 
 def test_sigkill_of_the_controller_puts_the_dsp_in_its_safe_state():
-    with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", "30",
+    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "30",
                     "--watchdog-ms", str(WATCHDOG_S * 1e3)) as dsp:
         ctl = subprocess.Popen([sys.executable, "-c", CONTROLLER, dsp.port], cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -199,7 +199,7 @@ def test_dsp_stall_holds_the_valve_and_then_obeys():
 
 @pytest.mark.parametrize("spec, words", [
     ("smoke@1", "argument --inject: fault 'smoke@1': unknown fault 'smoke'"),
-    ("overrun@1", "dsp: error: fault overrun@1: an overrun is a host-side fault"),
+    ("overrun@1", "rtctl: fault overrun@1: an overrun is a host-side fault"),
 ])
 def test_dsp_refuses_bad_faults_with_exit_2(spec, words):
     import subprocess

@@ -267,7 +267,7 @@ class Stall(SerialDriver):
 def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tuple[float, float] | None = None):
     """The loop (PID, a 30 -> 50 mm step from 0.1 s) with the config's safety against the DSP."""
     cfg = load_config(cfg_path)
-    args = ["--config", str(cfg_path), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+    args = ["--config", str(cfg_path), "--transport", "serial", "--port", "pty", "--initial-position-mm", "30",
             "--watchdog-ms", str(WATCHDOG_S * 1e3), *[f"--inject={s}" for s in inject]]
     with DspProcess(*args) as dsp:
         # a starved DSP process may take seconds to send its first frame: not what is under test
@@ -476,7 +476,7 @@ def daemon(serial_cfg: Path, port: str, tmp: Path) -> tuple[subprocess.Popen, Pa
 
 
 def test_serial_sigterm_and_sigkill_of_the_controller(serial_cfg, tmp_path):
-    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--initial-position-mm", "30",
                     "--watchdog-ms", str(WATCHDOG_S * 1e3)) as dsp:
         proc, _ = daemon(serial_cfg, dsp.port, tmp_path)
         dsp.wait_event(state="ENABLED")
@@ -508,7 +508,7 @@ def test_serial_sigterm_and_sigkill_of_the_controller(serial_cfg, tmp_path):
 
 def test_serial_daemon_latch_status_and_reset(serial_cfg, tmp_path):
     from test_daemon import ctl
-    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
+    with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--initial-position-mm", "30",
                     "--watchdog-ms", str(WATCHDOG_S * 1e3),
                     "--inject", f"rx-drop@0.8:{(SERIAL['stale'] + 4) * SP}") as dsp:   # beyond the stale limit
         proc, sock = daemon(serial_cfg, dsp.port, tmp_path)

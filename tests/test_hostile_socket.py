@@ -341,7 +341,7 @@ def test_a_lost_link_ends_the_daemon_with_exit_3(tmp_path):
                                    # a loaded host delays frames: only the link loss may end this run
                                    "safety": {"overrun_trip_periods": 1000, "stale_periods": 100}}))
     with DspProcess("--config", str(CONFIGS / "serial-dsp.yaml"), "--transport", "serial", "--port", "pty",
-                    "--x0-mm", "30") as dsp:
+                    "--initial-position-mm", "30") as dsp:
         d = Daemon(tmp_path, "--port", dsp.port, config=cfg)
         try:
             dsp.proc.kill()

@@ -70,7 +70,7 @@ def test_identification_over_serial_matches_loopback(tmp_path):
     sc = load_scenario("identify", cfg.plant.stroke_m)
     sock, log = tmp_path / "ctl.sock", tmp_path / "serial.csv"
     with DspProcess("--config", str(cfg_path), "--transport", "serial", "--port", "pty",
-                    "--x0-mm", "37.5", "--watchdog-ms", "500") as dsp:
+                    "--initial-position-mm", "37.5", "--watchdog-ms", "500") as dsp:
         with open(tmp_path / "daemon.err", "w") as err:
             proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(cfg_path),
                                      "--port", dsp.port, "--socket", str(sock), "--log", str(log)],

@@ -113,7 +113,7 @@ def assert_no_simulated_world(proc: subprocess.CompletedProcess, modules: list[s
 
 
 def test_serial_run_imports_no_simulator(tmp_path):
-    with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", str(X0_MM),
+    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", str(X0_MM),
                     "--watchdog-ms", str(DSP_WATCHDOG_MS)) as dsp:
         proc, modules = rtctl_run(tmp_path, "--config", str(relaxed_config(tmp_path, "serial-dsp.yaml")),
                                   "--port", dsp.port)
@@ -125,7 +125,7 @@ def test_serial_run_imports_no_simulator(tmp_path):
 def test_can_run_imports_no_simulator(tmp_path):
     # python-can's slcan bus sleeps 2 s after opening by default: not needed on a pty.
     cfg = relaxed_config(tmp_path, "can-dsp.yaml", "driver: {bus_sleep_after_open: 0}\n")
-    with DspProcess("--transport", "slcan", "--port", "pty", "--x0-mm", str(X0_MM),
+    with DspProcess("--transport", "slcan", "--port", "pty", "--initial-position-mm", str(X0_MM),
                     "--watchdog-ms", str(DSP_WATCHDOG_MS)) as dsp:
         proc, modules = rtctl_run(tmp_path, "--config", str(cfg), "--port", dsp.port)
         assert_ran_against_the_dsp(proc, dsp, tmp_path / "run.csv")

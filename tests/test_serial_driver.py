@@ -17,7 +17,7 @@ from tests.test_dsp import DspProcess, spin, spin_until
 
 @pytest.fixture(scope="module")
 def dsp():
-    with DspProcess("--transport", "serial", "--port", "pty", "--x0-mm", "30", "--watchdog-ms", "2000") as p:
+    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "30", "--watchdog-ms", "2000") as p:
         yield p
 
 

@@ -145,7 +145,7 @@ def _dsp_realtime(tid: int) -> None:
 
 
 def _dsp_args(cfg_path: Path, transport: str) -> list[str]:
-    return ["--config", str(cfg_path), "--transport", transport, "--port", "pty", "--x0-mm", str(X0 * 1e3),
+    return ["--config", str(cfg_path), "--transport", transport, "--port", "pty", "--initial-position-mm", str(X0 * 1e3),
             "--force-n", str(FORCE_N), "--watchdog-ms", "500"]
 
 

@@ -1,4 +1,4 @@
-"""`python -m rtctl.hil.dsp`: the virtual DSP's command line (hil/dsp/cli.py)."""
+"""`python -m rtctl.hil.dsp ARGS`: the same as `rtctl dsp ARGS` (hil/dsp/cli.py)."""
 
 from rtctl.hil.dsp.cli import main
 

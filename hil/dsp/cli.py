@@ -1,37 +1,36 @@
 """Virtual DSP: the simulated servo behind the real wire protocol, in its own real-time loop.
 
-    python -m rtctl.hil.dsp --transport serial --port pty          # makes a pty, prints its path
-    python -m rtctl.hil.dsp --transport serial --port /dev/ttyUSB0 --baud 921600
-    python -m rtctl.hil.dsp --transport slcan --port pty           # an slcan adapter on a pty
-    python -m rtctl.hil.dsp --transport can --interface socketcan --channel vcan0
+    rtctl dsp --transport serial --port pty          # makes a pty, prints its path
+    rtctl dsp --transport serial --port /dev/ttyUSB0 --baud 921600
+    rtctl dsp --transport slcan --port pty           # an slcan adapter on a pty
+    rtctl dsp --transport can --interface socketcan --channel vcan0
 
-The loop runs on absolute deadlines of time.monotonic at `--loop-rate-hz`: it
-drains the link, applies the last valid command (zero-order hold), steps the
-plant one period, and sends FEEDBACK every 1/feedback-rate and HEARTBEAT every
-1/heartbeat-rate. Its watchdog: while ENABLED, no valid new command for
-`--watchdog-ms` puts the valve at the safe current, latches FAULT_WATCHDOG and
-enters SAFE_FAULT, which only a command with enable = 0 (then enable = 1) leaves.
+(`python -m rtctl.hil.dsp ...` is the same command.) The loop runs on absolute deadlines of
+time.monotonic at `--loop-rate-hz`: it drains the link, applies the last valid command
+(zero-order hold), steps the plant one period, and sends FEEDBACK every 1/feedback-rate and
+HEARTBEAT every 1/heartbeat-rate. Its watchdog: while ENABLED, no valid new command for
+`--watchdog-ms` puts the valve at the safe current, latches FAULT_WATCHDOG and enters
+SAFE_FAULT, which only a command with enable = 0 (then enable = 1) leaves.
 
 Events (ready, state changes, exit) are printed as one `dsp: key=value ...` line each.
 
-This module is the command line (the only part that reads an rtctl config); the device
-logic is rtctl.hil.plant.device, the firmware and its loop rtctl.hil.dsp.runner, the links
+This module is the program behind `rtctl dsp` (rtctl/commands/dsp.py parses its options into
+DspOptions; this is the only part that reads an rtctl config); the device logic is
+rtctl.hil.plant.device, the firmware and its loop rtctl.hil.dsp.runner, the links
 rtctl.hil.dsp.links over the ports of rtctl.hil.dsp.ports, the injected faults
 rtctl.hil.dsp.faults.
 """
 
 from __future__ import annotations
 
-import argparse
-import logging
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 from rtctl.drivers.wire import protocol
-from rtctl.drivers.base import DriverError
-from rtctl.hil.plant.faults import FaultSpec, parse_fault
+from rtctl.hil.plant.faults import FaultSpec
 from rtctl.hil.dsp.faults import FaultyLink
 from rtctl.hil.dsp.links import CanLink, SerialLink, SlcanLink
 from rtctl.hil.dsp.ports import open_port
@@ -39,52 +38,35 @@ from rtctl.hil.dsp.runner import DspCore, DspSettings, Link, run
 from rtctl.runtime import rt_os
 from rtctl.config.daemon import RtSettings
 from rtctl.core.params import DisturbanceParams
-from rtctl.core.units import MM, MS
+from rtctl.core.schema import ConfigError
+from rtctl.core.units import MM
+
+__all__ = ["DspOptions", "make_core", "open_dsp", "serve", "CanLink", "SerialLink", "SlcanLink", "DspCore",
+           "DspSettings", "run"]
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.hil.dsp", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="rtctl config (plant, encoder, limits, driver): a path or a shipped "
-                    "name such as serial-dsp.yaml (rtctl list configs); default the shipped testbed.yaml")
-    ap.add_argument("--transport", choices=("serial", "slcan", "can"), required=True)
-    ap.add_argument("--port", help="serial/slcan: device path, pyserial URL, or 'pty' to make one")
-    ap.add_argument("--baud", type=int, help="serial/slcan baud rate (default: config or 921600)")
-    ap.add_argument("--interface", help="can: python-can interface (default: config or socketcan)")
-    ap.add_argument("--channel", help="can: python-can channel (vcan0, can0, ...)")
-    ap.add_argument("--bitrate", type=int, help="can: bit rate (default: config's)")
-    ap.add_argument("--node-id", type=int, help="CAN node id (default: config's driver.node_id or 1)")
-    ap.add_argument("--loop-rate-hz", type=float, default=1000.0, help="plant step rate")
-    ap.add_argument("--feedback-rate-hz", type=float, help="default: the config's loop.rate_hz")
-    ap.add_argument("--heartbeat-rate-hz", type=float, default=10.0)
-    ap.add_argument("--watchdog-ms", type=float, default=100.0)
-    ap.add_argument("--x0-mm", type=float, default=0.0, help="initial piston position")
-    ap.add_argument("--force-n", type=float, default=0.0, help="constant disturbance force")
-    ap.add_argument("--duration-s", type=float, help="stop after this long (default: run until signalled)")
-    ap.add_argument("--inject", metavar="FAULT@SECONDS[:DURATION]", action="append", default=[],
-                    type=_fault_arg, help="inject a fault, SECONDS after the host first enables the "
-                    "valve (repeatable; see FaultyLink)")
-    ap.add_argument("--fault-seed", type=int, default=0, help="seed of the injected bit errors")
-    ap.add_argument("--sched-fifo", type=_priority, default=0, metavar="PRIO",
-                    help="run SCHED_FIFO at priority 1-99, as the real DSP's firmware runs unpreempted "
-                         "(needs CAP_SYS_NICE; refused: a warning and on without it; default 0: off)")
-    return ap
+@dataclass(frozen=True)
+class DspOptions:
+    """What the virtual DSP is started with (SI units; None: the config's value)."""
 
-
-def _priority(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"a priority 0-99, got {text!r}")
-    return value
-
-
-def _fault_arg(text: str) -> FaultSpec:
-    try:
-        return parse_fault(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    transport: str                      # serial, slcan or can
+    config: str | None = None           # rtctl config: a path or a shipped name (default testbed.yaml)
+    port: str | None = None             # serial/slcan: a device path, pyserial URL or "pty"
+    baud: int | None = None
+    interface: str | None = None        # can: python-can interface
+    channel: str | None = None
+    bitrate: int | None = None
+    node_id: int | None = None
+    loop_rate_hz: float = 1000.0        # the plant's step rate
+    feedback_rate_hz: float | None = None
+    heartbeat_rate_hz: float = 10.0
+    watchdog_s: float = 0.1
+    initial_position_m: float = 0.0
+    force_n: float = 0.0                # constant disturbance force
+    duration_s: float | None = None     # None: until SIGTERM/SIGINT
+    faults: Sequence[FaultSpec] = ()
+    seed: int = 0                       # of the injected bit errors
+    sched_fifo_priority: int = 0        # 0: off
 
 
 def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None = None,
@@ -98,36 +80,44 @@ def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None =
     return DspCore(cfg.plant, cfg.encoder, s, send, **kw)  # type: ignore[arg-type]
 
 
-def _setup(args: argparse.Namespace) -> tuple[DspCore, Link]:
+def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
+    """The core on the config's plant and its link, opened (ConfigError for what the options
+    or the config get wrong; the port's or bus's own error when it cannot be opened)."""
     from rtctl.config import default_config_path, load_config
 
-    cfg = load_config(args.config or default_config_path())
+    cfg = load_config(o.config or default_config_path())
+    if not 0.0 <= o.initial_position_m <= cfg.plant.stroke_m:
+        raise ConfigError(f"--initial-position-mm {o.initial_position_m / MM:g}: outside the stroke, "
+                          f"0..{cfg.plant.stroke_m / MM:g} mm")
     opts = dict(cfg.driver.options)
-    node_id = args.node_id if args.node_id is not None else int(opts.get("node_id", 1))
+    node_id = o.node_id if o.node_id is not None else int(opts.get("node_id", 1))
+    feedback_hz = o.feedback_rate_hz or min(cfg.loop.rate_hz, o.loop_rate_hz)
+    for name, hz in (("--feedback-rate-hz", feedback_hz), ("--heartbeat-rate-hz", o.heartbeat_rate_hz)):
+        if hz > o.loop_rate_hz:
+            raise ConfigError(f"{name} {hz:g}: above the DSP's loop rate (--loop-rate-hz {o.loop_rate_hz:g})")
     settings = DspSettings(
-        node_id=node_id, loop_rate_hz=args.loop_rate_hz,
-        feedback_rate_hz=args.feedback_rate_hz or min(cfg.loop.rate_hz, args.loop_rate_hz),
-        heartbeat_rate_hz=args.heartbeat_rate_hz, watchdog_s=args.watchdog_ms * MS,
-        safe_current_a=cfg.limits.safe_current_a, x0_m=args.x0_mm * MM)
-    if args.transport == "can":
-        channel = args.channel or opts.get("channel")
+        node_id=node_id, loop_rate_hz=o.loop_rate_hz, feedback_rate_hz=feedback_hz,
+        heartbeat_rate_hz=o.heartbeat_rate_hz, watchdog_s=o.watchdog_s,
+        safe_current_a=cfg.limits.safe_current_a, x0_m=o.initial_position_m)
+    if o.transport == "can":
+        channel = o.channel or opts.get("channel")
         if not channel:
-            raise ValueError("--channel is required for --transport can")
-        link: Link = CanLink(args.interface or str(opts.get("interface", "socketcan")), str(channel),
-                             args.bitrate or opts.get("bitrate"), node_id)
+            raise ConfigError("--channel is required for --transport can")
+        link: Link = CanLink(o.interface or str(opts.get("interface", "socketcan")), str(channel),
+                             o.bitrate or opts.get("bitrate"), node_id)
     else:
-        if not args.port:
-            raise ValueError(f"--port is required for --transport {args.transport}")
-        port, path = open_port(args.port, args.baud or int(opts.get("baud", 921600)))
-        link = SerialLink(port, path) if args.transport == "serial" else SlcanLink(port, path, node_id)
-    core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
-                   disturbance=DisturbanceParams(constant_n=args.force_n), on_event=_print_event)
-    if args.inject:
-        try:
-            link = FaultyLink(link, core, args.inject, args.fault_seed)
-        except ValueError:
-            link.close()
-            raise
+        if not o.port:
+            raise ConfigError(f"--port is required for --transport {o.transport}")
+        port, path = open_port(o.port, o.baud or int(opts.get("baud", 921600)))
+        link = SerialLink(port, path) if o.transport == "serial" else SlcanLink(port, path, node_id)
+    try:
+        core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
+                       disturbance=DisturbanceParams(constant_n=o.force_n), on_event=_print_event)
+        if o.faults:
+            link = FaultyLink(link, core, list(o.faults), o.seed)
+    except ValueError:
+        link.close()
+        raise
     return core, link
 
 
@@ -135,17 +125,11 @@ def _print_event(line: str) -> None:
     print(f"dsp: {line}", flush=True)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        core, link = _setup(args)
-    except Exception as exc:  # config, port or bus errors: one line, no traceback
-        text = str(exc).strip().splitlines()
-        print(f"dsp: error: {text[0] if text else type(exc).__name__}", file=sys.stderr)
-        return 2
-    if args.sched_fifo:   # before `run` starts its threads: they inherit the policy
-        logging.basicConfig(stream=sys.stderr, format="dsp: warning: %(message)s")
-        rt_os.apply(RtSettings(sched_fifo_priority=args.sched_fifo, gc_freeze=False))  # warns if refused
+def serve(core: DspCore, link: Link, o: DspOptions) -> None:
+    """Run the DSP until SIGTERM/SIGINT or `o.duration_s`, printing its events; close the link.
+    Raises what the link raised (OSError, DriverError, ValueError) after the exit line."""
+    if o.sched_fifo_priority:   # before `run` starts its threads: they inherit the policy
+        rt_os.apply(RtSettings(sched_fifo_priority=o.sched_fifo_priority, gc_freeze=False))  # warns if refused
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -154,18 +138,19 @@ def main(argv: list[str] | None = None) -> int:
                  f"loop_hz={s.loop_rate_hz:g} feedback_hz={core.param(protocol.PARAM_FEEDBACK_RATE_HZ):g} "
                  f"heartbeat_hz={core.param(protocol.PARAM_HEARTBEAT_RATE_HZ):g} "
                  f"watchdog_s={s.watchdog_s:g}")
-    code = 0
     try:
-        run(core, link, stop, args.duration_s)
-    except (OSError, DriverError, ValueError) as exc:
-        text = str(exc).strip().splitlines()
-        print(f"dsp: error: {text[0] if text else type(exc).__name__}", file=sys.stderr)
-        code = 1
+        run(core, link, stop, o.duration_s)
     finally:
         link.close()
-    _print_event(f"event=exit rx_ok={core.rx_ok} rx_errors={core.rx_errors} "
-                 f"watchdog_trips={core.watchdog_trips} overruns={core.overruns} plant_periods={core.plant_steps}")
-    return code
+        _print_event(f"event=exit rx_ok={core.rx_ok} rx_errors={core.rx_errors} watchdog_trips="
+                     f"{core.watchdog_trips} overruns={core.overruns} plant_periods={core.plant_steps}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`rtctl dsp ARGS` (the options are rtctl/commands/dsp.py's)."""
+    from rtctl.cli import main as rtctl_main
+
+    return rtctl_main(["dsp", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
