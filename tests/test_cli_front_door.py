@@ -122,6 +122,9 @@ BAD = [
     # the renamed options of the existing commands, and outputs checked before the run
     (["robustness", "--duration-s", "1e9"], "--duration-s"),
     (["robustness", "--samples", "2", "--out", "{txt}"], "--out"),
+    (["robustness", "--samples", "2", "--write-variant", "1", "{tmp}"], "--write-variant"),
+    (["identify", "{txt}", "--model-out", "{tmp}/no/such/m.yaml"], "does not exist"),
+    (["identify", "{txt}", "--out", "/proc/no-such-dir"], "--out"),
     (["ctl", "--timeout-s", "1e308", "status"], "--timeout-s"),
     (["run", "--duration-s", "-1"], "--duration-s"),
 ]

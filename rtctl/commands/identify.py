@@ -43,6 +43,15 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
             model = model or out / "model.yaml"
     if model is not None and model.is_dir():
         raise ConfigError(f"--model-out {model}: is a directory")
+    # before the fit: an output that cannot be written costs no fit
+    if plots is not None:
+        from rtctl.studies.plotting import require_matplotlib
+        from rtctl.telemetry.logfile import check_output_dir
+        require_matplotlib("--out")
+        check_output_dir(plots, "--out")
+    if model is not None:
+        from rtctl.telemetry.logfile import check_output_path
+        check_output_path(model, "--model-out" if args.model_out else "--out", overwrite=True)
     return model, plots
 
 

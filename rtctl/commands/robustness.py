@@ -155,8 +155,11 @@ def _one_variant(args, config, scenarios, controllers) -> int:
 def _write_variant(args, config, scenarios) -> int:
     from rtctl.studies.robustness import select_variant, write_variant
 
+    from rtctl.telemetry.logfile import check_output_path
+
     spec, path = args.write_variant
     variant = select_variant(config, scenarios[0], spec, args.samples, args.seed)
+    check_output_path(path, "--write-variant", overwrite=True)
     written = write_variant(config, scenarios, variant, path)
     scen = [str(p) for p in written[1:]] or [sc.source for sc in scenarios]
     print(f"wrote {', '.join(str(p) for p in written)}")
