@@ -17,8 +17,8 @@ from rtctl.controllers.base import Controller
 from rtctl.runtime.loop import ControlLoop, finite_position
 from rtctl.reference import RefSample
 from rtctl.reference.program import ReferenceProgram
-from rtctl.runtime.supervisor import (ARMED, FAULT, RUNNING, STOPPING, Supervisor,
-                              controller_id)
+from rtctl.controllers import controller_id
+from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING, STOPPING, Supervisor
 from rtctl.telemetry.writer import TelemetryRing
 
 DT = 1e-3

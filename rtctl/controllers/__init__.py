@@ -25,6 +25,11 @@ _FIELDS = {"pid": "pid", "smc-sob": "smc_sob", "smc-sdob": "smc_sdob"}   # name 
 Gains = Union["PIDGains", "SmcConfig"]
 
 
+def controller_id(name: str) -> int:
+    """Index of a controller in CONTROLLER_NAMES (the telemetry's ctl_id), -1 if unknown."""
+    return CONTROLLER_NAMES.index(name) if name in CONTROLLER_NAMES else -1
+
+
 def _unknown(name: str) -> str:
     return f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}"
 

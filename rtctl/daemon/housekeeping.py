@@ -16,7 +16,7 @@ from rtctl.core.fault import LINK
 from rtctl.runtime.sdnotify import status_for_event
 
 if TYPE_CHECKING:
-    from rtctl.daemon.service import Daemon
+    from rtctl.daemon.parts import DaemonParts
 
 log = logging.getLogger("rtctl.daemon.service")   # the daemon's log: one logger for its threads
 
@@ -34,7 +34,7 @@ def loop_healthy(d_cycles: int, d_overruns: int, max_miss_fraction: float) -> bo
 class Housekeeping:
     """The housekeeping of one daemon; `start` runs `run` in its own thread, `stop` ends it."""
 
-    def __init__(self, daemon: Daemon) -> None:
+    def __init__(self, daemon: DaemonParts) -> None:
         self.daemon = daemon
         self.stop_event = threading.Event()
         self.ready_sent = False    # READY=1 went out (before it, READY's STATUS says it all)

@@ -12,13 +12,14 @@ from rtctl.core.schema import ConfigError
 from rtctl.core.units import MM
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.daemon.control_socket import RequestError
+from rtctl.daemon.status import daemon_status
 from rtctl.reference import RefSample
 from rtctl.reference.program import ReferenceProgram
 from rtctl.reference.scenario import load_scenario, make_reference  # imported here, not by the first request
 from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING, Request
 
 if TYPE_CHECKING:
-    from rtctl.daemon.service import Daemon
+    from rtctl.daemon.parts import DaemonParts
 
 COMMANDS = ("status", "switch", "reference", "stop", "reset")
 
@@ -27,7 +28,7 @@ class ControlRequests:
     """`handle` serves one request to `daemon`: status, switch, reference, stop, reset.
     Malformed or refused requests raise RequestError (one line)."""
 
-    def __init__(self, daemon: Daemon) -> None:
+    def __init__(self, daemon: DaemonParts) -> None:
         self.daemon = daemon
         self.supervisor = daemon.supervisor
         self.cfg = daemon.cfg
@@ -37,7 +38,7 @@ class ControlRequests:
         cmd = req["cmd"]
         if cmd == "status":
             _only(req, ())
-            return self.daemon.status()
+            return daemon_status(self.daemon)
         if cmd == "switch":
             _only(req, ("controller",))
             return self._switch(req.get("controller"))

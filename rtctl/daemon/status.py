@@ -11,10 +11,10 @@ from rtctl.runtime.supervisor import STATE_NAMES
 from rtctl.core.units import MA, MM
 
 if TYPE_CHECKING:
-    from rtctl.daemon.service import Daemon
+    from rtctl.daemon.parts import DaemonParts
 
 
-def daemon_status(daemon: Daemon) -> dict[str, Any]:
+def daemon_status(daemon: DaemonParts) -> dict[str, Any]:
     """The status reply: JSON-able, engineering units at this edge."""
     loop, sup, w = daemon.loop, daemon.supervisor, daemon.writer
     res = loop.result

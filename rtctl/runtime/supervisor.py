@@ -28,21 +28,14 @@ from dataclasses import dataclass
 from queue import SimpleQueue
 from typing import Any
 
-from rtctl.controllers import CONTROLLER_NAMES
+from rtctl.controllers import controller_id
 from rtctl.controllers.base import Controller
 from rtctl.core.fault import RUNAWAY, Cause, Fault
+from rtctl.core.lifecycle import ARMED, CONFIGURED, FAULT, RUNNING, STATE_NAMES, STOPPING
 from rtctl.reference import Reference, RefSample
 from rtctl.reference.program import ReferenceProgram
 from rtctl.runtime.runaway import RunawayMonitor
 
-# Lifecycle states as plain ints (compared once per cycle); STATE_NAMES[state] is the name.
-CONFIGURED, ARMED, RUNNING, STOPPING, FAULT = range(5)
-STATE_NAMES: tuple[str, ...] = ("configured", "armed", "running", "stopping", "fault")
-
-
-def controller_id(name: str) -> int:
-    """Index of a controller in CONTROLLER_NAMES (the telemetry's ctl_id), -1 if unknown."""
-    return CONTROLLER_NAMES.index(name) if name in CONTROLLER_NAMES else -1
 
 
 # What a commit asks of the loop (`Supervisor.commit`'s flags): the supervisor decides, the

@@ -136,7 +136,7 @@ def log_metadata(*, command: str, config_source: str, controller: str, rate_hz: 
     """The metadata lines of a log, in order (all values strings)."""
     from rtctl import __version__
     from rtctl.controllers import CONTROLLER_NAMES
-    from rtctl.runtime.supervisor import STATE_NAMES
+    from rtctl.core.lifecycle import STATE_NAMES
 
     src = Path(config_source)
     meta = {"rtctl_log": "1", "version": __version__, "command": command,

@@ -141,8 +141,7 @@ class TelemetryRing:
 def log_ring(capacity: int) -> TelemetryRing:
     """A ring in the log's columns: the fixed columns, then every controller's terms
     (rtctl.controllers.term_names_of), whichever controllers a run uses."""
-    from rtctl.controllers import CONTROLLER_NAMES, term_names_of
-    from rtctl.runtime.supervisor import controller_id
+    from rtctl.controllers import CONTROLLER_NAMES, controller_id, term_names_of
 
     return TelemetryRing(capacity, {controller_id(n): term_names_of(n) for n in CONTROLLER_NAMES})
 
