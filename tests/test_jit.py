@@ -34,3 +34,26 @@ def test_kernel_without_a_writable_cache_dir_compiles_per_process(tmp_path: Path
                           env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["3.0"]
+
+
+def test_kernels_run_as_python_where_the_system_refuses_executable_memory(tmp_path: Path) -> None:
+    """systemd's MemoryDenyWriteExecute=yes (here the kernel's own switch of the same policy,
+    prctl PR_SET_MDWE, Linux 6.3 and later): numba cannot map machine code, so the kernels run
+    as Python, with the reason in `jit_status`, instead of failing the first compile."""
+    code = ("import ctypes, os, sys\n"
+            "libc = ctypes.CDLL(None, use_errno=True)\n"
+            "if libc.prctl(65, 1, 0, 0, 0) != 0:\n"        # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
+            "    print('unsupported', os.strerror(ctypes.get_errno())); sys.exit(0)\n"
+            "from rtctl.core import jit\n"
+            "from rtctl.config import default_config_path, load_config\n"
+            "from rtctl.hil.plant.hydraulics import Plant\n"
+            "c = load_config(default_config_path())\n"
+            "p = Plant(c.plant, 0.03); p.step(0.001, 0.0, 1e-3)\n"
+            "print(jit.JIT_ENABLED, jit.jit_status(), p.x_m > 0.03)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path, env={k: v for k, v in os.environ.items() if k != "RTCTL_JIT"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    if proc.stdout.startswith("unsupported"):
+        pytest.skip(f"this kernel has no PR_SET_MDWE: {proc.stdout.strip()}")
+    assert proc.stdout.split()[0] == "False" and "refuses executable memory" in proc.stdout
+    assert proc.stdout.split()[-1] == "True"

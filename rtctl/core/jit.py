@@ -6,7 +6,8 @@ written once, as a plain Python function over floats and float64 arrays, and dec
 code is cached beside the module's bytecode (`__pycache__`, or numba's user cache where that is
 not writable), so a later process loads it instead of compiling; the cache goes stale when
 the kernel's module, or one it imports kernels from, changes. Without numba, or with
-`RTCTL_JIT=0` in the environment, the same function runs as Python: same results, slower.
+`RTCTL_JIT=0` in the environment, or where the system refuses executable memory (systemd's
+`MemoryDenyWriteExecute=yes`), the same function runs as Python: same results, slower.
 There is no second copy of any law.
 
 The classes around the kernels hold their state and coefficients in float64 arrays that the
@@ -36,7 +37,13 @@ if _WANTED:
     except ImportError as exc:  # no wheel for this platform: the kernels run as Python
         _REASON = f"numba is not importable ({exc})"
     else:
-        _njit = _numba_njit
+        try:   # what numba needs at its first compile or cache load: memory it may make executable
+            from llvmlite.binding import check_jit_execution
+            check_jit_execution()
+        except OSError as exc:   # e.g. systemd's MemoryDenyWriteExecute=yes, SELinux's execmem
+            _REASON = f"the system refuses executable memory ({exc.strerror or exc})"
+        else:
+            _njit = _numba_njit
 
 JIT_ENABLED = _njit is not None
 

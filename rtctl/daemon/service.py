@@ -29,6 +29,7 @@ import math
 import signal
 from typing import Any
 
+from rtctl.core.jit import jit_status
 from rtctl.core.schema import ConfigError
 from rtctl.daemon.control_socket import ControlServer, ControlSocketError
 from rtctl.daemon.housekeeping import Housekeeping
@@ -119,9 +120,10 @@ class Daemon(DaemonParts):
                 duration = self.options.duration_s if self.options.duration_s is not None else math.inf
                 for name, why in self.unavailable.items():
                     log.info("controller %s not available: %s", name, why)
-                log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s",
+                log.info("starting: driver %s, controller %s, %g Hz, socket %s, log %s, %s",
                          self.driver_name, self.loop.controller.name, self.config.loop.rate_hz,
-                         self.socket_path if self.server is not None else "-", self.log_path or "-")
+                         self.socket_path if self.server is not None else "-", self.log_path or "-",
+                         jit_status())
                 self.loop.run(duration)
         finally:
             self.house.stop()
