@@ -7,6 +7,7 @@ import dataclasses
 
 import pytest
 
+from support.gains import parse_gains
 from rtctl.config import load_config
 from rtctl.controllers.pid import PID
 from rtctl.controllers.smc import make_smc
@@ -38,8 +39,8 @@ def test_pid_rejects_a_bias_outside_the_current_limit():
 def test_smc_law_works_on_the_current_the_valve_sees(name):
     """Fed the same measurements, an SMC whose model has the bias commands exactly the bias
     less than one without it, when each is given its own last command."""
-    plain = make_smc(name, make_params(), _section(name), DT, LIMIT)
-    biased = make_smc(name, make_params(valve_null_bias_a=BIAS_A), _section(name), DT, LIMIT)
+    plain = make_smc(name, make_params(), parse_gains(name, _section(name)), DT, LIMIT)
+    biased = make_smc(name, make_params(valve_null_bias_a=BIAS_A), parse_gains(name, _section(name)), DT, LIMIT)
     ref = RefSample(0.04, 0.0, 0.0, 0.0)
     plain.reset(ref, 0.04, 1e-3)
     biased.reset(ref, 0.04, 1e-3 - BIAS_A)

@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
+from support.gains import parse_observer
 from rtctl.hil.plant.disturbance import Disturbance
 from rtctl.hil.plant.encoder import Encoder
 from rtctl.core.params import DisturbanceParams, EncoderParams
@@ -35,11 +36,11 @@ def test_levant_gains_scale_with_L():
     assert g.disturbance_bound_m_s3 == 8e3 and g.variant == "levant"
 
 
-def test_from_config_reads_both_forms_and_rejects_mistakes():
-    g = ObserverGains.from_config({"variant": "levant", "lipschitz_m_s3": 1e5, "substeps": 4,
+def test_the_section_reads_both_forms_and_rejects_mistakes():
+    g = parse_observer({"variant": "levant", "lipschitz_m_s3": 1e5, "substeps": 4,
                                    "model_valve_lag": True, "disturbance_bound_m_s3": 3e4})
     assert g == LEVANT
-    p = ObserverGains.from_config({"variant": "paper", "mu1": 13.6, "mu2": 3.11e4, "mu3": 1.1e5,
+    p = parse_observer({"variant": "paper", "mu1": 13.6, "mu2": 3.11e4, "mu3": 1.1e5,
                                    "disturbance_bound_m_s3": 3e4, "substeps": 4,
                                    "model_valve_lag": True})
     assert p == PAPER
@@ -50,7 +51,7 @@ def test_from_config_reads_both_forms_and_rejects_mistakes():
                       ({"lipschitz_m_s3": 1e4, "substeps": 0}, "substeps"),
                       ({"variant": "sliding", "lipschitz_m_s3": 1e4}, "variant")):
         with pytest.raises(ConfigError, match=word):
-            ObserverGains.from_config(bad)
+            parse_observer(bad)
 
 
 def test_eq22_bound_reads_as_davila():

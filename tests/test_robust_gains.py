@@ -11,6 +11,7 @@ import warnings
 
 import pytest
 
+from support.gains import parse_observer
 from rtctl.config import load_config
 from rtctl.controllers.model import third_order_model
 from rtctl.controllers.observers import LEVANT_COEFFS, ObserverGains, SlidingModeObserver
@@ -49,7 +50,7 @@ def test_scheduled_gains_follow_the_current_and_release_slowly():
 ])
 def test_schedule_config_mistakes_are_one_line_errors(section):
     with pytest.raises((ConfigError, ValueError)):
-        ObserverGains.from_config(section)
+        parse_observer(section)
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from conftest import build_controller
+from support.gains import parse_gains
 from rtctl.config import load_config
-from rtctl.controllers.smc import SmcSDOb, SmcSOb, make_smc, parse_smc_config
+from rtctl.controllers.smc import SmcSDOb, SmcSOb, make_smc
 from rtctl.controllers.model import third_order_model
 from rtctl.reference import RefSample
 from rtctl.reference.scenario import load_scenario
@@ -48,14 +49,15 @@ def _section(name="smc-sdob", **changes):
 
 def test_parse_builds_both_controllers_from_plain_mappings():
     p = make_params()
-    sd = make_smc("smc-sdob", p, _section(), DT, LIMIT)
-    so = make_smc("smc-sob", p, _section("smc-sob"), DT, LIMIT)
+    sd = make_smc("smc-sdob", p, parse_gains("smc-sdob", _section()), DT, LIMIT)
+    so = make_smc("smc-sob", p, parse_gains("smc-sob", _section("smc-sob")), DT, LIMIT)
     assert isinstance(sd, SmcSDOb) and sd.name == "smc-sdob"
     assert isinstance(so, SmcSOb) and not isinstance(so, SmcSDOb) and so.name == "smc-sob"
     assert so.obs.dob is None and sd.obs.dob is not None and sd.obs.dob.kd == 30.0
     m = third_order_model(p)
     assert (sd.c1, sd.c2, sd.c3) == (m.a2, m.a3, 100.0)     # surface: hydraulic
-    ex = make_smc("smc-sdob", p, _section(surface="explicit", c1_1_s2=1e4, c2_1_s=200.0), DT, LIMIT)
+    ex = make_smc("smc-sdob", p, parse_gains("smc-sdob", _section(surface="explicit", c1_1_s2=1e4, c2_1_s=200.0)),
+                  DT, LIMIT)
     assert (ex.c1, ex.c2) == (1e4, 200.0)
     assert len(sd.terms()) == len(sd.term_names)
 
@@ -72,11 +74,11 @@ def test_parse_builds_both_controllers_from_plain_mappings():
 ])
 def test_parse_rejects_mistakes_naming_the_key(name, changes, word):
     with pytest.raises(ConfigError, match=word):
-        parse_smc_config(name, _section(name, **changes))
+        parse_gains(name, _section(name, **changes))
 
 
 def test_make_smc_checks_name_against_the_section():
-    parsed = parse_smc_config("smc-sdob", _section())
+    parsed = parse_gains("smc-sdob", _section())
     with pytest.raises(ValueError, match="dob"):
         make_smc("smc-sob", make_params(), parsed, DT, LIMIT)
     with pytest.raises(ValueError, match="unknown"):
@@ -87,7 +89,7 @@ def test_violated_observer_gains_warn_at_construction():
     paper = {"variant": "paper", "mu1": 13.6, "mu2": 3.11e4, "mu3": 1.1e5,
              "disturbance_bound_m_s3": 3e4, "substeps": 4, "model_valve_lag": True}
     with pytest.warns(UserWarning, match="Eq. 22"):
-        make_smc("smc-sdob", make_params(), _section(observer=paper), DT, LIMIT)
+        make_smc("smc-sdob", make_params(), parse_gains("smc-sdob", _section(observer=paper)), DT, LIMIT)
 
 
 # --- the control law ------------------------------------------------------------------------
@@ -96,7 +98,7 @@ def _stepped(switching, beta=3000.0):
     """An smc-sdob (explicit surface, so every term counts) after one update off the reference."""
     sec = _section(surface="explicit", c1_1_s2=2e6, c2_1_s=500.0, switching=switching,
                    beta_m_s3=beta)
-    ctl = make_smc("smc-sdob", make_params(), sec, DT, 1.0)
+    ctl = make_smc("smc-sdob", make_params(), parse_gains("smc-sdob", sec), DT, 1.0)
     ref = RefSample(0.030, 0.02, 0.5, 3.0)
     ctl.reset(ref, 0.0300, 0.0)
     u = ctl.update(RefSample(0.0301, 0.02, 0.5, 3.0), 0.03002, 1e-3, DT)
@@ -147,7 +149,7 @@ def test_implicit_switching_solves_the_backward_euler_reaching_law(beta):
 def test_reset_is_bumpless(name):
     """Taking over a plant in steady motion (u_a = 2 mA, v = k_u u_a / a2) or holding against a
     load (u_a = 0.1 mA at rest): the first output is the current already applied."""
-    ctl = make_smc(name, make_params(), _section(name), DT, LIMIT)
+    ctl = make_smc(name, make_params(), parse_gains(name, _section(name)), DT, LIMIT)
     u_a = 2e-3
     v = u_a * ctl.model.velocity_gain_m_s_per_a
     ctl.reset(RefSample(0.04, v, 0.0, 0.0), 0.04, u_a)
@@ -160,7 +162,7 @@ def test_reset_is_bumpless(name):
 
 
 def test_smc_sob_start_offset_decays():
-    ctl = make_smc("smc-sob", make_params(), _section("smc-sob"), DT, LIMIT)
+    ctl = make_smc("smc-sob", make_params(), parse_gains("smc-sob", _section("smc-sob")), DT, LIMIT)
     hold = RefSample(0.04, 0.0, 0.0, 0.0)
     ctl.reset(hold, 0.04, 1e-4)
     first = None
@@ -172,7 +174,7 @@ def test_smc_sob_start_offset_decays():
 
 
 def test_smc_sdob_seeds_the_dob_only_within_the_observer_margin():
-    ctl = make_smc("smc-sdob", make_params(), _section(), DT, LIMIT)
+    ctl = make_smc("smc-sdob", make_params(), parse_gains("smc-sdob", _section()), DT, LIMIT)
     ref = RefSample(0.0, 0.0, 0.0, 0.0)                # at x = 0 the law without d^ gives 0 A
     ctl.reset(ref, 0.0, 2e-4)                          # small: all of it goes to d^
     assert ctl.obs.d_hat == pytest.approx(-2e-4 * ctl.model.k_u, rel=1e-9)

@@ -30,9 +30,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -136,11 +134,6 @@ class ObserverGains:
                     substeps, lag)
         r.done()
         return g
-
-    @classmethod
-    def from_config(cls, cfg: Mapping[str, Any], source: str = "<observer>") -> ObserverGains:
-        """`from_reader` on a plain mapping; raises ConfigError naming the key."""
-        return cls.from_reader(Reader(source, cfg))
 
 
 def eq22_bound(mu3: float, c_h: float, p: float = 0.0) -> float:

@@ -18,10 +18,9 @@ the hydraulic mode) is not realisable at 1 kHz: see `rtctl tune`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -39,7 +38,7 @@ from rtctl.core.schema import Reader
 from rtctl.core.units import MS
 
 __all__ = ["SWITCHING", "Switching", "SmcConfig", "SmcSOb", "SmcSDOb", "parse_smc_gains",
-           "parse_smc_config", "make_smc", "SMC_NAMES", "smc_law", "smc_reset", "smc_update"]
+           "make_smc", "SMC_NAMES", "smc_law", "smc_reset", "smc_update"]
 
 Array = npt.NDArray[np.float64]
 
@@ -100,11 +99,6 @@ def parse_smc_gains(name: str, r: Reader) -> SmcConfig:
     return SmcConfig(c1_1_s2=c1, c2_1_s=c2, c3_1_s=c3, beta_m_s3=beta, switching=switching,
                      boundary_layer_m_s2=phi, observer=observer, dob_bandwidth_rad_s=dob_bw,
                      bumpless_tau_s=tau_b)
-
-
-def parse_smc_config(name: str, cfg: Mapping[str, Any], source: str = "<config>") -> SmcConfig:
-    """`parse_smc_gains` on a plain mapping; ConfigError names the key."""
-    return parse_smc_gains(name, Reader(source, cfg, f"controllers.{name}"))
 
 
 # The SMC's state array (`SmcSOb.state`): s (m/s^2), the switching term's current and the
@@ -327,10 +321,9 @@ class SmcSDOb(SmcSOb):
         return ChenDOB(self.cfg.dob_bandwidth_rad_s)
 
 
-def make_smc(name: str, nominal: HydraulicParams, cfg: Mapping[str, Any] | SmcConfig,
-             dt_s: float, current_limit_a: float) -> Controller:
-    """Build `smc-sob` or `smc-sdob` from its config section (a plain mapping or parsed)."""
-    parsed = cfg if isinstance(cfg, SmcConfig) else parse_smc_config(name, cfg)
+def make_smc(name: str, nominal: HydraulicParams, parsed: SmcConfig, dt_s: float,
+             current_limit_a: float) -> Controller:
+    """Build `smc-sob` or `smc-sdob` from its parsed gains (`parse_smc_gains`)."""
     if name == "smc-sob":
         if parsed.dob_bandwidth_rad_s is not None:
             raise ValueError("smc-sob: has no disturbance observer (dob)")

@@ -199,7 +199,8 @@ def study_lines(config_path: str | Path, rate_hz: float | None = None, quick: bo
     """The study's output, a line at a time as each case completes. The config (a path or a
     shipped name) is read and checked before the first line (ConfigError)."""
     from rtctl.config import load_config_data, parse_config, resolve_config_path
-    from rtctl.controllers.smc import make_smc
+    from rtctl.controllers.smc import make_smc, parse_smc_gains
+    from rtctl.core.schema import Reader
     from rtctl.core.schema import ConfigError
     from rtctl.reference.scenario import load_scenario
 
@@ -231,7 +232,8 @@ def study_lines(config_path: str | Path, rate_hz: float | None = None, quick: bo
             for sc in scenarios:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", UserWarning)   # Eq. 22 on the paper variant
-                    ctl = make_smc(name, cfg.model, section, 1.0 / rate, limit)
+                    ctl = make_smc(name, cfg.model, parse_smc_gains(name, Reader(cfg.source, section, f"controllers.{name}")),
+                                   1.0 / rate, limit)
                 r = run_case(ctl, cfg.plant, cfg.encoder, sc, rate, limit)
                 hits += f" {r.end_stop_hits}" + (" FAULT" if r.fault else "")
                 keys = _STEP_KEYS if sc.step is not None else _TRACK_KEYS
