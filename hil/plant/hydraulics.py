@@ -9,7 +9,8 @@ over the step, so it is advanced by its exact solution; P_L, x and v are
 advanced by fixed RK4 sub-steps, sized from the fastest eigenvalue of the
 hydraulic-mechanical part (omega_h ~ 2.8e3 rad/s for the test bed). The sub-steps are
 one kernel (`advance`, compiled by `rtctl.core.jit`) over a float64 state array and the
-coefficients `Plant` derives once from the parameters; `Plant` is its Python face.
+coefficients `coefficients` derives from the parameters (`set_substep`: the sub-step's); `Plant`
+is its Python face. The identification's fit runs the same kernel on the same coefficients.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from rtctl.core.params import HydraulicParams, check_substeps
 # The state array: xv, P_L, x, v, and the stop the piston rests on (-1, 0, +1).
 XV, PL, X, V, STOP = range(5)
 N_STATE = 5
-# The coefficient array (`Plant._coefficients`); the last three follow the step size.
+# The coefficient array (`coefficients`); the last three follow the sub-step (`set_substep`).
 (I_MAX, BIAS, KV, PS, CQ, CPAP, CPCTL, APM, BM, KM, INV_M, FRICTION, FC_M, DFS_M, INV_VST2,
  VS2, STROKE, H, E_HALF, E_FULL) = range(20)
 N_COEF = 20
@@ -157,6 +158,46 @@ def advance(s: np.ndarray, c: np.ndarray, current_a: float, force_n: float, n: i
     return hits
 
 
+def coefficients(p: HydraulicParams) -> np.ndarray:
+    """The kernel's constants for `p` (layout: the index names above); the sub-step's H, E_HALF,
+    E_FULL are set by `set_substep`. `Plant` and the identification's fit both build them here."""
+    c = np.zeros(N_COEF)
+    cp = p.capacitance_gain_pa_per_m3
+    c[I_MAX] = p.rated_current_a
+    c[BIAS] = p.valve_null_bias_a
+    c[KV] = p.spool_gain_m_per_a
+    c[PS] = p.supply_pressure_pa
+    # Q_L = kq * xv * sqrt(Ps -/+ P_L), so (4 beta/Vt) Q_L = cq * xv * sqrt(...)
+    kq = p.discharge_coeff * p.area_gradient_m / math.sqrt(p.density_kg_m3)
+    c[CQ] = cp * kq
+    c[CPAP] = cp * p.piston_area_m2
+    c[CPCTL] = cp * p.leakage_m5_per_n_s
+    c[APM] = p.piston_area_m2 / p.mass_kg
+    c[BM] = p.damping_n_s_per_m / p.mass_kg
+    c[KM] = p.spring_n_per_m / p.mass_kg
+    c[INV_M] = 1.0 / p.mass_kg
+    # Seal friction per unit mass: (fc + dfs / (1 + v^2 / vst^2)) * v / sqrt(v^2 + vs^2)
+    c[FRICTION] = 1.0 if p.static_friction_n > 0.0 or p.coulomb_friction_n > 0.0 else 0.0
+    c[FC_M] = p.coulomb_friction_n / p.mass_kg
+    c[DFS_M] = (p.static_friction_n - p.coulomb_friction_n) / p.mass_kg
+    c[INV_VST2] = 1.0 / p.stribeck_velocity_m_s ** 2
+    c[VS2] = p.friction_smoothing_m_s ** 2
+    c[STROKE] = p.stroke_m
+    return c
+
+
+def set_substep(c: np.ndarray, h_s: float, tau_s: float) -> None:
+    """Put the sub-step h_s (s) and the spool lag's decay over it and its half (time constant
+    tau_s) into the coefficient array `c`."""
+    c[H] = h_s
+    if tau_s > 0.0:
+        c[E_HALF] = math.exp(-0.5 * h_s / tau_s)
+        c[E_FULL] = math.exp(-h_s / tau_s)
+    else:  # ideal valve: the spool follows the current at once
+        c[E_HALF] = 0.0
+        c[E_FULL] = 0.0
+
+
 class Plant:
     """Electro-hydraulic servo simulator.
 
@@ -180,7 +221,7 @@ class Plant:
             raise ValueError("substep_s must be > 0")
         self._h_max = substep_s
         self._tau = params.spool_time_constant_s
-        self._c = self._coefficients(params)
+        self._c = coefficients(params)
         self._s = np.zeros(N_STATE)
         self._stroke = params.stroke_m
         self._ps = params.supply_pressure_pa
@@ -189,34 +230,6 @@ class Plant:
         self.reset(x0_m)
         # Compile (or load the cached machine code) now, not in a control loop's first period.
         advance(self._s, self._c, 0.0, 0.0, 0)
-
-    @staticmethod
-    def _coefficients(p: HydraulicParams) -> np.ndarray:
-        """The kernel's constants (layout: the index names above); H, E_HALF, E_FULL are set
-        by `_set_dt`."""
-        c = np.zeros(N_COEF)
-        cp = p.capacitance_gain_pa_per_m3
-        c[I_MAX] = p.rated_current_a
-        c[BIAS] = p.valve_null_bias_a
-        c[KV] = p.spool_gain_m_per_a
-        c[PS] = p.supply_pressure_pa
-        # Q_L = kq * xv * sqrt(Ps -/+ P_L), so (4 beta/Vt) Q_L = cq * xv * sqrt(...)
-        kq = p.discharge_coeff * p.area_gradient_m / math.sqrt(p.density_kg_m3)
-        c[CQ] = cp * kq
-        c[CPAP] = cp * p.piston_area_m2
-        c[CPCTL] = cp * p.leakage_m5_per_n_s
-        c[APM] = p.piston_area_m2 / p.mass_kg
-        c[BM] = p.damping_n_s_per_m / p.mass_kg
-        c[KM] = p.spring_n_per_m / p.mass_kg
-        c[INV_M] = 1.0 / p.mass_kg
-        # Seal friction per unit mass: (fc + dfs / (1 + v^2 / vst^2)) * v / sqrt(v^2 + vs^2)
-        c[FRICTION] = 1.0 if p.static_friction_n > 0.0 or p.coulomb_friction_n > 0.0 else 0.0
-        c[FC_M] = p.coulomb_friction_n / p.mass_kg
-        c[DFS_M] = (p.static_friction_n - p.coulomb_friction_n) / p.mass_kg
-        c[INV_VST2] = 1.0 / p.stribeck_velocity_m_s ** 2
-        c[VS2] = p.friction_smoothing_m_s ** 2
-        c[STROKE] = p.stroke_m
-        return c
 
     def substeps(self, dt_s: float) -> float:
         """RK4 sub-steps a step of `dt_s` takes (a float: may be astronomically large)."""
@@ -229,14 +242,7 @@ class Plant:
         h = dt_s / n
         self._dt = dt_s
         self._n = n
-        c = self._c
-        c[H] = h
-        if self._tau > 0.0:
-            c[E_HALF] = math.exp(-0.5 * h / self._tau)
-            c[E_FULL] = math.exp(-h / self._tau)
-        else:  # ideal valve: the spool follows the current at once
-            c[E_HALF] = 0.0
-            c[E_FULL] = 0.0
+        set_substep(self._c, h, self._tau)
 
     # ------------------------------------------------------------------ state
 
