@@ -1,4 +1,5 @@
-"""rtctl/core/jit.py: a kernel still imports and runs where no cache directory is writable."""
+"""rtctl/core/jit.py: a kernel still imports and runs where no cache directory is writable; a cached
+kernel that calls another module's kernel follows that module's changes."""
 
 from __future__ import annotations
 
@@ -34,3 +35,45 @@ def test_kernel_without_a_writable_cache_dir_compiles_per_process(tmp_path: Path
                           env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["3.0"]
+
+
+CALLEE = """\
+from rtctl.core.jit import kernel
+
+@kernel
+def law(x):
+    return {gain} * x
+"""
+
+CALLER = """\
+from rtctl.core.jit import kernel
+from callee_kernel import law
+
+@kernel
+def run(x):
+    return law(x) + 1.0
+"""
+
+
+def test_cached_kernel_follows_the_kernels_it_calls_from_another_module(tmp_path: Path) -> None:
+    """numba checks a cached kernel against its own file only; the caller here is recompiled
+    when the callee's module changes, and loaded from the cache when nothing changed."""
+    if not JIT_ENABLED:
+        pytest.skip("the kernels run as Python here: no cache to look for")
+    (tmp_path / "caller_kernel.py").write_text(CALLER)
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), PYTHONDONTWRITEBYTECODE="1")
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = ("import caller_kernel as c; r = c.run(1.5); "
+            "print(r, sum(c.run.stats.cache_hits.values()))")
+
+    def run() -> list[str]:
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              timeout=120, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc.stdout.split()
+
+    (tmp_path / "callee_kernel.py").write_text(CALLEE.format(gain="2.0"))
+    assert run() == ["4.0", "0"]          # compiled
+    assert run() == ["4.0", "1"]          # loaded from the cache
+    (tmp_path / "callee_kernel.py").write_text(CALLEE.format(gain="3.0"))
+    assert run() == ["5.5", "0"]          # the callee changed: compiled again, not the old code
