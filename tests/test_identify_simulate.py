@@ -1,4 +1,5 @@
-"""The identification's vectorised plant (rtctl/studies/identification/simulate.py) against `Plant.step`."""
+"""The identification's segment simulation (rtctl/studies/identification/simulate.py: the plant's own
+kernel) against `Plant.step`."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 from conftest import shipped_config
 from rtctl.hil.plant.hydraulics import Plant
 from rtctl.studies.identification.segments import fit_substeps
-from rtctl.studies.identification.simulate import plant_substeps, simulate_segments, spool_positions
+from rtctl.studies.identification.simulate import plant_substeps, quasi_static, simulate_segments, spool_positions
 
 PERIOD = 1e-3
 
@@ -44,7 +45,7 @@ def _plant_run(p, u, start, length, x0, xv0, P0, v0) -> np.ndarray:
 
 
 def _quasi_static(p, xv0: float, x0: float) -> tuple[float, float]:
-    """The segment start of simulate_segments, written out with floats."""
+    """The segment start of simulate_segments (`quasi_static`), written out with floats."""
     kq = p.discharge_coeff * p.area_gradient_m / math.sqrt(p.density_kg_m3)
     P = v = 0.0
     for _ in range(4):
@@ -64,12 +65,17 @@ def test_segments_match_plant_step(index):
     n = plant_substeps(p, PERIOD)
     sims = simulate_segments([p, p], u, starts, length, x0, PERIOD, n)
     xv, _ = spool_positions(p, u, PERIOD)
+    P_start, v_start = quasi_static([p], xv[starts][None, :], x0)
     for j, a in enumerate(starts):
         P0, v0 = _quasi_static(p, xv[a], x0[j])
+        assert P_start[0, j] == pytest.approx(P0, rel=1e-12, abs=1e-6)
+        assert v_start[0, j] == pytest.approx(v0, rel=1e-12, abs=1e-18)
         ref = _plant_run(p, u, a, length, x0[j], xv[a], P0, v0)
         assert np.ptp(ref) > 2e-3          # the piston really moves (mm), through reversals
-        # the same arithmetic in the same order: equal to rounding
         assert np.max(np.abs(sims[0, j] - ref)) < 1e-12
+        # the plant's own kernel from the same start: equal bit for bit
+        same_start = _plant_run(p, u, a, length, x0[j], xv[a], P_start[0, j], v_start[0, j])
+        assert np.array_equal(sims[0, j], same_start)
         assert np.array_equal(sims[0, j], sims[1, j])
         # the fit's coarser sub-step stays within 0.05 um (0.005 counts) of the plant's
         coarse = simulate_segments([p], u, starts[j:j + 1], length, x0[j:j + 1], PERIOD, fit_substeps(p, PERIOD))
