@@ -41,10 +41,10 @@ from rtctl.studies.identification.log import IdentLog
 from rtctl.studies.identification.segments import (MAX_DELAY, Segments, cut_segments, fit_substeps,
                                                    predict)
 from rtctl.studies.identification.simulate import simulate_segments
+from rtctl.studies.identification.validation import nrmse_fit_percent, validate
 from rtctl.core.units import L_MIN, MA, MS
 
 SEGMENT_S = 0.1                 # fit segments: short enough that drift is small, long for the bias
-VALIDATION_SEGMENT_S = 0.5      # validation simulations: longer, from the measured position only
 MIN_DELAY = -0.9                # (see identify: no bound at the physical 0)
 IDENTIFIABLE_REL_SE = 0.1
 METHOD = "trf"       # a parameter is called identifiable when its relative SE is below this
@@ -171,8 +171,24 @@ class FitResult:
                 "validation": self.validation, "wall_s": self.wall_s, "evaluations": self.evaluations}
 
 
+@dataclass
+class _Point:
+    """A point's residuals and what its Jacobian needs."""
+
+    key: bytes
+    neighbours: list[HydraulicParams]       # theta + steps[i] along parameter i
+    steps: list[float]
+    substeps: int
+    pred: np.ndarray                        # (S, length) predicted position at theta
+    dpred: np.ndarray                       # d pred / d delay
+    r: np.ndarray                           # residuals (counts)
+    J: np.ndarray | None = None             # their Jacobian, once asked for
+
+
 class _Problem:
-    """Residuals and their Jacobian for least_squares, one batched simulation per point."""
+    """Residuals and their Jacobian for least_squares: the point's simulation for the residuals,
+    its finite-difference neighbours' (one batch) when the Jacobian is asked for there;
+    `evaluations` counts the points."""
 
     def __init__(self, log: IdentLog, seg: Segments, prior: HydraulicParams, params: list[Parameter],
                  resolution_m: float) -> None:
@@ -185,15 +201,15 @@ class _Problem:
         self.y = np.where(self.w > 0.0, log.y_m[rows], 0.0)
         self.x0 = log.y_m[seg.starts]
         self.evaluations = 0
-        self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
+        self._point: _Point | None = None                      # the last point evaluated
 
     def candidate(self, theta: np.ndarray) -> HydraulicParams:
         return with_values(self.prior, {p.key: float(v) for p, v in zip(self.params, theta[:-1])})
 
-    def simulate(self, cands: Sequence[HydraulicParams]) -> np.ndarray:
-        self.evaluations += 1
+    def simulate(self, cands: Sequence[HydraulicParams], substeps: int | None = None) -> np.ndarray:
         # the fitted friction sets the stiffest rate: the sub-step follows the candidates
-        substeps = max(fit_substeps(c, self.log.period_s) for c in cands)
+        if substeps is None:
+            substeps = max(fit_substeps(c, self.log.period_s) for c in cands)
         return simulate_segments(cands, self.log.u_a, self.seg.starts, self.seg.length + self.seg.pad,
                                  self.x0, self.log.period_s, substeps)
 
@@ -205,31 +221,37 @@ class _Problem:
         w = self.w
         return w * (e - (w * e).sum(axis=-1, keepdims=True) / w.sum(axis=-1, keepdims=True))
 
-    def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def point(self, theta: np.ndarray) -> _Point:
+        """The residuals at theta: the point alone is simulated, at the sub-step its
+        finite-difference neighbours will share (their Jacobian is only asked for at some)."""
         key = theta.tobytes()
-        if self._cache is not None and self._cache[0] == key:
-            return self._cache[1], self._cache[2]
-        base = self.candidate(theta)
-        cands = [base]
+        if self._point is not None and self._point.key == key:
+            return self._point
+        self.evaluations += 1
+        cands, steps = [self.candidate(theta)], []
         for i, p in enumerate(self.params):
             t = theta.copy()
-            t[i] += p.step if t[i] + p.step <= p.high else -p.step
+            steps.append(p.step if t[i] + p.step <= p.high else -p.step)
+            t[i] += steps[-1]
             cands.append(self.candidate(t))
-        sims = self.simulate(cands)
-        delay = float(theta[-1])
-        pred, dpred = predict(sims, delay, self.seg.pad, self.seg.length)
+        substeps = max(fit_substeps(c, self.log.period_s) for c in cands)
+        pred, dpred = predict(self.simulate(cands[:1], substeps), float(theta[-1]), self.seg.pad, self.seg.length)
         r = self._project(pred[0] - self.y) * self.scale
-        cols = []
-        for i, p in enumerate(self.params):
-            h = p.step if theta[i] + p.step <= p.high else -p.step
-            cols.append(self._project(pred[i + 1] - pred[0]).ravel() * (self.scale / h))
-        cols.append(self._project(dpred[0]).ravel() * self.scale)
-        J = np.column_stack(cols)
-        self._cache = (key, r.ravel(), J)
-        return r.ravel(), J
+        self._point = _Point(key, cands[1:], steps, substeps, pred[0], dpred[0], r.ravel())
+        return self._point
+
+    def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pt = self.point(theta)
+        if pt.J is None:
+            sims = self.simulate(pt.neighbours, pt.substeps)
+            pred, _ = predict(sims, float(theta[-1]), self.seg.pad, self.seg.length)
+            cols = [self._project(pred[i] - pt.pred).ravel() * (self.scale / h) for i, h in enumerate(pt.steps)]
+            cols.append(self._project(pt.dpred).ravel() * self.scale)
+            pt.J = np.column_stack(cols)
+        return pt.r, pt.J
 
     def fun(self, theta: np.ndarray) -> np.ndarray:
-        return self.evaluate(theta)[0]
+        return self.point(theta).r
 
     def jac(self, theta: np.ndarray) -> np.ndarray:
         return self.evaluate(theta)[1]
@@ -256,36 +278,6 @@ def _covariances(J: np.ndarray, r: np.ndarray, seg: Segments, dof: int) -> tuple
         meat += np.outer(g, g)
     clustered = jtj_inv @ meat @ jtj_inv * (seg.count / max(seg.count - J.shape[1], 1))
     return classical, clustered
-
-
-def _fit_percent(error: np.ndarray, y: np.ndarray, w: np.ndarray) -> float:
-    """NRMSE fit % of a prediction's `error` over the rows where `w`, against each
-    segment's own mean of `y` as the naive predictor."""
-    y0 = np.where(w, y, 0.0)
-    ref = np.where(w, y0 - y0.sum(axis=-1, keepdims=True) / w.sum(axis=-1, keepdims=True), 0.0)
-    return float(100.0 * (1.0 - np.linalg.norm(np.where(w, error, 0.0)) / np.linalg.norm(ref)))
-
-
-def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: float,
-             resolution_m: float) -> dict[str, Any]:
-    """Fit % of `VALIDATION_SEGMENT_S` simulations on another log, each started at the
-    measured position only (nothing is fitted to this log)."""
-    seg = cut_segments(log, VALIDATION_SEGMENT_S, stroke_m)
-    if seg.count == 0:
-        raise ValueError(f"{log.source}: no {VALIDATION_SEGMENT_S:g} s stretch of usable cycles to validate on")
-    d = max(0, int(round(delay)))
-    x0 = log.y_m[np.minimum(seg.starts + d, len(log.y_m) - 1)]
-    sims = simulate_segments([params], log.u_a, seg.starts, seg.length + seg.pad, x0, log.period_s,
-                             fit_substeps(params, log.period_s))
-    pred, _ = predict(sims, delay, seg.pad, seg.length)
-    rows = seg.starts[:, None] + seg.pad + np.arange(seg.length)[None, :]
-    y = log.y_m[rows]
-    err = pred[0] - y
-    w = log.compared[rows]
-    return {"log": log.source, "fit_percent": _fit_percent(err, y, w), "segments": seg.count,
-            "segment_s": VALIDATION_SEGMENT_S, "rms_error_um": float(np.sqrt(np.mean(err[w] ** 2)) * 1e6),
-            "max_error_um": float(np.max(np.abs(err[w])) * 1e6),
-            "trace": {"t_s": log.t_s[rows].ravel(), "error_m": err.ravel()}}
 
 
 def _identifiability(problem: _Problem, theta: np.ndarray, J: np.ndarray, r: np.ndarray,
@@ -367,7 +359,7 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     prior_values = {p.key: _ACCESS[p.key][0](prior) for p in params}
     # r is the error less each segment's own offset (left free by the fit), in counts
     error = (r / problem.scale).reshape(seg.count, seg.length)
-    fit_percent = _fit_percent(error, problem.y, problem.w > 0.0)
+    fit_percent = nrmse_fit_percent(error, problem.y, problem.w > 0.0)
     result = FitResult(
         source=log.source, values=values, se=dict(zip(names, map(float, se))),
         se_iid=dict(zip(names, map(float, se_iid))), correlation=corr.round(4).tolist(), names=names,
