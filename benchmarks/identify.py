@@ -52,7 +52,7 @@ def bench_identify(repeats: int = 3, config: Config | None = None) -> dict[str, 
     theta = np.array([res.prior[p.key] for p in problem.params] + [0.5])
     batch = []
     for _ in range(repeats):
-        problem._point = None
+        problem._point = problem._with_jacobian = None
         start = time.perf_counter()
         problem.evaluate(theta)
         batch.append(time.perf_counter() - start)

@@ -201,7 +201,8 @@ class _Problem:
         self.y = np.where(self.w > 0.0, log.y_m[rows], 0.0)
         self.x0 = log.y_m[seg.starts]
         self.evaluations = 0
-        self._point: _Point | None = None                      # the last point evaluated
+        self._point: _Point | None = None            # the last point evaluated
+        self._with_jacobian: _Point | None = None    # the last with its Jacobian: at the end, the solution
 
     def candidate(self, theta: np.ndarray) -> HydraulicParams:
         return with_values(self.prior, {p.key: float(v) for p, v in zip(self.params, theta[:-1])})
@@ -225,8 +226,9 @@ class _Problem:
         """The residuals at theta: the point alone is simulated, at the sub-step its
         finite-difference neighbours will share (their Jacobian is only asked for at some)."""
         key = theta.tobytes()
-        if self._point is not None and self._point.key == key:
-            return self._point
+        for pt in (self._point, self._with_jacobian):
+            if pt is not None and pt.key == key:
+                return pt
         self.evaluations += 1
         cands, steps = [self.candidate(theta)], []
         for i, p in enumerate(self.params):
@@ -248,6 +250,7 @@ class _Problem:
             cols = [self._project(pred[i] - pt.pred).ravel() * (self.scale / h) for i, h in enumerate(pt.steps)]
             cols.append(self._project(pt.dpred).ravel() * self.scale)
             pt.J = np.column_stack(cols)
+            self._with_jacobian = pt
         return pt.r, pt.J
 
     def fun(self, theta: np.ndarray) -> np.ndarray:
