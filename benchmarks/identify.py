@@ -2,8 +2,8 @@
 
 The log is the `identify` scenario under PID on the documented plant (24 s at 1 kHz). The
 baselines, measured in the same run: the plant alone (`Plant.step`) driven by the logged
-current over the whole log, and one evaluation of the fit's vectorised model (every segment,
-the point and its finite-difference neighbours at once). Target: a fit under 30 s.
+current over the whole log, and one evaluation of the fit's model (the plant's kernel on every
+segment, for the point and its finite-difference neighbours). Target: a fit in 3 s or less.
 Run: python -m benchmarks.identify
 """
 
@@ -23,7 +23,7 @@ from rtctl.studies.identification.study import run_log
 from rtctl.reference.scenario import load_scenario
 from rtctl.studies.hil_run import run_hil
 
-TARGET_FIT_S = 30.0
+TARGET_FIT_S = 3.0
 
 
 def _plant_over_log(config: Config, u: np.ndarray, x0_m: float) -> float:
@@ -60,10 +60,10 @@ def bench_identify(repeats: int = 3, config: Config | None = None) -> dict[str, 
     return {"log_seconds": log.duration_s, "repeats": repeats, "fit_wall_s": fit_s,
             "fit_model_evaluations": statistics.median(evals),
             "plant_step_over_log_wall_s": plant_s,
-            "vectorised_evaluation_wall_s": statistics.median(batch),
+            "model_evaluation_wall_s": statistics.median(batch),
             "segments": problem.seg.count, "candidates_per_evaluation": len(problem.params) + 1,
             "ratio_fit_to_plant_over_log": fit_s / plant_s,
-            "target_fit_s": TARGET_FIT_S, "meets_target": fit_s < TARGET_FIT_S}
+            "target_fit_s": TARGET_FIT_S, "meets_target": fit_s <= TARGET_FIT_S}
 
 
 if __name__ == "__main__":
