@@ -326,10 +326,24 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
 
     `spread`: standard deviation (key's unit) of each held parameter over the uncertainty
     set (`held_spread`); the fitted values' sensitivity to them is reported as `se_held`.
+    BLAS runs on one thread meanwhile: its matrices here are tall and 7 columns wide, where
+    threads gain nothing, and OpenBLAS's, spinning between calls, take a core from the
+    simulation (on 2 busy cores the fit took 5.5 s instead of 2.0 s).
     """
-    from scipy.optimize import least_squares   # a study tool's dependency, imported only here
+    import scipy.linalg  # noqa: F401 - loads scipy's own BLAS, which the limit reaches only once loaded
+    from threadpoolctl import threadpool_limits
 
     start = time.perf_counter()
+    with threadpool_limits(limits=1, user_api="blas"):
+        result = _identify(log, prior, resolution_m, validation, spread, fitted)
+    result.wall_s = time.perf_counter() - start
+    return result
+
+
+def _identify(log: IdentLog, prior: HydraulicParams, resolution_m: float, validation: IdentLog | None,
+              spread: dict[str, float] | None, fitted: Sequence[str]) -> FitResult:
+    from scipy.optimize import least_squares   # a study tool's dependency, imported only here
+
     seg = cut_segments(log, SEGMENT_S, prior.stroke_m)
     params = _parameters(prior, fitted)
     if seg.count < 2 * (len(params) + 1):
@@ -375,5 +389,4 @@ def identify(log: IdentLog, prior: HydraulicParams, *, resolution_m: float,
     if validation is not None:
         result.validation = validate(validation, identified, values[DELAY_KEY], prior.stroke_m, resolution_m)
     result.evaluations = problem.evaluations
-    result.wall_s = time.perf_counter() - start
     return result
