@@ -5,7 +5,8 @@ neighbours) on every segment of a log. One compiled loop (`_shoot`) over candida
 x periods calls the plant's `advance` with each candidate's coefficient array, built by the
 plant's own `coefficients` at the fit's sub-step: the law is the plant's, not a copy (the spool
 lag by its exact solution per sub-step, RK4 for the rest, |P_L| <= Ps, the seal friction). The
-segments keep STOP_MARGIN_M away from the end stops, so the end-stop logic stays idle.
+segments are cut STOP_MARGIN_M away from the end stops, so the end-stop logic stays idle unless
+a candidate drives the piston far off the logged motion (it then stops there, as the plant would).
 `tests/test_identify_simulate.py` checks it against `Plant.step` on the same inputs.
 """
 
@@ -18,8 +19,8 @@ import numpy as np
 
 from rtctl.core.jit import kernel
 from rtctl.core.params import HydraulicParams
-from rtctl.hil.plant.hydraulics import N_COEF, N_STATE, PL, STOP, V, X, XV, Plant, advance, \
-    coefficients, set_substep
+from rtctl.hil.plant.hydraulics import (N_COEF, N_STATE, PL, STOP, V, X, XV, Plant, advance,
+                                        coefficients, set_substep)
 
 
 def plant_substeps(params: HydraulicParams, period_s: float) -> int:
