@@ -33,17 +33,13 @@ _REASON = "RTCTL_JIT=0 in the environment"
 _njit: Callable[..., Any] | None = None
 if _WANTED:
     try:
-        from numba import njit as _numba_njit
+        from numba import njit as _numba_njit   # numba checks at import that it may map machine code
     except ImportError as exc:  # no wheel for this platform: the kernels run as Python
         _REASON = f"numba is not importable ({exc})"
+    except OSError as exc:      # e.g. systemd's MemoryDenyWriteExecute=yes, SELinux's execmem
+        _REASON = f"the system refuses executable memory ({exc.strerror or exc})"
     else:
-        try:   # what numba needs at its first compile or cache load: memory it may make executable
-            from llvmlite.binding import check_jit_execution
-            check_jit_execution()
-        except OSError as exc:   # e.g. systemd's MemoryDenyWriteExecute=yes, SELinux's execmem
-            _REASON = f"the system refuses executable memory ({exc.strerror or exc})"
-        else:
-            _njit = _numba_njit
+        _njit = _numba_njit
 
 JIT_ENABLED = _njit is not None
 
@@ -84,7 +80,8 @@ def kernel(fn: F) -> F:
 
     Where no cache directory is writable (a read-only install run by a user without a home,
     NUMBA_CACHE_DIR unusable) numba refuses `cache=True` at decoration; the kernel is then
-    compiled in each process instead of failing the import."""
+    compiled in each process instead of failing the import. The cached code also follows the
+    source of the kernels `fn` calls from other modules (`_follow_callees`)."""
     if _njit is None:
         return fn
     options = dict(nogil=True, fastmath=False, error_model="numpy")
