@@ -15,6 +15,7 @@ import pytest
 
 from conftest import ROOT, shipped_config
 from rtctl.hil.plant import faults as F
+from rtctl.hil.plant.faults import parse_faults
 from rtctl.drivers.wire import protocol, serial_codec
 from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.drivers.wire.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
@@ -134,12 +135,14 @@ def test_heartbeat_word():
 
 
 def test_the_loopback_has_the_devices_rules():
-    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.03)
+    """The loopback's device end is the device core: the current clamp, and the watchdog when
+    the commands stop arriving (lost on the link: tx-drop)."""
+    d = LoopbackDriver(CFG.plant, CFG.encoder, T, None, 0.03, faults=parse_faults(["tx-drop@0.01:0.5"]))
     d.open()
     d.write(2 * RATED_A, True)
     assert d.applied_a == RATED_A and d.read().device_faults == FAULT_OVERCURRENT
     for _ in range(150):
-        d.send_command(9, True, 0.001)                            # the same frame over and over
+        d.write(0.001, True)
     assert d.device_state == STATE_SAFE_FAULT and d.read().device_faults & FAULT_WATCHDOG
 
 
@@ -156,7 +159,7 @@ def test_both_device_ends_step_the_servo_alike():
     for seq, current in enumerate(currents, 1):
         fb = lb.read()
         lockstep.append((round(fb.position_m / RES_M), fb.device_time_s))
-        lb.send_command(seq, True, current)
+        lb.write(current, True)                     # numbered 1, 2, ... as seq
     for div in (1, 3):
         sent: list[bytes] = []
         dsp = DspCore(CFG.plant, CFG.encoder, DspSettings(feedback_rate_hz=1 / (div * T), x0_m=0.03,

@@ -12,7 +12,7 @@ import pytest
 from conftest import shipped_config
 from rtctl.hil.plant.hydraulics import Plant
 from rtctl.studies.identification.segments import fit_substeps
-from rtctl.studies.identification.simulate import plant_substeps, quasi_static, simulate_segments, spool_positions
+from rtctl.studies.identification.simulate import quasi_static, simulate_segments, spool_positions
 
 PERIOD = 1e-3
 
@@ -62,7 +62,9 @@ def test_segments_match_plant_step(index):
     starts = np.array([50, 700, 1500])
     x0 = np.array([0.02, 0.0375, 0.05])
     length = 400
-    n = plant_substeps(p, PERIOD)
+    probe = Plant(p, 0.5 * p.stroke_m)     # the RK4 sub-steps per period Plant chooses (its own rule)
+    probe.step(0.0, 0.0, PERIOD)
+    n = probe.substeps_per_step
     sims = simulate_segments([p, p], u, starts, length, x0, PERIOD, n)
     xv, _ = spool_positions(p, u, PERIOD)
     P_start, v_start = quasi_static([p], xv[starts][None, :], x0)

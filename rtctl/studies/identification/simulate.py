@@ -23,14 +23,6 @@ from rtctl.hil.plant.hydraulics import (N_COEF, N_STATE, PL, STOP, V, X, XV, Pla
                                         coefficients, set_substep)
 
 
-def plant_substeps(params: HydraulicParams, period_s: float) -> int:
-    """The RK4 sub-steps per period that `Plant` uses for these parameters (its own rule)."""
-    probe = Plant(params, 0.5 * params.stroke_m)
-    probe.step(0.0, 0.0, period_s)
-    return probe.substeps_per_step
-
-
-@kernel
 def _lag(xt: np.ndarray, e: float, xv: np.ndarray) -> None:
     """xv[k] = the first-order lag's output at the start of period k, from rest, for targets xt."""
     s = 0.0
