@@ -156,10 +156,10 @@ def test_both_device_ends_step_the_servo_alike():
     lb = LoopbackDriver(CFG.plant, CFG.encoder, T, force, 0.03, watchdog_s=0.05)
     lb.open()
     lockstep = []
-    for seq, current in enumerate(currents, 1):
+    for current in currents:
         fb = lb.read()
         lockstep.append((round(fb.position_m / RES_M), fb.device_time_s))
-        lb.write(current, True)                     # numbered 1, 2, ... as seq
+        lb.write(current, True)
     for div in (1, 3):
         sent: list[bytes] = []
         dsp = DspCore(CFG.plant, CFG.encoder, DspSettings(feedback_rate_hz=1 / (div * T), x0_m=0.03,
