@@ -48,7 +48,7 @@ def kernel_trace(config_path: str, cycles: int = 1500) -> list[list[float]]:
     from rtctl.controllers import Controller, make_controller
     from rtctl.controllers.smc import SmcSDOb
     from rtctl.controllers.model import third_order_model
-    from rtctl.controllers.observers import ObserverGains
+    from rtctl.controllers.observer_gains import ObserverGains
     from rtctl.reference import RefSample, Sine
     from rtctl.studies.tuning import exact_zoh
 

@@ -22,7 +22,6 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT, build_controller, daemon_config, run_cli, shipped_config, wait_daemon_running
-from rtctl.daemon.control_socket import request
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.schema import load_yaml
 from rtctl.runtime.supervisor import ARMED, RUNNING, STOPPING

@@ -9,7 +9,8 @@ import pytest
 
 from rtctl.controllers.dob import ChenDOB
 from rtctl.controllers.model import third_order_model
-from rtctl.controllers.observers import ObserverGains, SlidingModeObserver
+from rtctl.controllers.observer_gains import ObserverGains
+from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.studies.tuning import coupled_observer_check, exact_zoh
 from smc_support import make_params, quantise
 

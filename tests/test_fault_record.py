@@ -76,7 +76,6 @@ def test_a_link_failure_is_one_fault_record_with_its_code_cycle_and_time():
 
 def test_a_fault_carries_its_code_as_a_field_from_the_check_to_the_record():
     """No text is parsed back: a check's detail may hold any words, a colon included."""
-    cfg = shipped_config()
     drv = Plant()
 
     def odd(fb, t_s, u_last_a):

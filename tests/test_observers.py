@@ -14,8 +14,8 @@ from rtctl.hil.plant.encoder import Encoder
 from rtctl.core.params import DisturbanceParams, EncoderParams
 from rtctl.hil.plant.hydraulics import Plant
 from rtctl.controllers.model import third_order_model
-from rtctl.controllers.observers import (LEVANT_COEFFS, ObserverGains, SlidingModeObserver, check_gains,
-                             eq22_bound, warn_gains)
+from rtctl.controllers.observer_gains import LEVANT_COEFFS, ObserverGains, check_gains, eq22_bound, warn_gains
+from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.core.schema import ConfigError
 from rtctl.studies.tuning import exact_zoh
 from smc_support import RESOLUTION_M, make_params

@@ -14,7 +14,6 @@ import pytest
 
 from conftest import shipped_config
 from rtctl.core.jit import JIT_ENABLED
-from rtctl.core.params import HydraulicParams
 from rtctl.hil.plant.hydraulics import Plant
 
 DT = 1e-3

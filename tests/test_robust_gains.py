@@ -14,7 +14,8 @@ import pytest
 from support.gains import parse_observer
 from rtctl.config import load_config
 from rtctl.controllers.model import third_order_model
-from rtctl.controllers.observers import LEVANT_COEFFS, ObserverGains, SlidingModeObserver
+from rtctl.controllers.observer_gains import LEVANT_COEFFS, ObserverGains
+from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import ConfigError
 from rtctl.studies.tuning_robust import (Candidate, evaluate_candidate, objective, read_log, run_figures,

@@ -17,7 +17,8 @@ import pytest
 
 from conftest import CONFIGS, run_cli, shipped_config
 from rtctl.config import load_config
-from rtctl.studies.robustness import make_tasks, run_campaign, run_task, select_variant, write_variant
+from rtctl.studies.robustness import make_tasks, run_campaign, run_task, select_variant
+from rtctl.studies.variant_export import write_variant
 from rtctl.studies.robustness_report import COUNTS, aggregate, fmt, percentile, text_table
 from rtctl.reference.scenario import load_scenario
 from rtctl.studies.uncertainty import apply_variant

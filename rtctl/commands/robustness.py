@@ -49,7 +49,8 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_LINK
     from rtctl.commands.common import error
     from rtctl.studies.robustness import CampaignError, ProgressBar, default_workers, run_campaign
-    from rtctl.studies.robustness_report import aggregate, text_table, write_report
+    from rtctl.studies.robustness_output import write_report
+    from rtctl.studies.robustness_report import aggregate, text_table
     from rtctl.reference.scenario import load_scenario
     from rtctl.core.schema import ConfigError
 
@@ -153,7 +154,8 @@ def _one_variant(args, config, scenarios, controllers) -> int:
 
 
 def _write_variant(args, config, scenarios) -> int:
-    from rtctl.studies.robustness import select_variant, write_variant
+    from rtctl.studies.robustness import select_variant
+    from rtctl.studies.variant_export import write_variant
 
     from rtctl.telemetry.logfile import check_output_path
 

@@ -29,9 +29,9 @@ from rtctl.controllers.base import Controller
 from rtctl.controllers.dob import ChenDOB
 from rtctl.controllers.model import third_order_model
 from rtctl.core.jit import ArrayField, kernel
+from rtctl.controllers.observer_gains import ObserverGains, warn_gains
 from rtctl.controllers.observers import (OBS_D_HAT, OBS_HAS_DOB, OBS_X1, OBS_X2, OBS_X3, OBS_Y_PREV,
-                             ObserverGains, SlidingModeObserver, obs_reset, obs_set_d_hat,
-                             obs_step, warn_gains)
+                                         SlidingModeObserver, obs_reset, obs_set_d_hat, obs_step)
 from rtctl.core.params import HydraulicParams
 from rtctl.reference import RefSample
 from rtctl.core.schema import Reader

@@ -25,7 +25,8 @@ from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.controllers.dob import ChenDOB
 from rtctl.controllers.model import ThirdOrderModel, third_order_model
-from rtctl.controllers.observers import ObserverGains, SlidingModeObserver
+from rtctl.controllers.observer_gains import ObserverGains
+from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.reference.scenario import Scenario, make_reference
 from rtctl.studies.hil_run import evaluate, hil_loop, run_on_loopback
 from rtctl.telemetry.records import ArrayRecorder

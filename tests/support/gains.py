@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from rtctl.controllers import Gains, parse_controller_section
-from rtctl.controllers.observers import ObserverGains
+from rtctl.controllers.observer_gains import ObserverGains
 from rtctl.core.schema import Reader
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from rtctl.core.jit import kernel
 from rtctl.core.params import HydraulicParams
-from rtctl.hil.plant.hydraulics import (N_COEF, N_STATE, PL, STOP, V, X, XV, Plant, advance,
+from rtctl.hil.plant.hydraulics import (N_COEF, N_STATE, PL, STOP, V, X, XV, advance,
                                         coefficients, set_substep)
 
 
