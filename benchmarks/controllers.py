@@ -17,6 +17,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 from rtctl.reference import RefSample, Sine
 from rtctl.core.text import first_line
@@ -41,14 +42,30 @@ def _median_us(samples_ns: list[int]) -> float:
     return s[len(s) // 2] * 1e-3
 
 
+def _time_simple_pid(cfg: Any, refs: list[RefSample], ys: list[float], dt: float, times: list[int]) -> None:
+    """simple_pid.PID with the shipped PID gains on the same normalised inputs: ns per call into `times`."""
+    from simple_pid import PID as SimplePID
+
+    g = cfg.controllers["pid"]
+    stroke = cfg.model.stroke_m
+    base = SimplePID(g.kp, g.ki_per_s, g.kd_s, setpoint=refs[0].x_m / stroke, sample_time=None,
+                     output_limits=(-1.0, 1.0))
+    clock = time.perf_counter_ns
+    for k in range(len(refs)):
+        sp = refs[k].x_m / stroke
+        yn = ys[k] / stroke
+        t0 = clock()
+        base.setpoint = sp
+        base(yn, dt)
+        times[k] = clock() - t0
+
+
 def bench_controllers(repeats: int = 20000,
                       config_path: str | Path | None = None) -> dict[str, float | str]:
     """Median and 99th-percentile `update()` times (us) of pid, smc-sob, smc-sdob and of
     `simple_pid.PID(sample_time=None)` on the same inputs, in one run, and each median's ratio
     to simple-pid's; with each controller the median time of the loop's runaway check on its
     output (`<name>_runaway_check_median_us`)."""
-    from simple_pid import PID as SimplePID
-
     from rtctl.config import default_config_path, load_config
     from rtctl.controllers import make_controller
     from rtctl.core.jit import jit_status
@@ -86,17 +103,7 @@ def bench_controllers(repeats: int = 20000,
         out[f"{key}_median_us"] = _median_us(times)
         out[f"{key}_p99_us"] = sorted(times)[int(0.99 * (repeats - 1))] * 1e-3
 
-    g = cfg.controllers["pid"]
-    stroke = cfg.model.stroke_m
-    base = SimplePID(g.kp, g.ki_per_s, g.kd_s, setpoint=refs[0].x_m / stroke, sample_time=None,
-                     output_limits=(-1.0, 1.0))
-    for k in range(repeats):
-        sp = refs[k].x_m / stroke
-        yn = ys[k] / stroke
-        t0 = clock()
-        base.setpoint = sp
-        base(yn, dt)
-        times[k] = clock() - t0
+    _time_simple_pid(cfg, refs, ys, dt, times)
     base_us = _median_us(times)
     out["simple_pid_median_us"] = base_us
     out["simple_pid_p99_us"] = sorted(times)[int(0.99 * (repeats - 1))] * 1e-3
