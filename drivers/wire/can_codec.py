@@ -4,14 +4,12 @@ A frame is a classic CAN 2.0A data frame (11-bit id, no RTR, no FD) with
 `arbitration_id = node_id << 5 | cmd_id` and exactly the message's length as DLC.
 The shipped DBC (`configs/rtctl.dbc`) describes node `protocol.DEFAULT_NODE_ID` (1), the
 node of the shipped configs and of the virtual DSP, so `cantools decode` reads a logged
-run as it is; `rtctl dbc --node-id N` writes the DBC of another node.
-
-    python -m rtctl.drivers.wire.can_codec --write-dbc configs/rtctl.dbc   # regenerate
+run as it is; `rtctl dbc --node-id N` writes the DBC of another node, and
+`rtctl dbc --out configs/rtctl.dbc --overwrite` regenerates the shipped one.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -90,17 +88,3 @@ def dbc_text(node_id: int = protocol.DEFAULT_NODE_ID) -> str:
     if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= protocol.MAX_NODE_ID:
         raise ProtocolError(f"node id {node_id!r} outside 0..{protocol.MAX_NODE_ID}")
     return build_database(node_id).as_dbc_string()
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.drivers.wire.can_codec",
-                                 description="Write the DBC generated from rtctl.drivers.wire.protocol.")
-    ap.add_argument("--write-dbc", metavar="PATH", required=True)
-    ap.add_argument("--node-id", type=int, default=protocol.DEFAULT_NODE_ID)
-    args = ap.parse_args(argv)
-    Path(args.write_dbc).write_text(dbc_text(args.node_id), encoding="utf-8")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -4,7 +4,7 @@ Every message is a list of bit fields in a little-endian ("Intel", DBC `@1`)
 payload of at most 8 bytes, so the same payload rides in a classic CAN frame
 (`can_codec`) and in a COBS/CRC serial frame (`serial_codec`). Scaling, ranges
 and units live here only; `configs/rtctl.dbc` is generated from these tables
-(`python -m rtctl.drivers.wire.can_codec --write-dbc configs/rtctl.dbc`) and a test checks
+(`rtctl dbc --out configs/rtctl.dbc --overwrite`) and a test checks
 that the shipped file matches. docs/protocol.md describes the same in prose.
 The host's side of the protocol (handshake, feedback bookkeeping, command
 sequencing) is `rtctl.drivers.backends.host_protocol`.
