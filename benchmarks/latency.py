@@ -129,7 +129,8 @@ def run_rtctl(seconds: float, priority: int, cpu: int | None, spin_us: float | N
     writes it: the daemon refuses a log that is not a regular file)."""
     from rtctl.runtime import rt_os
     from rtctl.config import default_config_path, load_config
-    from rtctl.daemon.service import Daemon, RunOptions
+    from rtctl.daemon.parts import RunOptions
+    from rtctl.daemon.service import Daemon
 
     config = load_config(config_path or default_config_path())
     # As cyclictest by default: mlockall and /dev/cpu_dma_latency held at 0.

@@ -16,7 +16,8 @@ from rtctl.daemon.control_socket import (ALWAYS_SERVED, MAX_LINE_BYTES, REQUEST_
                                          REQUEST_RATE_HZ, ControlServer, ControlSocketError, RequestError,
                                          bind_unix, parse_request, request)
 from rtctl.daemon.rate_limit import TokenBucket
-from rtctl.daemon.service import Daemon, RunOptions
+from rtctl.daemon.parts import RunOptions
+from rtctl.daemon.service import Daemon
 
 
 class Echo:

@@ -14,7 +14,8 @@ from conftest import CONFIGS, shipped_config
 from rtctl.runtime import rt_os
 from benchmarks.latency import parse_cyclictest
 from rtctl.config import parse_config
-from rtctl.daemon.service import Daemon, RunOptions
+from rtctl.daemon.parts import RunOptions
+from rtctl.daemon.service import Daemon
 from rtctl.daemon.housekeeping import loop_healthy
 from rtctl.core.schema import ConfigError, load_yaml
 from rtctl.runtime.sdnotify import Notifier

@@ -147,7 +147,8 @@ def test_notifier_sends_status(tmp_path):
 def _daemon_notifying(tmp_path):
     """An unstarted daemon (shipped config) whose notifier sends to a socket read here."""
     from conftest import shipped_config
-    from rtctl.daemon.service import Daemon, RunOptions
+    from rtctl.daemon.parts import RunOptions
+    from rtctl.daemon.service import Daemon
 
     path = tmp_path / "n.sock"
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -96,7 +96,7 @@ def _run(cfg, driver, controller: str, clock) -> dict:
     loop = ControlLoop(driver, ctl, MinSnapStep(X0, X1, T_STEP, T_MOVE), clock, period_s=period,
                        limits=cfg.limits, recorder=rec, checks=(age, finite_position))
     if clock.realtime:
-        from rtctl.daemon.service import DaemonConfig
+        from rtctl.config import DaemonConfig
 
         daemon = DaemonConfig()
         rt = replace(daemon.rt, sched_fifo_priority=LOOP_FIFO_PRIORITY)

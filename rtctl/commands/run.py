@@ -38,7 +38,8 @@ def main(args: argparse.Namespace) -> int:
 
     from rtctl.commands.common import load
     from rtctl.core.units import MM
-    from rtctl.daemon.service import RunOptions, run_daemon
+    from rtctl.daemon.parts import RunOptions
+    from rtctl.daemon.service import run_daemon
 
     logging.basicConfig(stream=sys.stderr, level=logging.INFO,   # no-op when rtctl -v/-q set it
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
