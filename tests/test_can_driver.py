@@ -15,7 +15,7 @@ from rtctl.drivers.wire.protocol import FAULT_WATCHDOG
 from rtctl.drivers.backends.can_driver import CanDriver
 from rtctl.drivers.registry import make_driver
 from rtctl.hil.dsp import cli as vdsp
-from tests.test_dsp import DspProcess, spin, spin_until
+from support.dsp import DspProcess, spin, spin_until
 
 NODE = 5
 _channels = itertools.count()

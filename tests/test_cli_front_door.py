@@ -12,7 +12,7 @@ import pytest
 from rtctl import cli
 from rtctl.cli import main
 from rtctl.drivers.wire import protocol
-from tests.test_dsp import DspProcess, spin
+from support.dsp import DspProcess, spin
 
 NEW_COMMANDS = ("report", "tune", "tune-robust", "identify-study", "dsp")
 

@@ -7,7 +7,6 @@ read its replies, its CSV log, its stderr and the systemd notifications it sent.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -15,14 +14,14 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT, build_controller, daemon_config, run_cli, shipped_config, wait_daemon_running
+from conftest import CONFIGS, ROOT, build_controller, daemon_config, run_cli, shipped_config
 from rtctl.controllers import CONTROLLER_NAMES
+from support.daemon import ctl, wait_up
 from rtctl.core.schema import load_yaml
 from rtctl.runtime.supervisor import ARMED, RUNNING, STOPPING
 from rtctl.telemetry.records import read_csv
@@ -45,16 +44,6 @@ def buildable() -> list[str]:
     return out
 
 
-
-
-def ctl(sock: Path, *args: str) -> dict:
-    proc = run_cli("ctl", "--socket", str(sock), *args, timeout=30)
-    assert proc.returncode == 0, proc.stderr
-    return json.loads(proc.stdout)
-
-
-def wait_up(sock: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> dict:
-    return wait_daemon_running(sock, proc, timeout_s)
 
 
 @pytest.fixture(scope="module")

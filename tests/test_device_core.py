@@ -23,7 +23,7 @@ from rtctl.drivers.wire.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAUL
 from rtctl.core.params import DisturbanceParams
 from rtctl.hil.dsp.runner import DspCore, DspSettings
 from rtctl.hil.plant.device import INVALID_COUNTS, NEW_FRAME, NO_FRAME, REPEATED_FRAME, DeviceCore
-from test_dsp import DspProcess, parse
+from support.dsp import DspProcess, parse
 
 CFG = shipped_config()
 RATED_A = CFG.plant.rated_current_a

@@ -8,7 +8,7 @@ from rtctl.drivers.wire import protocol
 from rtctl.drivers.registry import make_driver
 from rtctl.config import load_config
 from tests.conftest import CONFIGS
-from tests.test_dsp import DspProcess
+from support.dsp import DspProcess
 
 
 @pytest.mark.parametrize("name, driver", [("serial-dsp.yaml", "serial"), ("can-dsp.yaml", "can")])

@@ -41,7 +41,7 @@ from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import load_yaml
 from rtctl.studies.hil_run import run_hil
 from rtctl.runtime.supervisor import STATE_NAMES, Supervisor
-from test_dsp import DspProcess
+from support.dsp import DspProcess
 
 CFG = shipped_config()
 SAFETY = CFG.safety
@@ -470,7 +470,7 @@ def daemon(serial_cfg: Path, port: str, tmp: Path) -> tuple[subprocess.Popen, Pa
     proc = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--config", str(serial_cfg), "--port", port,
                              "--socket", str(sock), "--log", str(tmp / "d.csv"), "--overwrite"],  # started twice
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-    from test_daemon import wait_up
+    from support.daemon import wait_up
     wait_up(sock, proc)
     return proc, sock
 
@@ -507,7 +507,7 @@ def test_serial_sigterm_and_sigkill_of_the_controller(serial_cfg, tmp_path):
 
 
 def test_serial_daemon_latch_status_and_reset(serial_cfg, tmp_path):
-    from test_daemon import ctl
+    from support.daemon import ctl
     with DspProcess("--config", str(serial_cfg), "--transport", "serial", "--port", "pty", "--initial-position-mm", "30",
                     "--watchdog-ms", str(WATCHDOG_S * 1e3),
                     "--inject", f"rx-drop@0.8:{(SERIAL['stale'] + 4) * SP}") as dsp:   # beyond the stale limit

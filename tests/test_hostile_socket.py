@@ -333,7 +333,7 @@ def test_a_faulted_daemon_refuses_references_shows_the_fault_and_exits_4(tmp_pat
 
 
 def test_a_lost_link_ends_the_daemon_with_exit_3(tmp_path):
-    from tests.test_dsp import DspProcess
+    from support.dsp import DspProcess
 
     cfg = tmp_path / "serial.yaml"
     cfg.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),

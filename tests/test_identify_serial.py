@@ -32,8 +32,8 @@ from rtctl.config import load_config
 from rtctl.reference.scenario import load_scenario
 from rtctl.studies.hil_run import run_hil
 from rtctl.telemetry.records import read_csv
-from tests.test_daemon import ctl, wait_up
-from tests.test_dsp import DspProcess
+from support.daemon import ctl, wait_up
+from support.dsp import DspProcess
 
 # What identification promises (README, "How well it does"), as (kind, bound): the flow gain
 # within 3 %, the null bias within 0.05 mA, the spool time constant within 20 % (it trades

@@ -26,7 +26,7 @@ import pandas as pd
 import pytest
 
 from conftest import CONFIGS, ROOT
-from tests.test_dsp import DspProcess
+from support.dsp import DspProcess
 
 DURATION_S = 0.5
 X0_MM = 30.0                 # the DSP's piston; the loopback plant starts at mid-stroke (37.5 mm)

@@ -12,7 +12,7 @@ from rtctl.drivers.wire import can_codec, protocol, serial_codec
 from rtctl.drivers.base import DriverInitError, DriverIOError
 from rtctl.drivers.registry import make_driver
 from rtctl.drivers.backends.serial_driver import SerialDriver
-from tests.test_dsp import DspProcess, spin, spin_until
+from support.dsp import DspProcess, spin, spin_until
 
 
 @pytest.fixture(scope="module")

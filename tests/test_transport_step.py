@@ -49,7 +49,7 @@ from rtctl.config import load_config
 from rtctl.runtime.loop import ControlLoop, finite_position
 from rtctl.reference import MinSnapStep
 from rtctl.telemetry.records import ArrayRecorder
-from tests.test_dsp import DspProcess
+from support.dsp import DspProcess
 
 RATE_HZ = 1000.0          # host loop; the DSP steps its plant and sends feedback at this rate too
 X0, X1, T_STEP, T_MOVE, DURATION = 0.03, 0.05, 0.2, 0.5, 1.5
