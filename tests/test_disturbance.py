@@ -58,6 +58,13 @@ def test_force_step() -> None:
     assert np.all(r == 0.0)
 
 
+
+def test_force_impulse_is_a_step_that_ends() -> None:
+    """A load strike (configs/scenarios/load-impulse.yaml): 6 kN from 1 s for 5 ms, then gone."""
+    d = Disturbance(DisturbanceParams(constant_n=150.0, step_n=6000.0, step_time_s=1.0, step_duration_s=0.005), DT)
+    f = np.array([d.force_n(k * DT) for k in range(1100)])
+    assert np.all(f[:1000] == 150.0) and np.all(f[1000:1005] == 6150.0) and np.all(f[1005:] == 150.0)
+
 @pytest.mark.parametrize("bw", [5.0, 20.0])
 def test_turbulence_rms_and_bandwidth(bw: float) -> None:
     signal = pytest.importorskip("scipy.signal")

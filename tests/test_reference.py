@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 
 from rtctl.reference import (
-    PREFILTER_PEAK_SPEED, CsvProfile, FourthOrderPrefilter, MinSnapStep, PrefilterStep,
+    PREFILTER_PEAK_SPEED, Chirp, CsvProfile, FourthOrderPrefilter, MinSnapStep, PrefilterStep,
     RefSample, Reference, Setpoints, Sine, min_snap_duration_s, prefilter_omega_for_speed,
 )
 
@@ -153,6 +153,25 @@ def test_sine_smooth_start_and_exact_derivatives():
     np.testing.assert_allclose(rows[after, 0], c + amp * np.sin(w * (t[after] - t0)), atol=1e-15)
     np.testing.assert_allclose(rows[after, 3], -amp * w ** 3 * np.cos(w * (t[after] - t0)),
                                atol=1e-12)
+
+
+def test_chirp_sweeps_its_frequency_with_exact_derivatives():
+    """0.5 -> 3 Hz over 2 s, then on at 3 Hz: exact derivatives during the sweep and after it
+    (at its end the acceleration steps by A dw/T cos(phi), the sweep rate ending)."""
+    c, amp, t0, ramp = 0.0375, 0.01, 0.2, 0.5
+    ref = Chirp(c, amp, 0.5, 3.0, 2.0, t0, ramp)
+    h = 1e-5
+    for t in (np.arange(0.0, t0 + 2.0, h), np.arange(t0 + 2.0 + h, 3.5, h)):
+        rows = _run(ref, t)
+        _check_derivatives(t, rows)
+        _check_continuity(rows, h)
+    t = np.arange(0.0, 3.5, h)
+    rows = _run(ref, t)
+    late = t >= t0 + 2.0
+    w1 = 2 * math.pi * 3.0
+    np.testing.assert_allclose(np.max(np.abs(rows[late, 1])), amp * w1, rtol=1e-3)   # at the end frequency
+    with pytest.raises(ValueError):
+        Chirp(c, amp, 0.0, 3.0, 2.0, t0, ramp)
 
 
 def test_sine_without_ramp_jumps_in_speed():

@@ -1,4 +1,4 @@
-"""Water-flow force on the nozzle: constant + sine + band-limited turbulence + optional step.
+"""Water-flow force on the nozzle: constant + sine + band-limited turbulence + optional step or impulse.
 
 The turbulence is seeded white noise through a second-order Butterworth
 low-pass (natural frequency = the -3 dB bandwidth, zeta = 1/sqrt(2)),
@@ -37,6 +37,7 @@ class Disturbance:
         self._w_sine = 2.0 * math.pi * params.sine_frequency_hz
         self._step = params.step_n
         self._t_step = params.step_time_s
+        self._t_step_end = params.step_time_s + params.step_duration_s   # inf: a step
         self._rms = params.turbulence_rms_n
         self._random = self._rms > 0.0
         if self._random:
@@ -100,7 +101,7 @@ class Disturbance:
         f = self._c + self._rms * self._y
         if self._amp != 0.0:
             f += self._amp * math.sin(self._w_sine * t_s)
-        if self._step != 0.0 and t_s >= self._t_step:
+        if self._step != 0.0 and self._t_step <= t_s < self._t_step_end:
             f += self._step
         return f
 

@@ -153,6 +153,7 @@ class DisturbanceParams:
     turbulence_bandwidth_hz: float = 1.0
     step_n: float = 0.0            # extra force step (disturbance-step scenario)
     step_time_s: float = 0.0
+    step_duration_s: float = math.inf   # finite: an impulse, the step gone again after this long
     seed: int = 0
 
 

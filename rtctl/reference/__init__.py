@@ -17,10 +17,10 @@ from rtctl.reference.prefilter import (
     PREFILTER_PEAK_SPEED, FourthOrderPrefilter, PrefilterStep, prefilter_omega_for_speed,
 )
 from rtctl.reference.profile_csv import CsvProfile, read_profile_csv
-from rtctl.reference.sines import MultiSine, Sine
+from rtctl.reference.sines import Chirp, MultiSine, Sine
 
 __all__ = [
-    "MIN_SNAP_PEAK_SPEED", "PREFILTER_PEAK_SPEED", "CsvProfile", "FourthOrderPrefilter",
+    "MIN_SNAP_PEAK_SPEED", "PREFILTER_PEAK_SPEED", "Chirp", "CsvProfile", "FourthOrderPrefilter",
     "MinSnapStep", "MultiSine", "PrefilterStep", "RawStep", "RefSample", "Reference",
     "Setpoints", "Sine", "min_snap_blend", "min_snap_duration_s", "prefilter_omega_for_speed",
     "read_profile_csv",

@@ -24,7 +24,8 @@ MAX_TIME_S = 3600.0
 MAX_FREQUENCY_HZ = 1000.0
 MAX_OMEGA_RAD_S = 2.0 * 3.141592653589793 * MAX_FREQUENCY_HZ
 MAX_FORCE_N = 1e6
-REFERENCE_TYPES = ("hold", "step", "minsnap-step", "prefilter-step", "sine", "multisine", "setpoints", "csv")
+REFERENCE_TYPES = ("hold", "step", "minsnap-step", "prefilter-step", "sine", "chirp", "multisine", "setpoints",
+                   "csv")
 STEP_TYPES = ("step", "minsnap-step", "prefilter-step")   # references the step evaluation takes
 EVALUATIONS = ("step", "tracking")
 
@@ -97,6 +98,14 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
         spec["frequency_hz"] = r.number("frequency_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
         spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
         spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
+    elif kind == "chirp":
+        spec["center_m"] = r.number("center_mm", ge=0.0) * MM
+        spec["amplitude_m"] = r.number("amplitude_mm", ge=0.0) * MM
+        spec["f0_hz"] = r.number("start_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+        spec["f1_hz"] = r.number("end_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+        spec["sweep_s"] = r.number("sweep_s", gt=0.0, le=MAX_TIME_S)
+        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
+        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
     elif kind == "multisine":
         spec["center_m"] = r.number("center_mm", ge=0.0) * MM
         freqs = r.numbers("frequencies_hz")
@@ -151,6 +160,9 @@ def make_reference(spec: dict[str, Any], dt_s: float) -> refgen.Reference:
     if kind == "sine":
         return refgen.Sine(spec["center_m"], spec["amplitude_m"], spec["frequency_hz"],
                            spec["t0_s"], spec["ramp_s"])
+    if kind == "chirp":
+        return refgen.Chirp(spec["center_m"], spec["amplitude_m"], spec["f0_hz"], spec["f1_hz"], spec["sweep_s"],
+                            spec["t0_s"], spec["ramp_s"])
     if kind == "multisine":
         return refgen.MultiSine(spec["center_m"], spec["amplitudes_m"], spec["frequencies_hz"],
                                 spec["t0_s"], spec["ramp_s"])
@@ -168,6 +180,9 @@ def _disturbance(r: Reader) -> DisturbanceParams:
         turbulence_bandwidth_hz=r.number("turbulence_bandwidth_hz", 1.0, gt=0.0, le=MAX_FREQUENCY_HZ),
         step_n=r.number("step_n", 0.0, ge=-MAX_FORCE_N, le=MAX_FORCE_N),
         step_time_s=r.number("step_time_s", 0.0, ge=0.0, le=MAX_TIME_S),
+        # finite: an impulse (the step gone again after this long); absent: a step
+        step_duration_s=(r.number("step_duration_s", gt=0.0, le=MAX_TIME_S) if r.has("step_duration_s")
+                         else math.inf),
         seed=r.integer("seed", 0, ge=0, le=2**32 - 1))
     r.done()
     return d
@@ -179,7 +194,7 @@ def _positions(x0_m: float, reference: dict[str, Any]) -> list[tuple[str, float]
     for k, v in reference.items():
         if k.startswith("x") and k.endswith("_m"):
             out.append((f"reference.{k}", v))
-    if reference["type"] == "sine":
+    if reference["type"] in ("sine", "chirp"):
         c, a = reference["center_m"], reference["amplitude_m"]
         out += [("reference.center_mm - amplitude_mm", c - a), ("reference.center_mm + amplitude_mm", c + a)]
     for i, x in enumerate(reference.get("positions_m", ())):

@@ -1,4 +1,4 @@
-"""Sines with a smooth (min-snap) start: one tone, and a Schroeder-phased multisine."""
+"""Sines with a smooth (min-snap) start: one tone, a linear chirp, and a Schroeder-phased multisine."""
 
 from __future__ import annotations
 
@@ -40,6 +40,50 @@ class Sine(Reference):
         sn, cs = math.sin(w * tau), math.cos(w * tau)
         # derivatives of sin(w tau): s0..s3
         s1, s2, s3 = w * cs, -w * w * sn, -w * w * w * cs
+        out.x_m = self.center_m + e0 * sn
+        out.v_m_s = e1 * sn + e0 * s1
+        out.a_m_s2 = e2 * sn + 2.0 * e1 * s1 + e0 * s2
+        out.j_m_s3 = e3 * sn + 3.0 * e2 * s1 + 3.0 * e1 * s2 + e0 * s3
+
+
+def _ramp(amp: float, tau: float, T: float) -> tuple[float, float, float, float]:
+    """The min-snap amplitude envelope over ramp T and its first three derivatives at tau."""
+    if T <= 0.0:
+        return amp, 0.0, 0.0, 0.0
+    p, dp, ddp, dddp = min_snap_blend(tau / T)
+    return amp * p, amp * dp / T, amp * ddp / (T * T), amp * dddp / (T * T * T)
+
+
+class Chirp(Reference):
+    """center + A(t) sin(phi(t - t0)): the frequency sweeps linearly from f0 to f1 over sweep_s,
+    then stays at f1; A(t) rises along `Sine`'s min-snap ramp. Derivatives are exact; where the
+    sweep ends the acceleration steps by A (w1 - w0) / sweep_s cos(phi) (small for a slow sweep:
+    12 mm/s^2 for the `chirp` scenario's)."""
+
+    def __init__(self, center_m: float, amplitude_m: float, f0_hz: float, f1_hz: float, sweep_s: float,
+                 t0_s: float, ramp_s: float) -> None:
+        if f0_hz <= 0.0 or f1_hz <= 0.0 or sweep_s <= 0.0 or ramp_s < 0.0:
+            raise ValueError("need f0_hz, f1_hz, sweep_s > 0 and ramp_s >= 0")
+        self.center_m, self.amplitude_m, self.t0_s, self.ramp_s = center_m, amplitude_m, t0_s, ramp_s
+        self.f0_hz, self.f1_hz, self.sweep_s = f0_hz, f1_hz, sweep_s
+        self._w0, self._w1 = 2.0 * math.pi * f0_hz, 2.0 * math.pi * f1_hz
+        self._dw = (self._w1 - self._w0) / sweep_s     # phi'' during the sweep
+
+    def sample(self, t_s: float, out: RefSample) -> None:
+        tau = t_s - self.t0_s
+        if tau <= 0.0:
+            out.x_m, out.v_m_s, out.a_m_s2, out.j_m_s3 = self.center_m, 0.0, 0.0, 0.0
+            return
+        e0, e1, e2, e3 = _ramp(self.amplitude_m, tau, self.ramp_s)
+        T = self.sweep_s
+        if tau <= T:
+            phi, w, dw = self._w0 * tau + 0.5 * self._dw * tau * tau, self._w0 + self._dw * tau, self._dw
+        else:
+            phi, w, dw = self._w0 * T + 0.5 * self._dw * T * T + self._w1 * (tau - T), self._w1, 0.0
+        sn, cs = math.sin(phi), math.cos(phi)
+        s1 = w * cs
+        s2 = -w * w * sn + dw * cs
+        s3 = -3.0 * w * dw * sn - w * w * w * cs
         out.x_m = self.center_m + e0 * sn
         out.v_m_s = e1 * sn + e0 * s1
         out.a_m_s2 = e2 * sn + 2.0 * e1 * s1 + e0 * s2
