@@ -8,6 +8,7 @@ committed only after `reset_healthy_cycles` of them (the daemon sets it from
 from __future__ import annotations
 
 from conftest import shipped_config
+from rtctl.core.fault import FEEDBACK, Cause
 from rtctl.reference.program import ReferenceProgram
 from rtctl.runtime.supervisor import ARMED, FAULT, RUNNING
 from tests.test_supervisor import DT, _loop, _rows
@@ -29,7 +30,7 @@ class Intermittent:
         if action is not None:
             action()
         if self.start <= k < self.end and k % 2 == 0:
-            return "feedback: injected bad sample"
+            return Cause(FEEDBACK, "injected bad sample")
         return None
 
 

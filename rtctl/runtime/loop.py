@@ -211,7 +211,7 @@ class ControlLoop:
             cause = read_and_check(t)
             y = self.y_m
             reference.sample(t, ref)
-            feedback_judged(cycle, t, cause)
+            feedback_judged(cycle, t, cause, y)
             if cause is not None and sup.ends_run:
                 return t
             answered = sup.pending

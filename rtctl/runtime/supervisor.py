@@ -30,7 +30,7 @@ from typing import Any
 
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
-from rtctl.core.fault import RUNAWAY, Cause, Fault
+from rtctl.core.fault import FROZEN, RUNAWAY, Cause, Fault
 from rtctl.reference import Reference, RefSample
 from rtctl.reference.program import ReferenceProgram
 from rtctl.runtime.runaway import RunawayMonitor
@@ -105,6 +105,10 @@ class Supervisor:
         self.reset_healthy_cycles = max(1, reset_healthy_cycles)
         self.healthy_cycles = 0
         self.last_cause: Cause | None = None
+        # A latched `frozen` fault persists until the encoder reading changes: the reading then
+        # and whether it has changed since.
+        self._frozen_y = math.nan
+        self._frozen_moved = True
         self.controller: Controller | None = None   # the active controller (set by `attach`)
         self.controller_id = -1                     # its index in CONTROLLER_NAMES (telemetry)
         self.reference: Reference | None = None     # what the loop tracks
@@ -184,8 +188,11 @@ class Supervisor:
 
     # --- called by the loop -------------------------------------------------------------
 
-    def feedback_judged(self, cycle: int, t_s: float, cause: Cause | None) -> None:
-        """This cycle's feedback passed every check (`cause` None), or failed one: latch it."""
+    def feedback_judged(self, cycle: int, t_s: float, cause: Cause | None, y_m: float = math.nan) -> None:
+        """This cycle's feedback (reading `y_m`) passed every check (`cause` None), or failed
+        one: latch it."""
+        if not self._frozen_moved and y_m == y_m and y_m != self._frozen_y:
+            self._frozen_moved = True
         if cause is None:
             self.healthy_cycles += 1
             return
@@ -193,6 +200,8 @@ class Supervisor:
         self.last_cause = cause
         if self.state != FAULT:
             self.latch(cause, cycle, t_s)
+            if cause.code == FROZEN:
+                self._frozen_y, self._frozen_moved = y_m, False
 
     def command_sent(self) -> None:
         """The first command of an armed loop went out: running."""
@@ -265,11 +274,15 @@ class Supervisor:
         if self.state != FAULT:
             self._answer(req, cycle, f"not in fault (state {STATE_NAMES[self.state]})")
         elif not math.isfinite(y_m):
-            self._answer(req, cycle, "no valid position feedback: the fault stays latched")
+            self._answer(req, cycle, f"no valid position feedback: the fault stays latched ({self.latched})")
+        elif not self._frozen_moved:
+            self._answer(req, cycle, f"the encoder still reads {self._frozen_y * 1e3:.4g} mm, as when the "
+                              f"fault latched: the cause persists, the fault stays latched ({self.latched}); "
+                              "the reading must change first (encoder repaired, the piston moved)")
         elif self.healthy_cycles < self.reset_healthy_cycles:
             self._answer(req, cycle, f"the feedback has been healthy for {self.healthy_cycles} of the "
                               f"{self.reset_healthy_cycles} cycles a reset needs (last: {self.last_cause}): "
-                              "the fault stays latched")
+                              f"the fault stays latched ({self.latched})")
         else:
             self._begin_reference(req.payload, t_s, y_m, ref)
             self.latched = None
