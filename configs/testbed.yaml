@@ -91,6 +91,29 @@ uncertainty:
     factor: [0.5, 1.5]
     basis: "the water-flow force is estimated from drag, not measured (scenarios/*.yaml)"
 
+# What the rig, the host and the helmsman may do that is no fault (rtctl/config/envelope.py):
+# the safety checks derive their thresholds from the model, the uncertainty set above and this
+# envelope (docs/safety.md), so nothing inside it may trip them. Shares are of the stall force
+# Ap x Ps = 7.07 kN.
+envelope:
+  load_share: 0.7                    # sustained load: a servo cylinder is sized to hold its largest load
+                                     # at P_L <= 2/3 Ps (the pressure of peak hydraulic power), 0.7 with margin
+  load_step_share: 0.85              # sudden change of load (a wave or debris striking the nozzle): 6 kN,
+                                     # the load step and impulse the issue tried on the rig
+  load_impulse_ms: 5.0               # duration of such a strike (configs/scenarios/load-impulse.yaml)
+  null_bias_error_ma: 3.0            # how far the valve's null may lie from the model's: data-sheet null
+                                     # +-2 %, drift with oil temperature (+-2 % per 40 K, over 80 K), supply
+                                     # and back pressure (+-2 % each) add to ~12 % = 2.4 mA (the issue's
+                                     # rig showed 2.5 mA); 15 % of rated, a valve out of adjustment beyond it
+  host_stall_ms: 2.0                 # a stall of the host or the link the loop rides through whatever the
+                                     # current: 2 ms at full speed is ~0.7 mm, inside the 1.5 mm soft zone;
+                                     # longer ones are judged by safety.blind_budget_mm (11 ms at rest)
+  loop_rate_hz: [250, 2000]          # the rates the bounds are derived and checked over (README: 500-2000)
+  command_speed_mm_s: 158.0          # the helmsman's references move at most at the valve's rated speed
+                                     # Q/Ap: full-stroke steps at that speed (configs/scenarios/zigzag.yaml)
+  command_frequency_hz: 2.0          # sines and chirps up to 2 Hz: the steering bandwidth of a water jet
+                                     # (2 Hz at the rated speed is +-12.6 mm; scenarios sine-*, chirp)
+
 # The controllers' nominal model (what the SMC and the observers believe).
 # Every key of `plant` may be given here; a key left out takes the plant's value.
 # Overriding one section never changes the other.

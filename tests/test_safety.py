@@ -253,3 +253,43 @@ def test_every_code_has_a_name_and_a_cause():
     codes = [v for k, v in vars(S).items() if k.isupper() and isinstance(v, str)]
     assert len(codes) == len(set(codes)) and set(codes) == set(S.CAUSES)
     assert set(codes) - {fault.OK} <= fault.CODES
+
+
+# --- the envelope (rtctl/config/envelope.py) ------------------------------------------------
+
+def test_shipped_envelope_in_si():
+    env = shipped_config().envelope
+    assert (env.load_share, env.load_step_share) == (0.7, 0.85)
+    assert env.load_impulse_s == pytest.approx(5e-3) and env.null_bias_error_a == pytest.approx(3e-3)
+    assert env.host_stall_s == pytest.approx(2e-3) and env.loop_rate_hz == (250.0, 2000.0)
+    assert env.command_speed_m_s == pytest.approx(0.158) and env.command_frequency_hz == 2.0
+
+
+@pytest.mark.parametrize("change, key, words", [
+    ({"null_bias_error_ma": 0.3}, "envelope.null_bias_error_ma", "must cover the uncertainty set's 0.4 mA"),
+    ({"null_bias_error_ma": 25.0}, "envelope.null_bias_error_ma", "< the valve's rating 20 mA"),
+    ({"load_share": 1.0}, "envelope.load_share", "must be < 1"),
+    ({"loop_rate_hz": [2000, 250]}, "envelope.loop_rate_hz", "must be [low, high]"),
+    ({"host_stall_ms": -1.0}, "envelope.host_stall_ms", ">= 0"),
+])
+def test_bad_envelope_values_are_one_line_naming_the_key(change, key, words):
+    data = cfg_with()
+    data["envelope"].update(change)
+    with pytest.raises(ConfigError) as err:
+        parse_config(data, "bad.yaml")
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"bad.yaml: {key}: ") and words in msg
+
+
+def test_check_config_refuses_a_loop_rate_outside_the_envelope():
+    from rtctl.config import check_config
+
+    data = cfg_with()
+    data["loop"]["rate_hz"] = 200.0
+    with pytest.raises(ConfigError, match=r"loop.rate_hz: 200 Hz lies outside the envelope's 250-2000 Hz"):
+        check_config(parse_config(data, "bad.yaml"))
+    data["envelope"]["loop_rate_hz"] = [200, 2000]
+    check_config(parse_config(data, "ok.yaml"))
+    del data["envelope"]                     # absent: the defaults (the shipped values)
+    from rtctl.config.envelope import OperatingEnvelope
+    assert parse_config(data, "ok.yaml").envelope == OperatingEnvelope()

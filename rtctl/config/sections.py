@@ -17,6 +17,7 @@ from typing import Any
 from rtctl.config.basic import (DriverConfig, LimitsConfig, LoopConfig, parse_driver, parse_encoder,
                                 parse_limits, parse_loop)
 from rtctl.config.daemon import DaemonConfig, parse_daemon
+from rtctl.config.envelope import OperatingEnvelope, check_envelope, parse_envelope
 from rtctl.config.hydraulics import parse_model, parse_plant
 from rtctl.config.parsed import Parsed
 from rtctl.config.safety import SafetyConfig, parse_safety
@@ -42,6 +43,7 @@ class Config:
     controllers: ControllersConfig  # each controller's frozen gains
     driver: DriverConfig
     uncertainty: UncertaintySet    # how far the real rig may differ from `plant`
+    envelope: OperatingEnvelope    # what the rig, the host and the helmsman may do that is no fault
     safety: SafetyConfig
     daemon: DaemonConfig
     telemetry: TelemetryConfig
@@ -54,6 +56,10 @@ def _build_controllers(config: Config) -> None:
     for name in config.controllers:
         make_controller(name, config.controllers, config.model, config.loop.period_s,
                         config.limits.current_limit_a)
+
+
+def _check_envelope(config: Config) -> None:
+    check_envelope(config.loop.rate_hz, config.envelope, config.source)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +88,7 @@ SECTIONS: tuple[Section, ...] = (
     Section("controllers", parse_controllers, required=True, check=_build_controllers),
     Section("driver", parse_driver),
     Section("uncertainty", parse_uncertainty),
+    Section("envelope", parse_envelope, check=_check_envelope),
     Section("safety", parse_safety, required=True, why="the limits and checks of the control loop"),
     Section("daemon", parse_daemon),
     Section("telemetry", parse_telemetry),
