@@ -179,20 +179,19 @@ safety:
   soft_stroke_max_mm: 73.5           # rated 0.158 m/s the piston needs ~0.45 mm to stop (spool lag)
                                      # plus 0.16 mm for one period of reaction, so ~2.5x margin; the
                                      # tracking scenario (2.5-72.5 mm) stays outside the zones
-  # --- input checks ---
-  stale_periods: 3                   # no new frame for more than 3 periods, or 3 repeats of the same
-                                     # sequence number: one or two missed frames pass, a dead link not
-  jump_margin: 2.0                   # an encoder step above 2 x (rated speed x elapsed time) is a
-  jump_extra_counts: 3               # miscount: an assisting load raises the flow to at most sqrt(2)
-                                     # x rated; 3 counts cover quantisation and a little noise
-                                     # (0.35 mm per 1 ms period with these values)
+  # --- input checks: their thresholds are derived (rtctl/runtime/bounds.py, docs/safety.md)
+  # from the model, the uncertainty set and the envelope; these are their physical inputs ---
+  blind_budget_mm: 0.5               # drift a blind loop may allow (stale feedback, missed periods): the
+                                     # 1.5 mm soft-stroke zone less the ~0.6 mm a full-speed piston needs
+                                     # to stop (spool lag + one period) leaves ~0.9 mm; half of it
+  noise_sigmas: 5.0                  # encoder noise margin: 5 sigma of the set's worst noise (0.02 mm) on
+                                     # the difference of two readings, ~6e-7 per sample of a false trip
+  freeze_travel_counts: 3            # a still reading is frozen once the current has guaranteed 3 counts
+                                     # of travel (plus the noise margin) beyond the spool lag
+  device_watchdog_ms: 100.0          # the DSP's command watchdog (docs/protocol.md): the host never stays
+                                     # blind longer than the device would wait before going safe itself
   position_margin_mm: 0.5            # a reading beyond [-0.5, 75.5] mm is physically impossible
-  freeze_current_ma: 2.0             # at 10 % of rated current the piston moves ~16 mm/s, i.e.
-  freeze_ms: 30.0                    # ~0.5 mm (47 counts) in 30 ms: not one count in that time
-                                     # means the encoder (or the piston) is stuck
   heartbeat_timeout_ms: 350.0        # the DSP sends a heartbeat every 100 ms: three lost in a row
-  overrun_trip_periods: 5            # 5 consecutive missed periods (5 ms without control, <= 0.8 mm
-                                     # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
   # --- runaway supervision (rtctl.runtime.runaway.RunawayMonitor): a trip hands over to

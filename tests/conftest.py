@@ -38,19 +38,21 @@ def run_cli(*args: str, timeout: float = 120.0, cwd: Path | None = None) -> subp
                           timeout=timeout, cwd=cwd or ROOT, env=env)
 
 
-def daemon_config(tmp: Path, **safety: object) -> Path:
+def daemon_config(tmp: Path, host_stall_ms: float = 1000.0, **safety: object) -> Path:
     """The shipped config as the service runs it on a rig, for daemon tests about something
     other than the loop's timing: the loop SCHED_FIFO (`daemon.sched_fifo_priority`; granted
-    to root, else a warning and on), and by default the overrun-burst trip raised to a second,
-    so that a shared host stalling the process (~20 ms now and then, over 100 ms loaded) does
-    not fault the daemon mid-test (the trip has its own tests)."""
+    to root, else a warning and on), and by default a host that stalls for up to a second in
+    the envelope (`envelope.host_stall_ms`: the overrun and stale checks ride through it), so
+    that a shared host stalling the process (~20 ms now and then, over 100 ms loaded) does not
+    fault the daemon mid-test (the checks have their own tests)."""
     import yaml
 
     from rtctl.core.schema import load_yaml
 
     data = dict(load_yaml(CONFIGS / "testbed.yaml"))
     data["daemon"] = dict(data["daemon"], sched_fifo_priority=50)
-    data["safety"] = dict(data["safety"], **(safety or {"overrun_trip_periods": 1000}))
+    data["envelope"] = dict(data["envelope"], host_stall_ms=host_stall_ms)
+    data["safety"] = dict(data["safety"], **safety)
     path = tmp / "daemon.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

@@ -2,14 +2,17 @@
 
 Over the loopback driver (simulated time, exact cycle counts) and over the serial
 transport to the virtual DSP process (real time; cycle counts from time.monotonic, which
-both processes share). The serial runs use a 200 Hz loop: on a shared 2-core machine a
-Python 1 kHz loop wakes up to ~3 ms late now and then, which the 3-period stale check
-rightly reports as a fault. The serial runs' stale limit and overrun trip are set from a
-calibration run of the same session (no fault injected): at least 6 periods, and three times
-the longest wait for a new sample / the longest wake-up latency measured there (the overrun
-trip only in the overrun test; elsewhere it is off, the host's timing not being under test), since the
-virtual DSP and the host are both descheduled now and then on a shared machine and the
-checks rightly trip on that. Each serial test's time bounds are the design's (the
+both processes share). The stale and overrun checks judge a blind loop by the drift the held
+current allows (rtctl.runtime.bounds): the loopback tests' detection cycles are that bound's
+at the current held when the fault began. The serial runs use a 200 Hz loop: on a shared
+2-core machine a Python 1 kHz loop wakes up to ~3 ms late now and then, which the stale check
+rightly reports as a fault. The serial runs' host stall (`envelope.host_stall_ms`, which both
+checks ride through) is set from a calibration run of the same session (no fault injected):
+at least 6 periods, and three times the longest wait for a new sample (and, in the overrun
+test, the longest wake-up latency) measured there (the timing check only in the overrun
+test; elsewhere it is off, the host's timing not being under test), since the virtual DSP
+and the host are both descheduled now and then on a shared machine and the checks rightly
+trip on that. Each serial test's time bounds are the design's (the
 configured limit, the DSP's watchdog, a period or two for the safe command to arrive)
 plus the jitter measured in that very run (`jitter_s`: the larger of the host's largest
 wake-up latency and the longest wait for a new sample beyond a period). No run is
@@ -35,7 +38,9 @@ from rtctl.drivers.backends.serial_driver import SerialDriver
 from rtctl.runtime.clock import MonotonicClock
 from rtctl.config import load_config
 from rtctl.runtime.loop import ControlLoop
-from rtctl.reference import MinSnapStep
+from rtctl.reference import MinSnapStep, RefSample
+from rtctl.runtime.bounds import SafetyBounds
+from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
 from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import load_yaml
@@ -49,7 +54,7 @@ PERIOD = CFG.loop.period_s
 SAFE_A = CFG.limits.safe_current_a
 WATCHDOG_S = 0.1                       # the virtual DSP's default --watchdog-ms 100
 WD_CYCLES = round(WATCHDOG_S / PERIOD)
-STALE = SAFETY.stale_periods
+BOUNDS = SafetyBounds.from_config(CFG, PERIOD)
 T_INJECT = 0.4                         # during the step's motion (0.2 .. 0.75 s)
 
 
@@ -79,6 +84,13 @@ def tripped(run, key: str) -> dict:
     return row
 
 
+def stale_cycles(run, cycle: int) -> int:
+    """Cycles from `cycle` (the first without a new sample) to the stale trip: the first whose
+    blind time (cycle - last new sample) exceeds the blind-time bound of the current held."""
+    held = run.recorder.column("u_a")[cycle - 1]
+    return math.floor(BOUNDS.blind_limit_s(held) / PERIOD + 1e-9)
+
+
 def loopback_row(fault: str, row: dict, note: str = "") -> None:
     after = row["safe_after_detection"]
     when = f"{after} after detection" if after >= 0 else f"{-after} before the host knew"
@@ -95,8 +107,10 @@ def test_loopback_link_loss_eio_device_watchdog():
 
 
 def test_loopback_rx_loss_stale():
-    row = tripped(hil(f"rx-drop@{T_INJECT}"), "stale")
-    assert row["cycles_to_detect"] == STALE and row["safe_after_detection"] == 0
+    run = hil(f"rx-drop@{T_INJECT}")
+    row = tripped(run, "stale")
+    assert row["cycles_to_detect"] == stale_cycles(run, row["injected_cycle"]) == 5   # 3.3 mA held: 5.2 ms
+    assert row["safe_after_detection"] == 0
     loopback_row("rx-drop (DSP->host)", row)
 
 
@@ -118,8 +132,9 @@ def test_loopback_single_missed_frame_does_not_trip():
 
 def test_loopback_corrupted_frames():
     burst_s = 0.02
-    row = tripped(hil(f"corrupt@{T_INJECT}:{burst_s}"), "stale")
-    assert row["cycles_to_detect"] == STALE
+    run = hil(f"corrupt@{T_INJECT}:{burst_s}")
+    row = tripped(run, "stale")
+    assert row["cycles_to_detect"] == stale_cycles(run, row["injected_cycle"])
     # every frame of the burst fails its CRC both ways: the safe command lands when it ends
     assert row["cycles_to_safe"] == round(burst_s / PERIOD)
     loopback_row("corrupt (20 ms burst)", row, " (link back)")
@@ -128,14 +143,20 @@ def test_loopback_corrupted_frames():
 
 
 def test_loopback_stale_and_frozen_encoder():
-    row = tripped(hil(f"stale@{T_INJECT}"), "stale-seq")
-    assert row["cycles_to_detect"] == STALE - 1 and row["safe_after_detection"] == 0  # the 3rd repeat
+    run = hil(f"stale@{T_INJECT}")
+    row = tripped(run, "stale-seq")
+    assert row["cycles_to_detect"] == stale_cycles(run, row["injected_cycle"]) and row["safe_after_detection"] == 0
     loopback_row("stale (same frame)", row)
-    run = hil("freeze@0.3")
-    row = tripped(run, "frozen")
-    # detected freeze_ms after the command first demanded motion of the frozen encoder
-    assert round(SAFETY.freeze_s / PERIOD) <= row["cycles_to_detect"] <= 150 and row["safe_after_detection"] == 0
-    loopback_row("freeze", row)
+    # Within the shipped envelope no current proves a still reading frozen (a held 4.95 kN load
+    # needs 33 mA at the set's worst corner: tests/test_safety.py); during a move the runaway
+    # tracking bound catches it, once the reference has settled and 200 ms have passed.
+    assert not BOUNDS.freeze_possible
+    run = hil("freeze@0.3", duration_s=1.5)
+    row = tripped(run, "runaway")
+    assert row["cause"].startswith("runaway: tracking-error of pid")
+    assert round(CFG.safety.runaway_error_s / PERIOD) <= row["cycles_to_detect"] <= 700
+    assert row["safe_after_detection"] == 0
+    loopback_row("freeze (runaway bound)", row)
 
 
 def test_loopback_encoder_jump_and_nan():
@@ -156,8 +177,9 @@ def test_loopback_overrun_burst():
 
 
 def test_loopback_dsp_stall():
-    row = tripped(hil(f"dsp-stall@{T_INJECT}:0.05"), "stale")
-    assert row["cycles_to_detect"] == STALE
+    run = hil(f"dsp-stall@{T_INJECT}:0.05")
+    row = tripped(run, "stale")
+    assert row["cycles_to_detect"] == stale_cycles(run, row["injected_cycle"])
     assert row["cycles_to_safe"] == 50      # the stalled DSP obeys the safe command when it resumes
     loopback_row("dsp-stall (50 ms)", row, " (DSP resumes)")
 
@@ -203,11 +225,12 @@ MIN_SERIAL_STALE = 6
 SERIAL = {}   # the serial runs' limits, set by the calibration (the `serial_cfg` fixture)
 
 
-def _serial_config(path: Path, stale: int, trip: int) -> Path:
+def _serial_config(path: Path, stall_periods: int) -> Path:
+    """serial-dsp.yaml at 200 Hz, a host stall of `stall_periods` in the envelope."""
     data = dict(load_yaml(CONFIGS / "serial-dsp.yaml"))
     data["extends"] = str(CONFIGS / "testbed.yaml")
     data["loop"] = {"rate_hz": SERIAL_RATE_HZ}
-    data["safety"] = {"stale_periods": stale, "overrun_trip_periods": trip}
+    data["envelope"] = {"host_stall_ms": stall_periods * SP * 1e3, "loop_rate_hz": [SERIAL_RATE_HZ, 2000.0]}
     data["driver"] = dict(data["driver"], open_timeout_s=10.0)   # the daemons': as serial_run's
     path.write_text(yaml.safe_dump(data))
     return path
@@ -215,16 +238,16 @@ def _serial_config(path: Path, stale: int, trip: int) -> Path:
 
 @pytest.fixture(scope="module")
 def serial_cfg(tmp_path_factory) -> Path:
-    """The serial runs' config, its stale limit from a calibration run without faults (module
-    doc); the overrun trip is off (1000 periods) except in the overrun test (`overrun_cfg`)."""
+    """The serial runs' config, its host stall from a calibration run without faults (module
+    doc); the overrun test's (`overrun_cfg`) covers the calibration's wake-up latency too."""
     tmp = tmp_path_factory.mktemp("serial")
-    calib = _serial_config(tmp / "calibration.yaml", 1000, 1000)
+    calib = _serial_config(tmp / "calibration.yaml", 1000)
     loop, sup, _, _, _ = serial_run(calib, duration_s=1.0)
     stale = max(MIN_SERIAL_STALE, math.ceil(3.0 * loop.max_gap_s / SP))
-    trip = max(SAFETY.overrun_trip_periods, math.ceil(3.0 * loop.latency_max_s / SP) + 1)
+    trip = max(stale, math.ceil(3.0 * loop.latency_max_s / SP) + 1)
     SERIAL.update(stale=stale, trip=trip, gap_s=loop.max_gap_s, latency_s=loop.latency_max_s)
-    SERIAL["overrun_cfg"] = _serial_config(tmp / "overrun.yaml", stale, trip)
-    return _serial_config(tmp / "serial.yaml", stale, 1000)
+    SERIAL["overrun_cfg"] = _serial_config(tmp / "overrun.yaml", trip)
+    return _serial_config(tmp / "serial.yaml", stale)
 
 
 class Gaps:
@@ -235,9 +258,11 @@ class Gaps:
         self.t_new = math.nan
         self.max_gap_s = 0.0
         self.samples: list[tuple[float, float]] = []   # (loop time, device time since the last one)
+        self.positions: list[tuple[float, float]] = []  # (loop time, reading) of each new sample
 
     def __call__(self, fb, t_s: float, u_last_a: float) -> None:
         if fb.device_time_s != self.t_dev:
+            self.positions.append((t_s, fb.position_m))
             if self.t_new == self.t_new:
                 self.max_gap_s = max(self.max_gap_s, t_s - self.t_new)
                 self.samples.append((t_s, fb.device_time_s - self.t_dev))
@@ -264,8 +289,12 @@ class Stall(SerialDriver):
         return super().read()
 
 
+SERIAL_STEP = (0.03, 0.05, 0.1, 0.5)   # the serial runs' reference: MinSnapStep(30 -> 50 mm, from 0.1 s, 0.5 s)
+
+
 def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tuple[float, float] | None = None):
-    """The loop (PID, a 30 -> 50 mm step from 0.1 s) with the config's safety against the DSP."""
+    """The loop (PID, a 30 -> 50 mm step from 0.1 s) with the config's safety and runaway
+    supervision against the DSP; the timing check only with a `stall` (the overrun test)."""
     cfg = load_config(cfg_path)
     args = ["--config", str(cfg_path), "--transport", "serial", "--port", "pty", "--x0-mm", "30",
             "--watchdog-ms", str(WATCHDOG_S * 1e3), *[f"--inject={s}" for s in inject]]
@@ -276,12 +305,14 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         else:
             drv = Stall(dsp.port, stall_at_s=stall[0], stall_s=stall[1], open_timeout_s=10.0)
         drv.open()
-        mon = SafetyMonitor(cfg, SP, drv)
-        sup = Supervisor(stop_on_fault=False)
+        clock = MonotonicClock()
+        mon = SafetyMonitor(cfg, SP, drv, clock=clock)
+        sup = Supervisor(stop_on_fault=False, runaway=RunawayMonitor(cfg.safety, SP))
         gaps = Gaps()
-        loop = ControlLoop(drv, build_controller("pid", cfg, SP), MinSnapStep(0.03, 0.05, 0.1, 0.5),
-                           MonotonicClock(), period_s=SP, limits=cfg.limits, supervisor=sup,
-                           checks=(gaps, mon), output_limits=mon.limits, timing_check=mon.timing)
+        loop = ControlLoop(drv, build_controller("pid", cfg, SP), MinSnapStep(*SERIAL_STEP),
+                           clock, period_s=SP, limits=cfg.limits, supervisor=sup,
+                           checks=(gaps, mon), output_limits=mon.limits,
+                           timing_check=mon.timing if stall is not None else None)
         try:
             loop.run(duration_s)
         finally:
@@ -292,6 +323,7 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         before = [t for t, _ in gaps.samples if t <= sup.latched.t_s] if sup.latched is not None else []
         loop.gap_at_fault_s = sup.latched.t_s - before[-1] if before else 0.0
         loop.samples = gaps.samples
+        loop.positions = gaps.positions
         loop.latency_max_s = loop.latency.summary_us()["max"] * 1e-6
         # the jitter of this run: a late wake-up, or a sample that came late
         loop.jitter_s = max(loop.latency_max_s, gaps.max_gap_s - SP)
@@ -330,7 +362,7 @@ def serial_tripped(loop, sup, logged, key: str) -> float:
     """The latched fault has cause `key` and is logged once; returns the detecting cycle's time."""
     assert sup.latched is not None and sup.latched.code == key, (
         f"{sup.latched} (this run: wake-up latency up to {ms(loop.latency_max_s)}, a sample waited for up "
-        f"to {ms(loop.max_gap_s)}; limits: stale {SERIAL.get('stale')}, overrun trip {SERIAL.get('trip')})")
+        f"to {ms(loop.max_gap_s)}; host stall: {SERIAL.get('stale')} periods, overrun test {SERIAL.get('trip')})")
     assert STATE_NAMES[sup.state] == "fault" and len(logged) == 1 and logged[0].message == str(sup.latched)
     return loop.t0_s + sup.latched.t_s
 
@@ -340,25 +372,38 @@ def ms(x: float) -> str:
 
 
 HOST_SIDE = [("rx-drop@0.3", "stale", "rx-drop (DSP->host)"), ("stale@0.3", "stale", "stale (same frame)"),
-             ("freeze@0.3", "frozen", "freeze"), ("jump@0.3", "jump", "jump (5 mm)"),
+             ("freeze@0.3", "runaway", "freeze (runaway bound)"), ("jump@0.3", "jump", "jump (5 mm)"),
              ("nan@0.3", "device-fault", "nan (invalid reading)")]
 
 
 def jump_detectable(loop, t_inject_mono: float) -> tuple[bool, float]:
-    """Whether the 5 mm jump exceeds what the rated flow allows over the device time between
-    the sample before it and the first sample that carries it (the check's own rule)."""
+    """Whether the 5 mm jump exceeds what the valve and the oil allow over the device time
+    between the sample before it and the first sample that carries it (the check's own rule)."""
     from rtctl.hil.plant.faults import JUMP_M
 
-    cfg = shipped_config()
     after = [dt for t, dt in loop.samples if loop.t0_s + t >= t_inject_mono]
-    dt = min(max(after[0] if after else SP, SP), 1.0)
-    allowed = SAFETY.jump_margin * cfg.model.max_speed_m_s * dt + SAFETY.jump_extra_counts * cfg.encoder.resolution_m
-    return JUMP_M > allowed, dt
+    dt = max(after[0] if after else SP, SP)
+    return JUMP_M > SafetyBounds.from_config(shipped_config(), SP).jump_m(dt), dt
+
+
+def runaway_trip_s(loop, t_inject_mono: float) -> float:
+    """When the tracking bound trips on the reading frozen at the injection (loop time): the
+    runaway monitor replayed on the run's reference, the reading following it before."""
+    frozen = next(y for t, y in loop.positions if loop.t0_s + t >= t_inject_mono)
+    ref, r = MinSnapStep(*SERIAL_STEP), RefSample()
+    mon = RunawayMonitor(SAFETY, SP)    # a frozen reading makes no valve-limited move
+    t_freeze = t_inject_mono - loop.t0_s
+    for k in range(round(5.0 / SP)):
+        t = k * SP
+        ref.sample(t, r)
+        if mon.check(r.x_m, r.x_m if t < t_freeze else frozen, None, t):
+            return t
+    return math.inf
 
 
 @pytest.mark.parametrize("spec, key, name", HOST_SIDE, ids=[h[2] for h in HOST_SIDE])
 def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key, name):
-    loop, sup, events, logged, _ = serial_run(serial_cfg, spec)
+    loop, sup, events, logged, _ = serial_run(serial_cfg, spec, duration_s=1.5 if key == "runaway" else 0.8)
     judge(loop)
     if key == "jump" and sup.latched is None:
         # A sample that came late may carry a 5 mm step the piston could have made meanwhile:
@@ -375,7 +420,10 @@ def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key,
     after = float(safe["t_mono"]) - t_detect
     assert 0.0 <= after <= 2 * SP + j, f"safe {ms(after)} after detection (jitter {ms(j)})"
     detect = t_detect - t_inject
-    assert -SP <= detect <= {"stale": (SERIAL["stale"] + 3) * SP, "frozen": 0.2}.get(key, 3 * SP) + j, (
+    if key == "runaway":   # the frozen check cannot fire within the envelope (tests/test_safety.py)
+        expected = loop.t0_s + runaway_trip_s(loop, t_inject) - t_inject
+        assert abs(detect - expected) <= 3 * SP + j, f"detected {ms(detect)} after onset, the bound {ms(expected)}"
+    assert -SP <= detect <= {"stale": (SERIAL["stale"] + 3) * SP, "runaway": 1.0}.get(key, 3 * SP) + j, (
         f"detected {ms(detect)} after onset (jitter {ms(j)})")
     if key == "device-fault":
         assert str(sup.latched).endswith("sensor")

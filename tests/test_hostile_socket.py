@@ -311,7 +311,7 @@ def wait_state(d: Daemon, state: str, timeout_s: float = 10.0) -> dict:
 
 
 def test_a_faulted_daemon_refuses_references_shows_the_fault_and_exits_4(tmp_path):
-    d = Daemon(tmp_path, config=daemon_config(tmp_path, overrun_trip_periods=100))
+    d = Daemon(tmp_path, config=daemon_config(tmp_path, host_stall_ms=100.0))
     try:
         assert request(str(d.sock), {"cmd": "reference", "position_mm": 50.0})["ok"]
         time.sleep(0.3)                      # moving: a current is flowing
@@ -339,7 +339,7 @@ def test_a_lost_link_ends_the_daemon_with_exit_3(tmp_path):
     cfg = tmp_path / "serial.yaml"
     cfg.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
                                    # a loaded host delays frames: only the link loss may end this run
-                                   "safety": {"overrun_trip_periods": 1000, "stale_periods": 100}}))
+                                   "envelope": {"host_stall_ms": 1000.0}}))
     with DspProcess("--config", str(CONFIGS / "serial-dsp.yaml"), "--transport", "serial", "--port", "pty",
                     "--x0-mm", "30") as dsp:
         d = Daemon(tmp_path, "--port", dsp.port, config=cfg)

@@ -185,12 +185,12 @@ def test_a_device_that_falls_behind_does_not_bias_the_fit(tmp_path):
     (`t_device_s`) shows every stall: the reads without a new sample are not compared, and a
     run of more than one of them breaks the log there. So 20 stalls of 5-30 ms in the 24 s
     identify run (`rtctl hil --inject dsp-stall@...`, the stale-feedback trip raised so the
-    run goes on) fit as the clean log does (6.7012 L/min, fit 99.1 %). Read without the
+    run goes on: the envelope's host stall raised to 100 ms) fit as the clean log does (6.7012 L/min, fit 99.1 %). Read without the
     device time, the same log gave 6.80 L/min (+1.5 %) at a fit of 91 %."""
     from rtctl.studies.identification.log import read_log
 
     cfg_path = tmp_path / "stalls.yaml"
-    cfg_path.write_text(f"extends: {CONFIGS / 'testbed.yaml'}\nsafety:\n  stale_periods: 100\n")
+    cfg_path.write_text(f"extends: {CONFIGS / 'testbed.yaml'}\nenvelope:\n  host_stall_ms: 100\n")
     log_path = tmp_path / "stalls.csv"
     inject = [a for at_s, ms in STALLS for a in ("--inject", f"dsp-stall@{at_s}:{ms / 1e3}")]
     hil = run_cli("hil", "--config", str(cfg_path), "--scenario", "identify", "--controller", "pid",

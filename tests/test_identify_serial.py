@@ -59,8 +59,8 @@ def _config(tmp: Path) -> Path:
     path = tmp / "serial.yaml"
     path.write_text(yaml.safe_dump({"extends": str(CONFIGS / "serial-dsp.yaml"),
                                     "daemon": {"sched_fifo_priority": 50},
-                                    "safety": {"overrun_trip_periods": 1000, "stale_periods": 200,
-                                               "heartbeat_timeout_ms": 5000.0}}))
+                                    "envelope": {"host_stall_ms": 1000.0},
+                                    "safety": {"heartbeat_timeout_ms": 5000.0}}))
     return path
 
 

@@ -75,12 +75,16 @@ def test_non_finite_feedback_faults_to_safe_current():
     assert loop.u_a == shipped_config().limits.safe_current_a
 
 
-def _step_with(fault: str, controller: str = "smc-sdob") -> dict:
+def _step_with(fault: str, controller: str = "smc-sdob", host_stall_s: float | None = None) -> dict:
+    import dataclasses
+
     from rtctl.hil.plant.faults import parse_fault
     from rtctl.reference.scenario import load_scenario
     from rtctl.studies.hil_run import run_hil
 
     cfg = shipped_config()
+    if host_stall_s is not None:
+        cfg = dataclasses.replace(cfg, envelope=dataclasses.replace(cfg.envelope, host_stall_s=host_stall_s))
     run = run_hil(cfg, load_scenario("step", cfg.plant.stroke_m), controller, faults=[parse_fault(fault)])
     assert run.result.fault is None
     return run.summary()
@@ -89,9 +93,10 @@ def _step_with(fault: str, controller: str = "smc-sdob") -> dict:
 def test_an_overrun_is_integrated_over_its_real_duration():
     # 4 ms without the host in mid-move: the plant runs on, and the controller's next update
     # integrates the 5 ms since the last sample (stepping one period let S/D-Ob's observer fall
-    # behind and throw the nozzle 55 mm).
+    # behind and throw the nozzle 55 mm). At the shipped budget 4 blind ms in mid-move are an
+    # overrun fault (1.1 mm of drift allowed): the envelope here rides through a 5 ms host stall.
     for controller in ("smc-sob", "smc-sdob"):
-        out = _step_with("overrun@0.45:0.004", controller)
+        out = _step_with("overrun@0.45:0.004", controller, host_stall_s=0.005)
         assert out["overruns"] == 4
         # the reference moved 0.6 mm while the host was away; nothing worse follows
         assert out["max_abs_error_mm"] < 0.7 and out["steady_state_error_mm"] < 0.01

@@ -53,7 +53,7 @@ def relaxed_config(tmp: Path, shipped: str, driver: str = "") -> Path:
     """A shipped config with the timing trips beyond the run (module doc)."""
     path = tmp / f"relaxed-{shipped}"
     path.write_text(f"extends: {(CONFIGS / shipped).resolve()}\n"
-                    "safety: {stale_periods: 1000, overrun_trip_periods: 100000, heartbeat_timeout_ms: 60000}\n"
+                    "envelope: {host_stall_ms: 60000}\nsafety: {heartbeat_timeout_ms: 60000}\n"
                     + driver)
     return path
 

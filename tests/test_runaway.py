@@ -325,13 +325,13 @@ def test_wrong_model_trips_in_the_daemon_and_pid_holds(tmp_path, controller):
     """`rtctl run --controller smc-...` with the wrong model: a move to a set-point trips the
     runaway supervision; `rtctl ctl status` shows the fallback and its cause, the telemetry
     log the cause from the trip on, and PID holds the set-point off the soft limits.
-    The overrun-burst trip is off (its largest value, as tests/test_daemon.py raises it): a
-    loaded shared machine stalls a process for 100+ ms now and then, and this test is about
-    the runaway (the overrun trip has its own tests)."""
+    The envelope's host stall is a minute (the overrun check rides through it; tests/test_daemon.py
+    raises it too): a loaded shared machine stalls a process for 100+ ms now and then, and this
+    test is about the runaway (the overrun check has its own tests)."""
     from rtctl.daemon.control_socket import request
 
     data = wrong_model(2.0)
-    data["safety"]["overrun_trip_periods"] = 100_000
+    data["envelope"]["host_stall_ms"] = 60_000.0
     path = tmp_path / "wrong.yaml"
     path.write_text(yaml.safe_dump(data))
     sock, log = tmp_path / "c.sock", tmp_path / "run.csv"

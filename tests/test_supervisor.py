@@ -333,8 +333,11 @@ def test_output_limits_hook_shapes_the_command():
 def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
     seen = []
 
-    def burst(missed):
+    held = []
+
+    def burst(missed, u_a):
         seen.append(missed)
+        held.append(u_a)
         return Cause(OVERRUN, "overrun burst") if len(seen) == 30 else None
 
     cfg = shipped_config()
@@ -345,4 +348,5 @@ def test_timing_check_latches_a_fault_and_the_next_cycle_is_safe():
                        period_s=DT, limits=cfg.limits, supervisor=sup, timing_check=burst)
     loop.run(0.06)
     assert set(seen) == {0} and str(sup.latched) == "overrun: overrun burst" and sup.latched.cycle == 29
+    assert held[:30] == [w[0] for w in drv.writes[:30]]     # it sees the current just written (held over a stall)
     assert drv.writes[29][1] is True and all(w == (cfg.limits.safe_current_a, False) for w in drv.writes[30:])

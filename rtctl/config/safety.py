@@ -1,4 +1,9 @@
-"""The `safety:` section: output limits, input checks and runaway bounds (rtctl/runtime/safety.py uses them)."""
+"""The `safety:` section: output limits, the physical inputs of the input checks, runaway bounds.
+
+The input checks' thresholds are not here: rtctl/runtime/bounds.py derives them from the
+model, the uncertainty set, the envelope and these inputs (a motion budget, a number of
+sigmas of encoder noise, a travel in counts, the DSP's watchdog).
+"""
 
 from __future__ import annotations
 
@@ -19,14 +24,12 @@ class SafetyConfig:
     current_slew_a_per_s: float
     soft_stroke_min_m: float
     soft_stroke_max_m: float
-    stale_periods: int
-    jump_margin: float
-    jump_extra_counts: int
+    blind_budget_m: float          # the drift a blind loop may allow (stale feedback, missed periods)
+    noise_sigmas: float            # encoder noise margin, in standard deviations of the set's worst noise
+    freeze_travel_counts: int      # guaranteed travel before a reading that does not move is frozen
+    device_watchdog_s: float       # the DSP's command watchdog: no blind time is allowed beyond it
     position_margin_m: float
-    freeze_current_a: float
-    freeze_s: float
     heartbeat_timeout_s: float
-    overrun_trip_periods: int
     device_fault_mask: int
     runaway_error_floor_m: float
     runaway_error_lag_s: float
@@ -51,10 +54,9 @@ def _device_fault_mask(r: Reader) -> int:
 
 
 def parse_safety(r: Reader, parsed: Parsed) -> SafetyConfig:
-    """Positions are bounded by the model's stroke, currents by `limits.current_limit_ma`."""
+    """Positions are bounded by the model's stroke."""
     stroke_mm = parsed["model"].stroke_m / MM
     stroke_key = parsed.model_key("stroke_mm")
-    limit_ma = parsed["limits"].current_limit_a / MA
 
     def position(key: str, **bounds: float) -> float:
         return bounded(r, key, r.number(key, **bounds), stroke_key, le=stroke_mm) * MM
@@ -62,15 +64,12 @@ def parse_safety(r: Reader, parsed: Parsed) -> SafetyConfig:
     slew = r.number("current_slew_ma_per_ms", gt=0.0) * MA / MS
     lo = bounded(r, "soft_stroke_min_mm", r.number("soft_stroke_min_mm", ge=0.0), stroke_key, lt=stroke_mm)
     hi = position("soft_stroke_max_mm", gt=lo)
-    stale = r.integer("stale_periods", ge=1, le=1000)
-    margin = r.number("jump_margin", ge=1.0, le=100.0)
-    extra = r.integer("jump_extra_counts", ge=0, le=1_000_000)
+    budget = r.number("blind_budget_mm", gt=0.0, le=1e6) * MM
+    sigmas = r.number("noise_sigmas", ge=0.0, le=100.0)
+    travel = r.integer("freeze_travel_counts", ge=1, le=1_000_000)
+    watchdog = r.number("device_watchdog_ms", gt=0.0, le=60_000.0) * MS
     pos_margin = position("position_margin_mm", ge=0.0)
-    freeze_i = bounded(r, "freeze_current_ma", r.number("freeze_current_ma", gt=0.0),
-                       "limits.current_limit_ma", le=limit_ma)
-    freeze_ms = r.number("freeze_ms", gt=0.0, le=60_000.0)
     hb_ms = r.number("heartbeat_timeout_ms", gt=0.0, le=60_000.0)
-    overrun = r.integer("overrun_trip_periods", ge=1, le=100_000)
     mask = _device_fault_mask(r)
     floor = position("runaway_error_floor_mm", gt=0.0)
     lag_ms = r.number("runaway_error_lag_ms", ge=0.0, le=60_000.0)
@@ -81,9 +80,9 @@ def parse_safety(r: Reader, parsed: Parsed) -> SafetyConfig:
     r.done()
     return SafetyConfig(
         current_slew_a_per_s=slew, soft_stroke_min_m=lo * MM, soft_stroke_max_m=hi,
-        stale_periods=stale, jump_margin=margin, jump_extra_counts=extra,
-        position_margin_m=pos_margin, freeze_current_a=freeze_i * MA, freeze_s=freeze_ms * MS,
-        heartbeat_timeout_s=hb_ms * MS, overrun_trip_periods=overrun, device_fault_mask=mask,
+        blind_budget_m=budget, noise_sigmas=sigmas, freeze_travel_counts=travel,
+        device_watchdog_s=watchdog, position_margin_m=pos_margin,
+        heartbeat_timeout_s=hb_ms * MS, device_fault_mask=mask,
         runaway_error_floor_m=floor, runaway_error_lag_s=lag_ms * MS,
         runaway_error_lag_factor=lag_k, runaway_error_s=err_ms * MS,
         runaway_innovation_m=innov, runaway_innovation_s=innov_ms * MS)

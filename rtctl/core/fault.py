@@ -14,12 +14,13 @@ from dataclasses import dataclass
 OK = "ok"                       # no fault (what a check returns while the feedback is fine)
 
 # Found by the safety input checks (rtctl.runtime.safety.InputChecks) on a feedback sample.
-STALE_AGE = "stale"             # no new feedback frame for more than stale_periods
-STALE_SEQ = "stale-seq"         # frames keep arriving with the same sequence number
+STALE_AGE = "stale"             # no new feedback frame for longer than the held current's drift budget allows
+STALE_SEQ = "stale-seq"         # frames keep arriving with the same sequence number, as long
 NON_FINITE = "non-finite"       # position is NaN or infinite
 OUT_OF_RANGE = "out-of-range"   # position outside the stroke (plus margin): impossible
-JUMP = "jump"                   # position moved further than the rated flow allows
-FROZEN = "frozen"               # the command demands motion and the encoder does not move
+JUMP = "jump"                   # position moved further than the valve and the oil's compliance allow
+CLOCK = "clock"                 # device time stood still or ran further than the host's clock explains
+FROZEN = "frozen"               # the current has guaranteed motion and the encoder does not move
 DEVICE_FAULT = "device-fault"   # the DSP reports a fault bit
 HEARTBEAT = "heartbeat"         # no DSP heartbeat within heartbeat_timeout
 # Found by the safety timing check.
@@ -30,7 +31,7 @@ LINK = "link"                   # the driver raised (EIO, device gone, bus off)
 CONTROLLER = "controller"       # the controller raised or returned a non-finite current, no fallback
 RUNAWAY = "runaway"             # the controller ran away (rtctl.runtime.runaway.RunawayMonitor), no fallback
 
-CODES: frozenset[str] = frozenset((STALE_AGE, STALE_SEQ, NON_FINITE, OUT_OF_RANGE, JUMP, FROZEN,
+CODES: frozenset[str] = frozenset((STALE_AGE, STALE_SEQ, NON_FINITE, OUT_OF_RANGE, JUMP, CLOCK, FROZEN,
                                    DEVICE_FAULT, HEARTBEAT, OVERRUN, FEEDBACK, LINK,
                                    CONTROLLER, RUNAWAY))
 

@@ -50,8 +50,9 @@ Truth = Callable[[], tuple[float, float]]
 # A feedback check, called with (feedback, loop time t_s, current applied since the last read):
 # None when the feedback is acceptable, else the fault's Cause.
 Check = Callable[[Feedback, float, float], "Cause | None"]
-# A timing check, called every cycle with the periods that cycle missed (0 when on time).
-TimingCheck = Callable[[int], "Cause | None"]
+# A timing check, called every cycle with the periods that cycle missed (0 when on time) and the
+# current held over them (the last one written).
+TimingCheck = Callable[[int, float], "Cause | None"]
 
 _FOREVER = sys.maxsize
 # A gap between feedback samples longer than this is not integrated over (the stale-feedback
@@ -402,7 +403,7 @@ class ControlLoop:
         self._slot = slot
         timing_check = self.timing_check
         if timing_check is not None:
-            cause = timing_check(missed)
+            cause = timing_check(missed, self.u_a)
             if cause is not None and self.supervisor.state != FAULT:
                 sup = self.supervisor
                 sup.latch(cause, cycle, t_s)  # the next cycle sends the safe current

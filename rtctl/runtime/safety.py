@@ -9,7 +9,8 @@ check returns OK or a fault code (rtctl/core/fault.py, the one spelling); the ca
 code is built only when it is reported (`InputChecks.describe`). The runaway bounds are
 rtctl/runtime/runaway.py; the supervisor (rtctl/runtime/supervisor.py) acts on a runaway: fallback
 controller, or the fault latch. The limits come from the config's `safety:` section
-(configs/testbed.yaml explains each value).
+(configs/testbed.yaml explains each value); the input checks' thresholds are derived from the
+model, the uncertainty set and the envelope (rtctl/runtime/bounds.py, docs/safety.md).
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ import time
 from collections.abc import Callable
 
 from rtctl.drivers.base import Driver, Feedback
+from rtctl.runtime.clock import Clock
 from rtctl.drivers.wire.protocol import FAULT_END_STOP
-from rtctl.core.fault import (DEVICE_FAULT, FROZEN, HEARTBEAT, JUMP, NON_FINITE, OK, OUT_OF_RANGE, OVERRUN,
-                              STALE_AGE, STALE_SEQ, Cause)
-from rtctl.core.params import HydraulicParams
+from rtctl.core.fault import (CLOCK, DEVICE_FAULT, FROZEN, HEARTBEAT, JUMP, NON_FINITE, OK, OUT_OF_RANGE,
+                              OVERRUN, STALE_AGE, STALE_SEQ, Cause)
 from rtctl.config import DEVICE_BITS, Config, LimitsConfig, SafetyConfig
+from rtctl.runtime.bounds import SafetyBounds
 
 _NAN = math.nan
+_SLACK_S = 1e-9    # float slack: loop times are whole periods, k * period - j * period is not
 # The fixed part of the cause text of each code the checks here produce.
 CAUSES: dict[str, str] = {
     OK: "no fault",
@@ -33,7 +36,8 @@ CAUSES: dict[str, str] = {
     STALE_SEQ: "stale feedback: repeated sequence number",
     NON_FINITE: "non-finite encoder position",
     OUT_OF_RANGE: "encoder position out of range",
-    JUMP: "encoder jump beyond the rated flow",
+    JUMP: "encoder jump beyond what the valve and the oil allow",
+    CLOCK: "device clock implausible",
     FROZEN: "encoder frozen while the command demands motion",
     DEVICE_FAULT: "DSP reports a fault",
     HEARTBEAT: "DSP heartbeat missing",
@@ -43,30 +47,23 @@ CAUSES: dict[str, str] = {
 class InputChecks:
     """Plausibility of each feedback sample; `check` returns OK or the code of the first fault found.
 
-    After a fault, `value` and `limit` hold the measured quantity and its bound (SI) for
-    `describe`. `reset` forgets the history (on arming).
+    Every threshold is a physical bound of `bounds` (rtctl/runtime/bounds.py). After a fault,
+    `value` and `limit` hold the measured quantity and its bound (SI) for `describe`. `reset`
+    forgets the history (on arming).
     """
 
-    def __init__(self, cfg: SafetyConfig, period_s: float, model: HydraulicParams,
-                 resolution_m: float, null_current_a: float = 0.0) -> None:
+    def __init__(self, cfg: SafetyConfig, bounds: SafetyBounds, stroke_m: float) -> None:
         self.cfg = cfg
-        self.period_s = period_s
-        self._stale_s = cfg.stale_periods * period_s
-        self._stale_n = cfg.stale_periods
-        # Encoder jump: what the rated flow moves the piston per second, with margin (an
-        # assisting load can push the flow up to sqrt(2) x rated), plus a few counts for
-        # quantisation and noise.
-        self._jump_rate = cfg.jump_margin * model.max_speed_m_s
-        self._jump_extra = cfg.jump_extra_counts * resolution_m
-        self._half_count = 0.5 * resolution_m   # readings are whole counts: half a count is motion
+        self.bounds = bounds
+        self.period_s = bounds.period_s
+        self._half_count = 0.5 * bounds.count_m   # readings are whole counts: half a count is motion
         self._lo = -cfg.position_margin_m
-        self._hi = model.stroke_m + cfg.position_margin_m
-        self._freeze_i = cfg.freeze_current_a
-        self._null = null_current_a
-        self._freeze_s = cfg.freeze_s
+        self._hi = stroke_m + cfg.position_margin_m
         self._hb_s = cfg.heartbeat_timeout_s
         self._dev_mask = cfg.device_fault_mask
-        self._overrun_n = cfg.overrun_trip_periods
+        self._floor_s = bounds.stall_floor_s
+        self._slack_s = bounds.clock_slack_s
+        self._freeze_on = bounds.freeze_possible
         self.value = 0.0
         self.limit = 0.0
         self.reset()
@@ -74,11 +71,15 @@ class InputChecks:
     def reset(self) -> None:
         self._last_y = math.nan
         self._last_dev_t = 0.0
+        self._last_host_s = 0.0
         self._last_seq = -1
-        self._repeats = 0
-        self._freeze_t0 = math.nan
-        self._freeze_y = math.nan
-        self._missed = 0
+        self._t_new = math.nan      # loop time of the cycle that read the newest new sample
+        self._fz_t0 = math.nan      # frozen check: start of the current demand, its reading,
+        self._fz_y = math.nan       # its direction and the travel it has guaranteed since the lag
+        self._fz_dir = 0.0
+        self._fz_travel = 0.0
+        self._blind_s = 0.0         # overrun: consecutive missed time and the drift it allowed
+        self._drift_m = 0.0
         self.code = OK
 
     def _trip(self, code: str, value: float, limit: float) -> str:
@@ -87,10 +88,21 @@ class InputChecks:
         self.limit = limit
         return code
 
-    def check(self, fb: Feedback, u_last_a: float, t_s: float, heartbeat_age_s: float = 0.0) -> str:
-        """Checks on the sample read at loop time t_s, with u_last_a the current applied since the last one."""
-        if fb.age_s > self._stale_s:
-            return self._trip(STALE_AGE, fb.age_s, self._stale_s)
+    def check(self, fb: Feedback, u_last_a: float, t_s: float, heartbeat_age_s: float = 0.0,
+              host_s: float | None = None) -> str:
+        """Checks on the sample read at loop time t_s (host clock `host_s` at the read, default
+        t_s), with u_last_a the current applied since the last one."""
+        seq = fb.seq
+        new = seq != self._last_seq
+        if not new:
+            # No new sample: the held current moves the piston blind (stale feedback).
+            blind = t_s - self._t_new
+            if not blind >= fb.age_s:     # NaN too: no sample yet
+                blind = fb.age_s
+            if blind > self._floor_s + _SLACK_S:
+                limit = self.bounds.blind_limit_s(u_last_a)
+                if blind > limit + _SLACK_S:
+                    return self._trip(STALE_SEQ if fb.fresh else STALE_AGE, blind, limit)
         if heartbeat_age_s > self._hb_s:
             return self._trip(HEARTBEAT, heartbeat_age_s, self._hb_s)
         faults = fb.device_faults & self._dev_mask
@@ -101,80 +113,106 @@ class InputChecks:
             return self._trip(NON_FINITE, y, 0.0)
         if y < self._lo or y > self._hi:
             return self._trip(OUT_OF_RANGE, y, self._lo if y < self._lo else self._hi)
-        seq = fb.seq
-        if seq == self._last_seq:
-            if fb.fresh:
-                self._repeats += 1
-                if self._repeats >= self._stale_n:
-                    return self._trip(STALE_SEQ, float(self._repeats), float(self._stale_n))
+        if not new:
             return OK       # no new sample: nothing else to judge
-        self._repeats = 0
         self._last_seq = seq
+        self._t_new = t_s
         t_dev = fb.device_time_s
+        host = (t_s if host_s is None else host_s) - fb.age_s    # when the frame arrived
+        dt = self.period_s
         last = self._last_y
         if last == last:    # not NaN: there is a previous sample
-            # Travel is judged over the device time between the two samples (a host stall
-            # delivers a sample several periods newer), at least one period, at most 1 s.
-            dt = t_dev - self._last_dev_t
-            if not dt >= self.period_s:
-                dt = self.period_s
-            elif dt > 1.0:
-                dt = 1.0
-            allowed = self._jump_rate * dt + self._jump_extra
-            step = y - last if y >= last else last - y
-            if step > allowed:
-                return self._trip(JUMP, step, allowed)
+            code = self._motion(y, last, t_dev - self._last_dev_t, host - self._last_host_s)
+            if code != OK:
+                return code
+            gap = t_dev - self._last_dev_t
+            if gap > dt:
+                dt = gap
         self._last_y = y
         self._last_dev_t = t_dev
-        # Frozen encoder: a demanding command and not one count of motion for freeze_s.
-        du = u_last_a - self._null
-        if (du >= self._freeze_i or -du >= self._freeze_i) and not fb.device_faults & FAULT_END_STOP:
-            if self._freeze_t0 != self._freeze_t0:
-                self._freeze_t0 = t_s
-                self._freeze_y = y
-            elif y - self._freeze_y >= self._half_count or self._freeze_y - y >= self._half_count:
-                self._freeze_t0 = t_s
-                self._freeze_y = y
-            elif t_s - self._freeze_t0 >= self._freeze_s - 1e-9:
-                return self._trip(FROZEN, t_s - self._freeze_t0, self._freeze_s)
-        else:
-            self._freeze_t0 = _NAN
+        self._last_host_s = host
+        if self._freeze_on:
+            return self._frozen(y, u_last_a, t_s, dt, fb.device_faults & FAULT_END_STOP)
         return OK
 
-    def timing(self, missed_periods: int) -> str:
-        """Overrun burst: `missed_periods` skipped by this cycle; consecutive late cycles add up."""
-        if missed_periods <= 0:
-            self._missed = 0
+    def _motion(self, y: float, last: float, gap_s: float, host_gap_s: float) -> str:
+        """Device time against the host's clock, then the travel since the last sample."""
+        if not gap_s > 0.0:
+            return self._trip(CLOCK, gap_s, 0.0)        # a new frame, the device's time stood still
+        explained = host_gap_s + self._slack_s
+        if gap_s > explained:
+            return self._trip(CLOCK, gap_s, explained)  # more time than passed on the host
+        allowed = self.bounds.jump_m(gap_s if gap_s > self.period_s else self.period_s)
+        step = y - last if y >= last else last - y
+        if step > allowed:
+            return self._trip(JUMP, step, allowed)
+        return OK
+
+    def _frozen(self, y: float, u_a: float, t_s: float, dt_s: float, end_stop: int) -> str:
+        """Frozen encoder: the current has guaranteed motion (beyond any load or bias of the
+        envelope) and the reading has not moved; at an end stop the piston cannot move."""
+        b = self.bounds
+        v = b.freeze_speed_m_s(u_a)
+        if not v > 0.0 or end_stop:
+            self._fz_t0 = _NAN
             return OK
-        self._missed += missed_periods
-        if self._missed >= self._overrun_n:
-            return self._trip(OVERRUN, float(self._missed), float(self._overrun_n))
+        direction = 1.0 if u_a > b.null_a else -1.0
+        moved = y - self._fz_y
+        if (self._fz_t0 != self._fz_t0 or direction != self._fz_dir or moved >= self._half_count
+                or -moved >= self._half_count):
+            self._fz_t0, self._fz_y, self._fz_dir, self._fz_travel = t_s, y, direction, 0.0
+            return OK
+        if t_s - self._fz_t0 > b.freeze_lag_s:
+            self._fz_travel += v * dt_s
+            if self._fz_travel >= b.freeze_travel_m:
+                return self._trip(FROZEN, t_s - self._fz_t0, self._fz_travel)
+        return OK
+
+    def timing(self, missed_periods: int, u_a: float) -> str:
+        """Overrun: `missed_periods` skipped by this cycle with the current u_a held; consecutive
+        late cycles add up. The drift the held current allows over them is judged by the budget."""
+        if missed_periods <= 0:
+            self._blind_s = 0.0
+            self._drift_m = 0.0
+            return OK
+        b = self.bounds
+        blind = missed_periods * self.period_s
+        self._blind_s += blind
+        self._drift_m += b.blind_speed_m_s(u_a) * blind
+        if self._blind_s > self._floor_s + _SLACK_S and (self._drift_m > b.budget_m
+                                                        or self._blind_s >= b.watchdog_s - _SLACK_S):
+            return self._trip(OVERRUN, self._blind_s, self._drift_m)
         return OK
 
     def describe(self, code: str) -> str:
         """The one-line cause of a fault code (formats: call once, on the fault path)."""
         base = CAUSES.get(code, f"fault {code}")
         v, lim = self.value, self.limit
-        if code == STALE_AGE:
-            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
-        if code == STALE_SEQ:
-            return f"{base} {v:.0f} times (limit {lim:.0f})"
+        v3, lim3 = v * 1e3, lim * 1e3    # in ms or mm, as the code's quantity is a time or a length
+        if code in (STALE_AGE, STALE_SEQ):
+            return f"{base} for {v3:.4g} ms (limit {lim3:.4g} ms: the held current's drift budget)"
         if code == NON_FINITE:
             return f"{base} ({v})"
         if code == OUT_OF_RANGE:
-            return f"{base}: {v * 1e3:.4g} mm (limit {lim * 1e3:.4g} mm)"
+            return f"{base}: {v3:.4g} mm (limit {lim3:.4g} mm)"
         if code == JUMP:
-            return f"{base}: {v * 1e3:.4g} mm in one sample (limit {lim * 1e3:.3g} mm)"
+            return f"{base}: {v3:.4g} mm in one sample (limit {lim3:.3g} mm)"
+        if code == CLOCK:
+            if lim == 0.0:
+                return f"{base}: device time advanced {v3:.4g} ms while the sequence number advanced"
+            return f"{base}: device time advanced {v3:.4g} ms, the host's clock explains {lim3:.4g} ms"
         if code == FROZEN:
-            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
+            return (f"{base}: still for {v3:.4g} ms while the current guaranteed {lim3:.3g} mm of travel "
+                    f"(hold current {self.bounds.hold_current_a * 1e3:.3g} mA)")
         if code == DEVICE_FAULT:
             bits = int(v)
             names = [n for n, b in DEVICE_BITS.items() if bits & b]
             return f"{base}: {', '.join(names) or hex(bits)}"
         if code == HEARTBEAT:
-            return f"{base} for {v * 1e3:.4g} ms (limit {lim * 1e3:.4g} ms)"
+            return f"{base} for {v3:.4g} ms (limit {lim3:.4g} ms)"
         if code == OVERRUN:
-            return f"{base}: {v:.0f} periods missed (limit {lim:.0f})"
+            return (f"{base}: {round(v / self.period_s)} periods missed, the held current's drift "
+                    f"up to {lim3:.3g} mm (budget {self.bounds.budget_m * 1e3:.3g} mm)")
         return base
 
 
@@ -237,18 +275,24 @@ class SafetyMonitor:
                     timing_check=monitor.timing)
 
     A hook returns None, or the fault's `Cause` (its code and detail, formatted only then;
-    `on_trip()` is called then too). With a driver that declares heartbeats (`DriverCapabilities.heartbeat`), a
-    missing heartbeat trips too; the time before the first one counts from the first check.
+    `on_trip()` is called then too). The thresholds are `bounds`, derived once from the config
+    for this loop period. `clock` is the loop's: the host's time at each read, against which the
+    device's time is checked (without it, the loop time of the cycle: exact for a simulated
+    clock, late by the wake-up latency on a real one). With a driver that declares heartbeats
+    (`DriverCapabilities.heartbeat`), a missing heartbeat trips too; the time before the first
+    one counts from the first check.
     """
 
     def __init__(self, config: Config, period_s: float, driver: Driver | None = None,
-                 cfg: SafetyConfig | None = None, on_trip: Callable[[], None] | None = None) -> None:
+                 cfg: SafetyConfig | None = None, on_trip: Callable[[], None] | None = None,
+                 clock: Clock | None = None) -> None:
         cfg = cfg if cfg is not None else config.safety
         self.cfg = cfg
-        self.inputs = InputChecks(cfg, period_s, config.model, config.encoder.resolution_m,
-                                  config.limits.safe_current_a)
+        self.bounds = SafetyBounds.from_config(config, period_s, cfg)
+        self.inputs = InputChecks(cfg, self.bounds, config.model.stroke_m)
         self.limits = OutputLimits(cfg, config.limits, period_s)
         self._hb_driver = driver if driver is not None and driver.capabilities.heartbeat else None
+        self._host_now = clock.now if clock is not None else None
         self._t_first = math.nan
         self.on_trip = on_trip
 
@@ -271,9 +315,10 @@ class SafetyMonitor:
                 self._t_first = now
             last = drv.heartbeat_rx_s
             hb_age = now - (last if last > self._t_first else self._t_first)
-        code = self.inputs.check(fb, u_last_a, t_s, hb_age)
+        host_now = self._host_now
+        code = self.inputs.check(fb, u_last_a, t_s, hb_age, host_now() if host_now is not None else None)
         return None if code == OK else self._cause(code)
 
-    def timing(self, missed_periods: int) -> Cause | None:
-        code = self.inputs.timing(missed_periods)
+    def timing(self, missed_periods: int, u_a: float) -> Cause | None:
+        code = self.inputs.timing(missed_periods, u_a)
         return None if code == OK else self._cause(code)

@@ -209,7 +209,7 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
         clock = MonotonicClock() if realtime else SimClock()
     driver = _loopback_for(config, scenario, rate, faults, clock)
     detection = FirstDetection(driver)
-    safety = SafetyMonitor(config, period, on_trip=detection)
+    safety = SafetyMonitor(config, period, on_trip=detection, clock=clock)
     ctl = make_controller(controller, config.controllers, config.model, period, config.limits.current_limit_a)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
