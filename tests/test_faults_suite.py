@@ -307,7 +307,7 @@ def serial_run(cfg_path: Path, *inject: str, duration_s: float = 0.8, stall: tup
         drv.open()
         clock = MonotonicClock()
         mon = SafetyMonitor(cfg, SP, drv, clock=clock)
-        sup = Supervisor(stop_on_fault=False, runaway=RunawayMonitor(cfg.safety, SP))
+        sup = Supervisor(stop_on_fault=False, runaway=RunawayMonitor(cfg.safety, SP, mon.bounds))
         gaps = Gaps()
         loop = ControlLoop(drv, build_controller("pid", cfg, SP), MinSnapStep(*SERIAL_STEP),
                            clock, period_s=SP, limits=cfg.limits, supervisor=sup,

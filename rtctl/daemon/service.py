@@ -115,7 +115,7 @@ class Daemon:
         self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
         truth = self.driver.truth if self.driver.capabilities.truth else None
         self.safety = SafetyMonitor(config, self.period_s, self.driver, clock=self.clock)  # the config's `safety:`
-        self.supervisor.runaway = RunawayMonitor(self.safety.cfg, self.period_s)
+        self.supervisor.runaway = RunawayMonitor(self.safety.cfg, self.period_s, self.safety.bounds)
         self.loop = ControlLoop(self.driver, first[name], hold, self.clock, period_s=self.period_s,
                                 limits=config.limits, truth=truth, supervisor=self.supervisor,
                                 checks=(self.safety,), output_limits=self.safety.limits,

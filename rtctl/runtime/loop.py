@@ -289,23 +289,25 @@ class ControlLoop:
     def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
         """The active controller's command while armed or running; the fallback's when it fails
         or runs away (the supervisor decides; NaN when it latched a fault instead); the held
-        command on a repeated sample."""
+        command on a repeated sample, judged by the runaway bounds all the same."""
         sup = self.supervisor
         ctl = sup.controller
         if not self._new_sample and ctl is self._held_controller:
-            return self._held_command_a   # no new sample: the command computed on the last one stands
-        try:
-            u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
-            failure = None if _isfinite(u_cmd) else u_cmd
-        except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
-            failure = exc
-        if failure is not None:
-            u_cmd = self._hand_over(cycle, t_s, y_m, Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
-            ctl = sup.controller
-        # --- runaway supervision: is the active controller still following? ---
+            u_cmd = self._held_command_a   # no new sample: the command computed on the last one stands
+        else:
+            try:
+                u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
+                failure = None if _isfinite(u_cmd) else u_cmd
+            except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
+                failure = exc
+            if failure is not None:
+                u_cmd = self._hand_over(cycle, t_s, y_m,
+                                        Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
+                ctl = sup.controller
+        # --- runaway supervision, held cycles too: is the active controller still following? ---
         runaway = sup.runaway
         if runaway is not None and sup.state != FAULT and runaway.check(
-                self.ref.x_m, y_m, ctl.innovation_m(), t_s):
+                self.ref.x_m, y_m, ctl.innovation_m(), t_s, self.u_a):
             code = runaway.code
             cause = Cause(RUNAWAY, f"{RUNAWAY_KEYS[code]} of {ctl.name}: {runaway.describe(code)}")
             u_cmd = self._hand_over(cycle, t_s, y_m, cause, code)

@@ -193,7 +193,7 @@ def _daemon_supervisor(config: Config, period_s: float, safety: SafetyMonitor) -
     fallback = (make_controller(fb_name, config.controllers, config.model, period_s, config.limits.current_limit_a)
                 if fb_name is not None else None)
     return Supervisor(stop_on_fault=False, fallback=fallback,
-                      runaway=RunawayMonitor(safety.cfg, period_s))
+                      runaway=RunawayMonitor(safety.cfg, period_s, safety.bounds))
 
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
