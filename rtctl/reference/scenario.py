@@ -77,6 +77,20 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
 
 
+def _tone(r: Reader, kind: str, spec: dict[str, Any]) -> None:
+    """A sine's or a chirp's keys into `spec`."""
+    spec["center_m"] = r.number("center_mm", ge=0.0) * MM
+    spec["amplitude_m"] = r.number("amplitude_mm", ge=0.0) * MM
+    if kind == "sine":
+        spec["frequency_hz"] = r.number("frequency_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+    else:
+        spec["f0_hz"] = r.number("start_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+        spec["f1_hz"] = r.number("end_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
+        spec["sweep_s"] = r.number("sweep_s", gt=0.0, le=MAX_TIME_S)
+    spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
+    spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
+
+
 def _reference(r: Reader, base: Path) -> dict[str, Any]:
     kind = r.string("type", choices=REFERENCE_TYPES)
     spec: dict[str, Any] = {"type": kind}
@@ -92,20 +106,8 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
             spec["duration_s"] = r.number("duration_s", gt=0.0, le=MAX_TIME_S)
         else:
             spec["omega_rad_s"] = r.number("omega_rad_s", gt=0.0, le=MAX_OMEGA_RAD_S)
-    elif kind == "sine":
-        spec["center_m"] = r.number("center_mm", ge=0.0) * MM
-        spec["amplitude_m"] = r.number("amplitude_mm", ge=0.0) * MM
-        spec["frequency_hz"] = r.number("frequency_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
-        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
-        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
-    elif kind == "chirp":
-        spec["center_m"] = r.number("center_mm", ge=0.0) * MM
-        spec["amplitude_m"] = r.number("amplitude_mm", ge=0.0) * MM
-        spec["f0_hz"] = r.number("start_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
-        spec["f1_hz"] = r.number("end_hz", gt=0.0, le=MAX_FREQUENCY_HZ)
-        spec["sweep_s"] = r.number("sweep_s", gt=0.0, le=MAX_TIME_S)
-        spec["t0_s"] = r.number("start_s", 0.0, ge=0.0, le=MAX_TIME_S)
-        spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
+    elif kind in ("sine", "chirp"):
+        _tone(r, kind, spec)
     elif kind == "multisine":
         spec["center_m"] = r.number("center_mm", ge=0.0) * MM
         freqs = r.numbers("frequencies_hz")
