@@ -190,7 +190,7 @@ class InputChecks:
         v, lim = self.value, self.limit
         v3, lim3 = v * 1e3, lim * 1e3    # in ms or mm, as the code's quantity is a time or a length
         if code in (STALE_AGE, STALE_SEQ):
-            return f"{base} for {v3:.4g} ms (limit {lim3:.4g} ms: the held current's drift budget)"
+            return f"{base} for {v3:.4g} ms (limit {lim3:.4g} ms with the current held)"
         if code == NON_FINITE:
             return f"{base} ({v})"
         if code == OUT_OF_RANGE:
