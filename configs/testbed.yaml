@@ -91,6 +91,29 @@ uncertainty:
     factor: [0.5, 1.5]
     basis: "the water-flow force is estimated from drag, not measured (scenarios/*.yaml)"
 
+# What the rig, the host and the helmsman may do that is no fault (rtctl/config/envelope.py):
+# the safety checks derive their thresholds from the model, the uncertainty set above and this
+# envelope (docs/safety.md), so nothing inside it may trip them. Shares are of the stall force
+# Ap x Ps = 7.07 kN.
+envelope:
+  load_share: 0.7                    # sustained load: a servo cylinder is sized to hold its largest load
+                                     # at P_L <= 2/3 Ps (the pressure of peak hydraulic power), 0.7 with margin
+  load_step_share: 0.85              # sudden change of load (a wave or debris striking the nozzle): 6 kN,
+                                     # the load step and impulse the issue tried on the rig
+  load_impulse_ms: 5.0               # duration of such a strike (configs/scenarios/load-impulse.yaml)
+  null_bias_error_ma: 3.0            # how far the valve's null may lie from the model's: data-sheet null
+                                     # +-2 %, drift with oil temperature (+-2 % per 40 K, over 80 K), supply
+                                     # and back pressure (+-2 % each) add to ~12 % = 2.4 mA (the issue's
+                                     # rig showed 2.5 mA); 15 % of rated, a valve out of adjustment beyond it
+  host_stall_ms: 2.0                 # a stall of the host or the link the loop rides through whatever the
+                                     # current: 2 ms at full speed is ~0.7 mm, inside the 1.5 mm soft zone;
+                                     # longer ones are judged by safety.blind_budget_mm (11 ms at rest)
+  loop_rate_hz: [250, 2000]          # the rates the bounds are derived and checked over (README: 500-2000)
+  command_speed_mm_s: 158.0          # the helmsman's references move at most at the valve's rated speed
+                                     # Q/Ap: full-stroke steps at that speed (configs/scenarios/zigzag.yaml)
+  command_frequency_hz: 2.0          # sines and chirps up to 2 Hz: the steering bandwidth of a water jet
+                                     # (2 Hz at the rated speed is +-12.6 mm; scenarios sine-*, chirp)
+
 # The controllers' nominal model (what the SMC and the observers believe).
 # Every key of `plant` may be given here; a key left out takes the plant's value.
 # Overriding one section never changes the other.
@@ -156,20 +179,19 @@ safety:
   soft_stroke_max_mm: 73.5           # rated 0.158 m/s the piston needs ~0.45 mm to stop (spool lag)
                                      # plus 0.16 mm for one period of reaction, so ~2.5x margin; the
                                      # tracking scenario (2.5-72.5 mm) stays outside the zones
-  # --- input checks ---
-  stale_periods: 3                   # no new frame for more than 3 periods, or 3 repeats of the same
-                                     # sequence number: one or two missed frames pass, a dead link not
-  jump_margin: 2.0                   # an encoder step above 2 x (rated speed x elapsed time) is a
-  jump_extra_counts: 3               # miscount: an assisting load raises the flow to at most sqrt(2)
-                                     # x rated; 3 counts cover quantisation and a little noise
-                                     # (0.35 mm per 1 ms period with these values)
+  # --- input checks: their thresholds are derived (rtctl/runtime/bounds.py, docs/safety.md)
+  # from the model, the uncertainty set and the envelope; these are their physical inputs ---
+  blind_budget_mm: 0.5               # drift a blind loop may allow (stale feedback, missed periods): the
+                                     # 1.5 mm soft-stroke zone less the ~0.6 mm a full-speed piston needs
+                                     # to stop (spool lag + one period) leaves ~0.9 mm; half of it
+  noise_sigmas: 5.0                  # encoder noise margin: 5 sigma of the set's worst noise (0.02 mm) on
+                                     # the difference of two readings, ~6e-7 per sample of a false trip
+  freeze_travel_counts: 3            # a still reading is frozen once the current has guaranteed 3 counts
+                                     # of travel (plus the noise margin) beyond the spool lag
+  device_watchdog_ms: 100.0          # the DSP's command watchdog (docs/protocol.md): the host never stays
+                                     # blind longer than the device would wait before going safe itself
   position_margin_mm: 0.5            # a reading beyond [-0.5, 75.5] mm is physically impossible
-  freeze_current_ma: 2.0             # at 10 % of rated current the piston moves ~16 mm/s, i.e.
-  freeze_ms: 30.0                    # ~0.5 mm (47 counts) in 30 ms: not one count in that time
-                                     # means the encoder (or the piston) is stuck
   heartbeat_timeout_ms: 350.0        # the DSP sends a heartbeat every 100 ms: three lost in a row
-  overrun_trip_periods: 5            # 5 consecutive missed periods (5 ms without control, <= 0.8 mm
-                                     # of travel at rated speed) is a burst, not jitter
   device_fault_bits: [watchdog, sensor, overcurrent]   # DSP fault bits that trip the host
                                      # (end_stop is reported, but the soft limits handle it)
   # --- runaway supervision (rtctl.runtime.runaway.RunawayMonitor): a trip hands over to

@@ -77,8 +77,8 @@ class DaemonParts:
         self.clock = MonotonicClock(self.cfg.spin_s)
         hold = ReferenceProgram(None, self.cfg.setpoint_speed_m_s)
         self.supervisor.request_reference(hold)  # committed at cycle 0: hold where the piston is
-        self.safety = SafetyMonitor(config, self.period_s)  # the config's `safety:`
-        self.supervisor.runaway = RunawayMonitor(self.safety.cfg, self.period_s)
+        self.safety = SafetyMonitor(config, self.period_s, clock=self.clock)  # the config's `safety:`
+        self.supervisor.runaway = RunawayMonitor(self.safety.cfg, self.period_s, self.safety.bounds)
         self.loop = ControlLoop(self.driver, first[name], hold, self.clock, period_s=self.period_s,
                                 limits=config.limits, supervisor=self.supervisor,
                                 checks=(self.safety,), output_limits=self.safety.limits,

@@ -49,8 +49,9 @@ if TYPE_CHECKING:
 # A feedback check, called with (feedback, loop time t_s, current applied since the last read):
 # None when the feedback is acceptable, else the fault's Cause.
 Check = Callable[[Feedback, float, float], "Cause | None"]
-# A timing check, called every cycle with the periods that cycle missed (0 when on time).
-TimingCheck = Callable[[int], "Cause | None"]
+# A timing check, called every cycle with the periods that cycle missed (0 when on time) and the
+# current held over them (the last one written).
+TimingCheck = Callable[[int, float], "Cause | None"]
 
 _FOREVER = sys.maxsize
 # A gap between feedback samples longer than this is not integrated over (the stale-feedback
@@ -210,7 +211,7 @@ class ControlLoop:
             cause = read_and_check(t)
             y = self.y_m
             reference.sample(t, ref)
-            feedback_judged(cycle, t, cause)
+            feedback_judged(cycle, t, cause, y)
             if cause is not None and sup.ends_run:
                 return t
             answered = sup.pending
@@ -292,23 +293,25 @@ class ControlLoop:
     def _update_with_fallback(self, cycle: int, t_s: float, y_m: float) -> float:
         """The active controller's command while armed or running; the fallback's when it fails
         or runs away (the supervisor decides; NaN when it latched a fault instead); the held
-        command on a repeated sample."""
+        command on a repeated sample, judged by the runaway bounds all the same."""
         sup = self.supervisor
         ctl = sup.controller
         if not self._new_sample and ctl is self._held_controller:
-            return self._held_command_a   # no new sample: the command computed on the last one stands
-        try:
-            u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
-            failure = None if _isfinite(u_cmd) else u_cmd
-        except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
-            failure = exc
-        if failure is not None:
-            u_cmd = self._hand_over(cycle, t_s, y_m, Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
-            ctl = sup.controller
-        # --- runaway supervision: is the active controller still following? ---
+            u_cmd = self._held_command_a   # no new sample: the command computed on the last one stands
+        else:
+            try:
+                u_cmd = ctl.update(self.ref, y_m, self.u_a, self._dt_s)
+                failure = None if _isfinite(u_cmd) else u_cmd
+            except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
+                failure = exc
+            if failure is not None:
+                u_cmd = self._hand_over(cycle, t_s, y_m,
+                                        Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
+                ctl = sup.controller
+        # --- runaway supervision, held cycles too: is the active controller still following? ---
         runaway = sup.runaway
         if runaway is not None and sup.state != FAULT and runaway.check(
-                self.ref.x_m, y_m, ctl.innovation_m(), t_s):
+                self.ref.x_m, y_m, ctl.innovation_m(), t_s, self.u_a):
             code = runaway.code
             cause = Cause(RUNAWAY, f"{RUNAWAY_KEYS[code]} of {ctl.name}: {runaway.describe(code)}")
             u_cmd = self._hand_over(cycle, t_s, y_m, cause, code)
@@ -402,7 +405,7 @@ class ControlLoop:
         self._slot = slot
         timing_check = self.timing_check
         if timing_check is not None:
-            cause = timing_check(missed)
+            cause = timing_check(missed, self.u_a)
             if cause is not None and self.supervisor.state != FAULT:
                 sup = self.supervisor
                 sup.latch(cause, cycle, t_s)  # the next cycle sends the safe current

@@ -193,7 +193,7 @@ def _daemon_supervisor(config: Config, period_s: float, safety: SafetyMonitor) -
     fallback = (make_controller(fb_name, config.controllers, config.model, period_s, config.limits.current_limit_a)
                 if fb_name is not None else None)
     return Supervisor(stop_on_fault=False, fallback=fallback,
-                      runaway=RunawayMonitor(safety.cfg, period_s))
+                      runaway=RunawayMonitor(safety.cfg, period_s, safety.bounds))
 
 
 def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: float | None = None,
@@ -209,7 +209,7 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
         clock = MonotonicClock() if realtime else SimClock()
     driver = _loopback_for(config, scenario, rate, faults, clock)
     detection = FirstDetection(driver)
-    safety = SafetyMonitor(config, period, on_trip=detection)
+    safety = SafetyMonitor(config, period, on_trip=detection, clock=clock)
     ctl = make_controller(controller, config.controllers, config.model, period, config.limits.current_limit_a)
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
