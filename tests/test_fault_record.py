@@ -129,7 +129,7 @@ def test_the_supervisor_owns_the_active_controller():
     new = build_controller("smc-sob", cfg, DT)
     sup.request_switch(new)
     loop.run(0.02)
-    assert loop.controller is new is sup.controller and loop.ctl_id == sup.controller_id
+    assert loop.controller is new is sup.controller
     with pytest.raises(AttributeError):
         loop.controller = build_controller("pid", cfg, DT)   # read-only: only the supervisor sets it
 

@@ -26,7 +26,8 @@ from rtctl.drivers.wire.protocol import CMD_FEEDBACK, FEEDBACK
 from rtctl.hil.plant.faults import parse_faults
 from rtctl.reference import MinSnapStep
 from rtctl.runtime.clock import SimClock
-from rtctl.runtime.loop import ControlLoop, finite_position
+from rtctl.runtime.hooks import finite_position
+from rtctl.runtime.loop import ControlLoop
 from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
 from rtctl.runtime.supervisor import FAULT, Supervisor

@@ -11,14 +11,13 @@ so that the same test runs on a tree without them.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, build_controller
+from conftest import CONFIGS
 from rtctl.config import parse_config
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.schema import load_yaml

@@ -14,7 +14,8 @@ from rtctl.drivers.backends.loopback import LoopbackDriver
 from rtctl.runtime.clock import SimClock
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.controllers.base import Controller
-from rtctl.runtime.loop import ControlLoop, finite_position
+from rtctl.runtime.hooks import finite_position
+from rtctl.runtime.loop import ControlLoop
 from rtctl.reference import RefSample
 from rtctl.reference.program import ReferenceProgram
 from rtctl.controllers import controller_id

@@ -46,7 +46,8 @@ from rtctl.studies import metrics
 from rtctl.runtime import rt_os
 from rtctl.runtime.clock import MonotonicClock, SimClock
 from rtctl.config import load_config
-from rtctl.runtime.loop import ControlLoop, finite_position
+from rtctl.runtime.hooks import finite_position
+from rtctl.runtime.loop import ControlLoop
 from rtctl.reference import MinSnapStep
 from rtctl.telemetry.records import ArrayRecorder
 from support.dsp import DspProcess

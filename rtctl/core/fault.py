@@ -26,7 +26,7 @@ HEARTBEAT = "heartbeat"         # no DSP heartbeat within heartbeat_timeout
 # Found by the safety timing check.
 OVERRUN = "overrun"             # a burst of missed control periods
 # Found by the loop and the supervisor.
-FEEDBACK = "feedback"           # a feedback check other than the safety ones (rtctl.runtime.loop.finite_position)
+FEEDBACK = "feedback"           # a feedback check other than the safety ones (rtctl.runtime.hooks.finite_position)
 LINK = "link"                   # the driver raised (EIO, device gone, bus off)
 CONTROLLER = "controller"       # the controller raised or returned a non-finite current, no fallback
 RUNAWAY = "runaway"             # the controller ran away (rtctl.runtime.runaway.RunawayMonitor), no fallback

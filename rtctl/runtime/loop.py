@@ -1,42 +1,29 @@
 """The fixed-rate control loop: one code path for the daemon, HIL in real time and faster than real time.
 
-One cycle, phase by phase (each a method of ControlLoop):
-
-    _read_and_check        driver.read(), the device time since the last sample, the feedback checks
-    _commit_requests       the supervisor applies stop / reset / reference / switch / arm
-    _update_with_fallback  controller.update() (the fallback on a failure), the runaway check
-    limit                  output_limits.apply, or _clamp (the safe current unless armed or running)
-    _write                 driver.write()
-    _record                recorder and telemetry sink
-    _wait                  overruns counted and skipped, the timing check, sleep to the next deadline
-
-The supervisor owns every state change (lifecycle, fault latch, active controller,
-reference): the loop reports what it saw and reads the result back.
-
-Only the driver, the clock and the supervisor's policy differ between modes. Deadlines
-are absolute; a cycle that finishes late counts the periods it missed as overruns and
-skips them (no catch-up burst). The controller is stepped by the device time between the
-samples it is given, and not at all on a repeated sample. Each cycle's wake-up latency
-(woken minus deadline) and compute time (woken to command written) go into histograms;
-the clock's `sleep_until` reports the wake-up instant, so the loop reads the clock once
-more per cycle, after the write, and once after the record for the overrun check. The
-cycle allocates no lists, dicts or strings except on the fault path; what it needs is
-bound once per run.
+One cycle is the phases `_read_and_check`, `_commit_requests`, `_update_with_fallback`, the
+limit (`output_limits.apply` or `_clamp`), `_write`, `_record` and `_wait`: what each does is
+docs/architecture.md's "One control cycle". The supervisor owns every state change; the loop
+reports what it saw and reads the result back. Deadlines are absolute; a late cycle counts the
+periods it missed as overruns and skips them (no catch-up burst). The controller is stepped by
+the device time between the samples it is given, not at all on a repeated sample. Wake-up
+latency and compute time go into histograms. The cycle allocates nothing except on the fault
+path; what it needs is bound once per run.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from rtctl.drivers.base import Driver, DriverError, Feedback
+from rtctl.drivers.base import Driver, DriverError
 from rtctl.runtime.clock import Clock, TimingHistogram
 from rtctl.config import LimitsConfig
 from rtctl.controllers.base import Controller
 from rtctl.reference import Reference, RefSample
-from rtctl.core.fault import CONTROLLER, FEEDBACK, LINK, RUNAWAY, Cause, Fault
+from rtctl.core.fault import CONTROLLER, LINK, RUNAWAY, Cause, Fault
+from rtctl.runtime.hooks import DEFAULT_CHECKS, Check, TimingCheck
 from rtctl.runtime.runaway import RUNAWAY_KEYS
 from rtctl.runtime.supervisor import (ARMED, FAULT, RESET_CHECKS, RUNNING, SEED, STOPPING, Supervisor,
                                       describe_failure)
@@ -46,28 +33,12 @@ if TYPE_CHECKING:
     from rtctl.runtime.safety import OutputLimits
     from rtctl.telemetry.writer import TelemetryRing
 
-# A feedback check, called with (feedback, loop time t_s, current applied since the last read):
-# None when the feedback is acceptable, else the fault's Cause.
-Check = Callable[[Feedback, float, float], "Cause | None"]
-# A timing check, called every cycle with the periods that cycle missed (0 when on time) and the
-# current held over them (the last one written).
-TimingCheck = Callable[[int, float], "Cause | None"]
-
 _FOREVER = sys.maxsize
 # A gap between feedback samples longer than this is not integrated over (the stale-feedback
 # check owns that case); the controller then steps one period.
 _MAX_GAP_PERIODS = 50
 _NO_TERMS: tuple[float, ...] = ()
 _isfinite = math.isfinite
-
-
-def finite_position(fb: Feedback, t_s: float, u_last_a: float) -> Cause | None:
-    """The encoder position must be a finite number."""
-    y = fb.position_m
-    return None if y - y == 0.0 else Cause(FEEDBACK, f"no valid encoder position ({y})")
-
-
-DEFAULT_CHECKS: tuple[Check, ...] = (finite_position,)
 
 
 class LoopResult:
@@ -89,16 +60,12 @@ class LoopResult:
 class ControlLoop:
     """Runs the supervisor's controller on `driver` at a fixed period on `clock`.
 
-    Without a supervisor the loop arms at start, ends at a fault and has no fallback
-    (a HIL run). The supervisor owns every state change, the active controller and the
-    reference; the loop reports to it and reads them back. The safety hooks, each in one
-    place of the cycle: `checks` run in order right after the read (default: the position
-    is finite); `output_limits.apply` replaces the plain clamp to +-current_limit_a;
-    `timing_check` sees the periods each cycle missed. A hook returning a cause latches
-    a fault; a check object with a `reset()` method is reset when the fault is reset.
-    `recorder` takes the HIL columns of the initial controller; `sink` takes every
-    cycle plus the final safe command (the daemon's telemetry ring). The phases of a
-    cycle: see the module's docstring.
+    Without a supervisor the loop arms at start, ends at a fault and has no fallback (a HIL
+    run). The safety hooks (rtctl/runtime/hooks.py): `checks` right after the read,
+    `output_limits.apply` in place of the clamp, `timing_check` on each cycle's missed
+    periods; a hook's Cause latches a fault, and a check with `reset()` is reset with it.
+    `recorder` takes the HIL columns of the initial controller, `sink` every cycle and the
+    final safe command (the daemon's telemetry ring).
     """
 
     def __init__(self, driver: Driver, controller: Controller, reference: Reference, clock: Clock,
@@ -156,10 +123,6 @@ class ControlLoop:
     def reference(self) -> Reference:
         """The reference being tracked (the supervisor's)."""
         return self.supervisor.reference
-
-    @property
-    def ctl_id(self) -> int:   # the active controller's index in CONTROLLER_NAMES (telemetry)
-        return self.supervisor.controller_id
 
     def reset_checks(self) -> None:
         """Forget the checks' history (when the supervisor has cleared a fault)."""
@@ -296,6 +259,7 @@ class ControlLoop:
         command on a repeated sample, judged by the runaway bounds all the same."""
         sup = self.supervisor
         ctl = sup.controller
+        cause, code = None, 0
         if not self._new_sample and ctl is self._held_controller:
             u_cmd = self._held_command_a   # no new sample: the command computed on the last one stands
         else:
@@ -305,15 +269,16 @@ class ControlLoop:
             except Exception as exc:  # noqa: BLE001 - any controller failure goes to the fallback
                 failure = exc
             if failure is not None:
-                u_cmd = self._hand_over(cycle, t_s, y_m,
-                                        Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}"))
-                ctl = sup.controller
+                cause = Cause(CONTROLLER, f"{ctl.name} {describe_failure(failure)}")
         # --- runaway supervision, held cycles too: is the active controller still following? ---
         runaway = sup.runaway
-        if runaway is not None and sup.state != FAULT and runaway.check(
-                self.ref.x_m, y_m, ctl.innovation_m(), t_s, self.u_a):
-            code = runaway.code
-            cause = Cause(RUNAWAY, f"{RUNAWAY_KEYS[code]} of {ctl.name}: {runaway.describe(code)}")
+        if runaway is not None and sup.state != FAULT:
+            if cause is not None:
+                runaway.follow(self.ref.x_m)   # a failed controller is not judged; the lagged reference goes on
+            elif runaway.check(self.ref.x_m, y_m, ctl.innovation_m(), t_s, self.u_a):
+                code = runaway.code
+                cause = Cause(RUNAWAY, f"{RUNAWAY_KEYS[code]} of {ctl.name}: {runaway.describe(code)}")
+        if cause is not None:
             u_cmd = self._hand_over(cycle, t_s, y_m, cause, code)
             ctl = sup.controller
         self._held_command_a = u_cmd
@@ -348,9 +313,7 @@ class ControlLoop:
         return math.nan
 
     def _clamp(self, u_cmd_a: float, y_m: float, u_last_a: float) -> float:
-        """The limit phase without output limits: the command clamped to +-current_limit_a.
-        (With them, `output_limits.apply` is the phase: the one place where the command is
-        shaped; the loop sends the safe current instead unless armed or running.)"""
+        """The limit phase of a loop without output limits: the command within +-current_limit_a."""
         limit = self.limits.current_limit_a
         return limit if u_cmd_a > limit else (-limit if u_cmd_a < -limit else u_cmd_a)
 

@@ -101,10 +101,8 @@ class RunawayMonitor:
         self._mv_t = t_s
         return d * (y_m - self._mv_y0) >= self._mv_expect - b.move_margin_m - v * b.move_lag_s
 
-    def check(self, r_m: float, y_m: float, innovation_m: float | None, t_s: float,
-              u_a: float = math.nan) -> int:
-        """Judge one cycle: reference r_m, measured y_m, the controller's innovation (None: none),
-        u_a the current applied since the last cycle (NaN: unknown, no valve-limited move)."""
+    def follow(self, r_m: float) -> float:
+        """Advance the lagged reference by one cycle of reference r_m; |r - r_lag| (m)."""
         rl = self._r_lag
         if rl != rl:
             rl = r_m
@@ -112,9 +110,13 @@ class RunawayMonitor:
             rl += (r_m - rl) * self._k_lag
         self._r_lag = rl
         lag = r_m - rl
-        if lag < 0.0:
-            lag = -lag
-        allowed = self.floor_m + self.lag_factor * lag
+        return lag if lag >= 0.0 else -lag
+
+    def check(self, r_m: float, y_m: float, innovation_m: float | None, t_s: float,
+              u_a: float = math.nan) -> int:
+        """Judge one cycle: reference r_m, measured y_m, the controller's innovation (None: none),
+        u_a the current applied since the last cycle (NaN: unknown, no valve-limited move)."""
+        allowed = self.floor_m + self.lag_factor * self.follow(r_m)
         e_signed = r_m - y_m
         e = e_signed if e_signed >= 0.0 else -e_signed
         if self._valve_limited(e_signed, y_m, u_a, t_s):
