@@ -18,6 +18,7 @@ from rtctl.core.text import first_line
 # section -> (module, function); each function returns a JSON-able dict.
 SECTIONS: dict[str, tuple[str, str]] = {
     "hil": ("benchmarks.hil", "bench_hil"),
+    "cycle": ("benchmarks.cycle", "bench_cycle"),
     "controllers": ("benchmarks.controllers", "bench_controllers"),
     "transport": ("benchmarks.transport", "bench_transports"),
     "codecs": ("benchmarks.codecs", "bench_codecs"),
@@ -69,6 +70,8 @@ FIGURES: tuple[tuple[str, str, tuple[str, ...], str, str], ...] = (
     ("plant alone, simulated s per wall s", "hil", ("plant_alone_sim_s_per_wall_s",), "", "-"),
     ("rtctl hil, S/D-Ob, simulated s per wall s", "hil", ("smc-sdob", "sim_s_per_wall_s"), "", ">= 100"),
     ("  ratio to the plant alone", "hil", ("smc-sdob", "ratio_to_plant_alone"), "", "-"),
+    ("one simulated S/D-Ob cycle", "cycle", ("cycle_us",), " us", "<= 10 us"),
+    ("  of it the loop's own Python between the timed parts", "cycle", ("loop_own_rest_us",), " us", "-"),
     ("campaign (200 x 3 step runs + nominal), all cores, wall", "robustness", ("parallel_wall_s",), " s", "<= 15 s"),
     ("  the same, serially", "robustness", ("serial_wall_s",), " s", "-"),
     ("  identical results", "robustness", ("identical_results",), "", "yes"),
