@@ -8,7 +8,20 @@ loop:
 
 limits:
   current_limit_ma: 20.0             # command clamp = valve rating
-  safe_current_ma: 0.0               # valve current on stop/fault: spool centred, piston holds
+  safe_current_ma: 0.0               # the valve's null current: minus its identified null bias (the
+                                     # model's valve_null_bias_ma, 0 here); the safe action acts around it
+  safe_action: hold                  # what the DSP does itself when the valve is not following the host
+                                     # (disabled, watchdog, after a fault): hold keeps the position it had,
+                                     # so the boat keeps its heading (a USV's choice); center steers
+                                     # straight ahead, which may be a large move at speed; zero-current
+                                     # applies the null current only (a load drifts the piston into an end
+                                     # stop: 37 mm in 10 s under 3 kN), for rigs without a position loop
+                                     # on the device. docs/protocol.md "Safe action"
+  hold_bandwidth_rad_s: 10.0         # the hold's double pole: k_p = 2 w / K_v = 2.54 mA/mm, k_i = w^2 / K_v
+                                     # = 12.7 mA/(mm s), K_v = 7.89 mm/s per mA; far below the hydraulic
+                                     # mode (2800 rad/s) and any loop rate 250-2000 Hz
+  hold_limit_share: 0.25             # |i - null| <= 5 mA: a wrong sign or a broken encoder cannot slam
+  center_rate_mm_s: 10.0             # center: the target's slew (mid-stroke from an end in 3.75 s)
 
 # The simulated plant: the truth the HIL simulator integrates (docs/model.md section 1).
 plant:

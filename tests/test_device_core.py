@@ -130,7 +130,7 @@ def test_heartbeat_word():
     c.rx_ok, c.rx_errors = 5, 2
     c.set_end_stop(True)
     hb = protocol.HEARTBEAT.decode(c.heartbeat_word().to_bytes(8, "little"))
-    assert hb == {"state": STATE_SAFE_FAULT, "faults": FAULT_WATCHDOG | FAULT_END_STOP, "rx_ok": 5,
+    assert hb == {"state": STATE_SAFE_FAULT, "lock": 1, "faults": FAULT_WATCHDOG | FAULT_END_STOP, "rx_ok": 5,
                   "rx_errors": 2, "watchdog_trips": 1}
 
 
@@ -361,8 +361,9 @@ def test_one_fault_script_gives_the_same_device_states_on_both_devices():
     lockstep_states, lockstep_frames = run_loopback()
     assert lockstep_states == EXPECTED_STATES
     assert lockstep_frames == EXPECTED_FRAMES
-    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "37.5", "--watchdog-ms",
-                    str(WATCHDOG_S * 1e3), *[f"--inject={spec}" for spec in INJECT]) as dsp:
+    # the loopback above runs the device core's default action, zero-current
+    with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "37.5",
+                    "--safe-action", "zero-current", "--watchdog-ms", str(WATCHDOG_S * 1e3), *[f"--inject={spec}" for spec in INJECT]) as dsp:
         wall_states, wall_frames, gap = run_dsp(dsp)
     if gap >= WATCHDOG_S - SETTLE_S:
         pytest.skip(f"the host sent no command for {gap * 1e3:.0f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms)")

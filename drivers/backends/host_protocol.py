@@ -26,6 +26,7 @@ _FB_CMD_SEQ = _FB.field("cmd_seq")
 _FB_FAULTS = _FB.field("faults")
 _FB_TIME = _FB.field("time")
 _HB_STATE = HEARTBEAT.field("state")
+_HB_LOCK = HEARTBEAT.field("lock")
 _HB_FAULTS = HEARTBEAT.field("faults")
 _HB_RX_OK = HEARTBEAT.field("rx_ok")
 _HB_RX_ERR = HEARTBEAT.field("rx_errors")
@@ -102,6 +103,7 @@ class ProtocolDriver(Driver):
         self._last_echo = -1
         self.rtt_s = float("nan")
         self.device_state = -1
+        self.device_lock = False            # the device's hydraulic lock output (HEARTBEAT.lock)
         self.device_rx_ok = 0
         self.device_rx_errors = 0
         self.device_watchdog_trips = 0
@@ -240,6 +242,7 @@ class ProtocolDriver(Driver):
                     self.rtt_s = rx_s - self._tx_time[echo]
         elif cmd_id == CMD_HEARTBEAT:
             self.device_state = _HB_STATE.raw(w)
+            self.device_lock = _HB_LOCK.raw(w) == 1
             self.feedback.device_faults = _HB_FAULTS.raw(w)
             self.device_rx_ok = _HB_RX_OK.raw(w)
             self.device_rx_errors = _HB_RX_ERR.raw(w)

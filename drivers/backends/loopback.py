@@ -39,6 +39,7 @@ from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, NEW_FRAME, NO_FRAME
 from rtctl.hil.plant.disturbance import DelayedDisturbance, Disturbance
 from rtctl.hil.plant.servo import SimulatedServo
 from rtctl.core.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.core.safe_action import SafeAction
 
 IDLE, ENABLED, SAFE_FAULT = protocol.STATE_IDLE, protocol.STATE_ENABLED, protocol.STATE_SAFE_FAULT
 _LINK_DROPS_FEEDBACK = F.LINK_LOSS | F.RX_DROP
@@ -55,15 +56,17 @@ class LoopbackDriver(Driver):
     name = "loopback"
     OPTION_RANGES = {"watchdog_s": (1e-3, 10.0)}
     RUN_OPTIONS = frozenset({"plant", "encoder", "period_s", "disturbance", "x0_m", "safe_current_a",
-                             "faults", "stall", "seed"})
+                             "safe_action", "faults", "stall", "seed"})
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,
                  faults: Sequence[F.FaultSpec] = (), safe_current_a: float = 0.0,
+                 safe_action: SafeAction | None = None,
                  watchdog_s: float = DEFAULT_WATCHDOG_S,
                  stall: Callable[[float], None] = time.sleep, seed: int = 0) -> None:
         self.servo = SimulatedServo(plant, encoder, period_s, disturbance, x0_m,
-                                    safe_current_a=safe_current_a, watchdog_s=watchdog_s)
+                                    safe_current_a=safe_current_a, watchdog_s=watchdog_s,
+                                    safe_action=safe_action)
         self.device = self.servo.device
         self.plant = self.servo.plant
         self.params = plant

@@ -22,7 +22,7 @@ from types import MappingProxyType
 
 from rtctl.drivers.base import ProtocolError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2   # 2: HEARTBEAT.lock, the safe action's parameters
 MAX_PAYLOAD = 8
 
 # CAN arbitration id = node_id << NODE_SHIFT | cmd_id (11-bit standard id, as the ODrive protocol).
@@ -41,9 +41,9 @@ CMD_PARAM_READ = 0x06
 CMD_PARAM_VALUE = 0x07
 
 # HEARTBEAT.state values.
-STATE_IDLE = 0          # valve at the safe current, waiting for enable
+STATE_IDLE = 0          # the safe action (docs/protocol.md), waiting for enable
 STATE_ENABLED = 1       # valve follows COMMAND.current
-STATE_SAFE_FAULT = 2    # watchdog tripped: valve at the safe current until an enable edge
+STATE_SAFE_FAULT = 2    # watchdog tripped: the safe action until an enable edge
 STATE_NAMES = {STATE_IDLE: "IDLE", STATE_ENABLED: "ENABLED", STATE_SAFE_FAULT: "SAFE_FAULT"}
 
 # Device fault bits: FEEDBACK.faults and HEARTBEAT.faults on the wire, Feedback.device_faults
@@ -72,6 +72,11 @@ PARAM_RATED_CURRENT_A = 6
 PARAM_LOOP_RATE_HZ = 7
 PARAM_STROKE_M = 8
 PARAM_NODE_ID = 9
+PARAM_SAFE_ACTION = 10              # 0 zero-current, 1 hold, 2 center (rtctl.core.safe_action)
+PARAM_HOLD_GAIN_A_PER_M = 11        # k_p of the hold law
+PARAM_HOLD_INTEGRAL_A_PER_M_S = 12  # k_i of the hold law
+PARAM_HOLD_LIMIT_A = 13             # |i - safe current| <= this in hold and center
+PARAM_CENTER_RATE_M_S = 14          # center: the target's slew
 PARAM_NAMES = {
     PARAM_ENCODER_RESOLUTION_M: "encoder_resolution_m",
     PARAM_WATCHDOG_S: "watchdog_s",
@@ -82,6 +87,11 @@ PARAM_NAMES = {
     PARAM_LOOP_RATE_HZ: "loop_rate_hz",
     PARAM_STROKE_M: "stroke_m",
     PARAM_NODE_ID: "node_id",
+    PARAM_SAFE_ACTION: "safe_action",
+    PARAM_HOLD_GAIN_A_PER_M: "hold_gain_a_per_m",
+    PARAM_HOLD_INTEGRAL_A_PER_M_S: "hold_integral_a_per_m_s",
+    PARAM_HOLD_LIMIT_A: "hold_limit_a",
+    PARAM_CENTER_RATE_M_S: "center_rate_m_s",
 }
 
 # The only NaN a float field may carry on the wire ("unknown parameter").
@@ -260,7 +270,8 @@ FEEDBACK = Message(
 
 HEARTBEAT = Message(
     "HEARTBEAT", CMD_HEARTBEAT, "DSP", 8, (
-        _unsigned("state", 0, 8, choices=STATE_NAMES),
+        _unsigned("state", 0, 4, choices=STATE_NAMES),
+        _unsigned("lock", 4, 1, comment="hydraulic lock output: 1 in every state the valve is not following the host"),
         _unsigned("faults", 8, 8, comment="bit0 watchdog (latched), bit1 end stop, bit2 sensor, bit3 overcurrent"),
         _unsigned("rx_ok", 16, 16, comment="valid frames received, wraps"),
         _unsigned("rx_errors", 32, 16, comment="frames rejected (CRC or malformed), wraps"),

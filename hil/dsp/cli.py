@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import dataclasses
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -37,7 +38,9 @@ from rtctl.hil.dsp.ports import open_port
 from rtctl.hil.dsp.runner import DspCore, DspSettings, Link, run
 from rtctl.runtime import rt_os
 from rtctl.config.daemon import RtSettings
+from rtctl.config import Config
 from rtctl.core.params import DisturbanceParams
+from rtctl.core.safe_action import SAFE_ACTIONS, SafeAction
 from rtctl.core.schema import ConfigError
 from rtctl.core.units import MM
 
@@ -63,6 +66,7 @@ class DspOptions:
     watchdog_s: float = 0.1
     initial_position_m: float = 0.0
     force_n: float = 0.0                # constant disturbance force
+    safe_action: str | None = None      # None: the config's limits.safe_action
     duration_s: float | None = None     # None: until SIGTERM/SIGINT
     faults: Sequence[FaultSpec] = ()
     seed: int = 0                       # of the injected bit errors
@@ -76,8 +80,15 @@ def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None =
 
     cfg = load_config(config_path or default_config_path())
     s = settings or DspSettings(feedback_rate_hz=min(cfg.loop.rate_hz, 1000.0),
-                                safe_current_a=cfg.limits.safe_current_a)
+                                safe_current_a=cfg.limits.safe_current_a,
+                                safe_action=cfg.limits.safe_action)
     return DspCore(cfg.plant, cfg.encoder, s, send, **kw)  # type: ignore[arg-type]
+
+
+def _safe_action(cfg: Config, name: str | None) -> SafeAction:
+    """The config's safe action, or another action with the config's hold law."""
+    sa = cfg.limits.safe_action
+    return sa if name is None else dataclasses.replace(sa, action=SAFE_ACTIONS[name])
 
 
 def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
@@ -98,7 +109,8 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
     settings = DspSettings(
         node_id=node_id, loop_rate_hz=o.loop_rate_hz, feedback_rate_hz=feedback_hz,
         heartbeat_rate_hz=o.heartbeat_rate_hz, watchdog_s=o.watchdog_s,
-        safe_current_a=cfg.limits.safe_current_a, x0_m=o.initial_position_m)
+        safe_current_a=cfg.limits.safe_current_a, safe_action=_safe_action(cfg, o.safe_action),
+        x0_m=o.initial_position_m)
     if o.transport == "can":
         channel = o.channel or opts.get("channel")
         if not channel:

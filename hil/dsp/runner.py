@@ -20,6 +20,7 @@ from rtctl.drivers.wire import protocol
 from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, NO_FRAME, DeviceCore
 from rtctl.hil.plant.servo import SimulatedServo
 from rtctl.core.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.core.safe_action import SafeAction
 
 FW_VERSION = (0, 1, 0)
 # At most this many plant periods are integrated in one tick after a late wake-up.
@@ -39,6 +40,7 @@ class DspSettings:
     heartbeat_rate_hz: float = 10.0
     watchdog_s: float = DEFAULT_WATCHDOG_S
     safe_current_a: float = 0.0
+    safe_action: SafeAction = SafeAction()
     x0_m: float = 0.0
 
 
@@ -65,6 +67,7 @@ class DspCore:
         self._hb_div = max(1, round(s.loop_rate_hz / s.heartbeat_rate_hz))
         self.servo = SimulatedServo(plant, encoder, self.period_s, disturbance, s.x0_m,
                                     safe_current_a=s.safe_current_a, watchdog_s=s.watchdog_s,
+                                    safe_action=s.safe_action,
                                     on_state=self._report_state)
         self.device: DeviceCore = self.servo.device
         self.send = send
@@ -130,6 +133,11 @@ class DspCore:
             protocol.PARAM_LOOP_RATE_HZ: s.loop_rate_hz,
             protocol.PARAM_STROKE_M: self.params.stroke_m,
             protocol.PARAM_NODE_ID: float(s.node_id),
+            protocol.PARAM_SAFE_ACTION: float(s.safe_action.action),
+            protocol.PARAM_HOLD_GAIN_A_PER_M: s.safe_action.gain_a_per_m,
+            protocol.PARAM_HOLD_INTEGRAL_A_PER_M_S: s.safe_action.integral_a_per_m_s,
+            protocol.PARAM_HOLD_LIMIT_A: s.safe_action.limit_a,
+            protocol.PARAM_CENTER_RATE_M_S: s.safe_action.center_rate_m_s,
         }.get(pid, math.nan)
 
     # -- tick ---------------------------------------------------------------------------

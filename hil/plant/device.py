@@ -7,8 +7,13 @@ State machine (docs/protocol.md, "Device states"): IDLE -> ENABLED on a command 
 enable = 1; ENABLED -> IDLE on enable = 0; ENABLED -> SAFE_FAULT when the watchdog trips
 (no valid *new* command for `watchdog_s`: a repeated sequence number is not a sign of a
 live host), which latches FAULT_WATCHDOG; only enable = 0 leaves SAFE_FAULT (to IDLE,
-clearing the latch). Outside ENABLED the valve gets the safe current. A current above the
-valve's rating is clamped to it and flagged FAULT_OVERCURRENT until an in-range command.
+clearing the latch). Outside ENABLED the device runs its safe action (`safe_output()`, each
+period, docs/protocol.md "Safe action"): zero-current applies the safe current; hold keeps the
+position its own reading had when it went safe with a PI law around i_null (the safe current,
+the bias-compensated null), clamped to i_null +- limit (rtctl.core.safe_action); center moves that
+target to mid-stroke at a slew; with the reading invalid it applies i_null. The hydraulic lock
+output (`lock`) is asserted in every state but ENABLED. A current above the valve's rating is
+clamped to it and flagged FAULT_OVERCURRENT until an in-range command.
 
 Device-side fault injection (rtctl.hil.plant.faults; the link faults belong to whoever owns
 the link): `inject()` takes the active mask each period and the feedback frame of the
@@ -29,6 +34,7 @@ from rtctl.drivers.wire import protocol
 from rtctl.drivers.wire.protocol import (FAULT_END_STOP, FAULT_OVERCURRENT, FAULT_SENSOR, FAULT_WATCHDOG,
                                     STATE_ENABLED, STATE_IDLE, STATE_SAFE_FAULT)
 from rtctl.core.params import EncoderParams, HydraulicParams
+from rtctl.core.safe_action import CENTER, ZERO_CURRENT, SafeAction
 
 DEFAULT_WATCHDOG_S = 0.1
 # The faults the core applies to its feedback frames.
@@ -43,8 +49,8 @@ NO_FRAME, NEW_FRAME, REPEATED_FRAME = 0, 1, 2
 _FB = protocol.FEEDBACK
 _POS, _SEQ, _ECHO, _FAULTS, _TIME = (_FB.field(n) for n in ("position", "seq", "cmd_seq", "faults", "time"))
 _HB = protocol.HEARTBEAT
-_H_STATE, _H_FAULTS, _H_OK, _H_ERR, _H_TRIPS = (
-    _HB.field(n) for n in ("state", "faults", "rx_ok", "rx_errors", "watchdog_trips"))
+_H_STATE, _H_LOCK, _H_FAULTS, _H_OK, _H_ERR, _H_TRIPS = (
+    _HB.field(n) for n in ("state", "lock", "faults", "rx_ok", "rx_errors", "watchdog_trips"))
 INVALID_COUNTS = _POS.raw_min   # the reading of an encoder in error
 
 StateListener = Callable[[int, str, float], None]   # (new state, reason, time)
@@ -57,12 +63,16 @@ class DeviceCore:
                  "_jump_step", "state", "latched", "live_faults", "current_a", "rx_ok", "rx_errors",
                  "watchdog_trips", "repeats", "cmd_seq", "last_cmd_s", "_last_seq", "injected",
                  "stalled", "fb_seq", "frame_counts", "frame_seq", "frame_echo", "frame_faults",
-                 "frame_time_s", "frame_valid", "_sent", "_frozen", "_jump")
+                 "frame_time_s", "frame_valid", "_sent", "_frozen", "_jump", "safe_action", "_res_m",
+                 "_target_m", "_integral_a")
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, *, safe_current_a: float = 0.0,
-                 watchdog_s: float = DEFAULT_WATCHDOG_S, on_state: StateListener | None = None) -> None:
+                 watchdog_s: float = DEFAULT_WATCHDOG_S, on_state: StateListener | None = None,
+                 safe_action: SafeAction | None = None) -> None:
         if not watchdog_s > 0.0:
             raise ValueError("watchdog_s must be > 0")
+        self.safe_action = safe_action or SafeAction()
+        self._res_m = encoder.resolution_m
         self.rated_current_a = plant.rated_current_a
         self.safe_current_a = safe_current_a
         self.watchdog_s = watchdog_s
@@ -96,6 +106,13 @@ class DeviceCore:
         self._sent = False
         self._frozen: int | None = None
         self._jump: int | None = None
+        self._target_m: float | None = None    # the safe action's position target
+        self._integral_a = 0.0                  # its integral term
+
+    @property
+    def lock(self) -> bool:
+        """The hydraulic lock output: asserted whenever the valve is not following the host."""
+        return self.state != STATE_ENABLED
 
     @property
     def faults(self) -> int:
@@ -123,6 +140,8 @@ class DeviceCore:
             if not enable:
                 self.latched = 0
         if new == STATE_ENABLED:
+            self._target_m = None       # the next safe state holds where it then is
+            self._integral_a = 0.0
             rated = self.rated_current_a
             if -rated <= current_a <= rated:
                 if self.live_faults & FAULT_OVERCURRENT:
@@ -158,6 +177,43 @@ class DeviceCore:
         if self.on_state is not None:
             self.on_state(STATE_SAFE_FAULT, "watchdog", now_s)
         return True
+
+    def safe_output(self, counts: int, period_s: float) -> None:
+        """Outside ENABLED: the safe action's valve current for the coming period, from the
+        device's own reading `counts` (as spoilt by an injected encoder fault)."""
+        if self.state == STATE_ENABLED or self.stalled:
+            return
+        sa = self.safe_action
+        null = self.safe_current_a
+        reading = self._reading(counts)
+        if sa.action == ZERO_CURRENT or reading is None:
+            self.current_a = null       # best effort without a reading: the bias-compensated null
+            return
+        x = reading * self._res_m
+        target = self._target_m
+        if target is None:
+            target = x                  # the position held at the moment it went safe
+        if sa.action == CENTER:
+            step = sa.center_rate_m_s * period_s
+            target += max(-step, min(step, self._mid_counts * self._res_m - target))
+        self._target_m = target
+        e = target - x
+        lim = sa.limit_a
+        self._integral_a = integral = max(-lim, min(lim, self._integral_a + sa.integral_a_per_m_s * e * period_s))
+        i = null + max(-lim, min(lim, sa.gain_a_per_m * e + integral))
+        rated = self.rated_current_a
+        self.current_a = max(-rated, min(rated, i))
+
+    def _reading(self, counts: int) -> int | None:
+        """The device's own encoder reading under the injected faults; None when invalid."""
+        injected = self.injected
+        if injected & F.NAN or counts == INVALID_COUNTS:
+            return None
+        if injected & F.FREEZE and self._frozen is not None:
+            counts = self._frozen
+        if injected & F.JUMP and self._jump is not None:
+            counts += self._jump
+        return counts
 
     def set_end_stop(self, at_end_stop: bool) -> None:
         if at_end_stop:
@@ -225,6 +281,7 @@ class DeviceCore:
 
     def heartbeat_word(self) -> int:
         """State and counters as a HEARTBEAT payload word."""
-        return (self.state << _H_STATE.start | (self.faults & _H_FAULTS.mask) << _H_FAULTS.start
+        return (self.state << _H_STATE.start | int(self.lock) << _H_LOCK.start
+                | (self.faults & _H_FAULTS.mask) << _H_FAULTS.start
                 | (self.rx_ok & _H_OK.mask) << _H_OK.start | (self.rx_errors & _H_ERR.mask) << _H_ERR.start
                 | (self.watchdog_trips & _H_TRIPS.mask) << _H_TRIPS.start)

@@ -1,7 +1,8 @@
 """One simulated servo: the device core (rtctl.hil.plant.device), the plant, the encoder and the
 water-flow force, on device time (whole periods since reset), advanced one period at a time.
 
-`step()` is one period of the world: the device's watchdog at the period's start, the plant
+`step()` is one period of the world: the device's watchdog and its safe action (outside
+ENABLED, on the last sample) at the period's start, the plant
 over the period at the current the device applies and the disturbance force, the device time
 one period on, and the encoder's sample at the period's end (and the end-stop flag).
 `feedback()` makes the last sample the frame the host is sent (the device core's injected
@@ -13,6 +14,7 @@ has gone on (rtctl.hil.dsp.runner).
 from __future__ import annotations
 
 from rtctl.core.params import DisturbanceParams, EncoderParams, HydraulicParams
+from rtctl.core.safe_action import SafeAction
 from rtctl.core.units import MM
 from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, DeviceCore, StateListener
 from rtctl.hil.plant.disturbance import DelayedDisturbance, Disturbance
@@ -29,13 +31,13 @@ class SimulatedServo:
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,
                  safe_current_a: float = 0.0, watchdog_s: float = DEFAULT_WATCHDOG_S,
-                 on_state: StateListener | None = None) -> None:
+                 on_state: StateListener | None = None, safe_action: SafeAction | None = None) -> None:
         """ValueError when x0_m lies outside the stroke or the plant cannot be stepped by period_s."""
         if not 0.0 <= x0_m <= plant.stroke_m:
             raise ValueError(f"initial position {x0_m / MM:g} mm is outside the stroke "
                              f"0..{plant.stroke_m / MM:g} mm")
         self.device = DeviceCore(plant, encoder, safe_current_a=safe_current_a, watchdog_s=watchdog_s,
-                                 on_state=on_state)
+                                 on_state=on_state, safe_action=safe_action)
         self.params = plant
         self.period_s = period_s
         self.x0_m = x0_m
@@ -66,6 +68,7 @@ class SimulatedServo:
         device = self.device
         dt = self.period_s
         device.check_watchdog(self.steps * dt)
+        device.safe_output(self.sample_counts, dt)
         self.plant.step(device.current_a, self.force_n, dt)
         self.steps += 1
         self.force_n = self.disturbance.force_n(self.steps * dt)

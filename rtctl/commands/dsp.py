@@ -45,6 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="safe current after this long without a valid command")
     p.add_argument("--initial-position-mm", type=finite_float, default=0.0, metavar="MM",
                    help="where the simulated piston starts, within the stroke")
+    p.add_argument("--safe-action", choices=("hold", "center", "zero-current"), metavar="ACTION",
+                   help="what the DSP does outside ENABLED: hold, center or zero-current "
+                        "(default: the config's limits.safe_action)")
     p.add_argument("--force-n", type=finite_float, default=0.0, metavar="N", help="constant disturbance force")
     p.add_argument("--duration-s", type=positive_float, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
@@ -81,7 +84,7 @@ def options(args: argparse.Namespace):
                       node_id=args.node_id, loop_rate_hz=args.loop_rate_hz,
                       feedback_rate_hz=args.feedback_rate_hz, heartbeat_rate_hz=args.heartbeat_rate_hz,
                       watchdog_s=args.watchdog_ms * MS, initial_position_m=args.initial_position_mm * MM,
-                      force_n=args.force_n, duration_s=args.duration_s, faults=tuple(args.inject),
+                      force_n=args.force_n, safe_action=args.safe_action, duration_s=args.duration_s, faults=tuple(args.inject),
                       seed=args.seed, sched_fifo_priority=args.sched_fifo)
 
 

@@ -12,6 +12,8 @@ from rtctl.config.parsed import Parsed
 from rtctl.drivers.wire.protocol import COMMAND
 from rtctl.drivers.registry import DRIVER_NAMES, DriverOptionError, check_options
 from rtctl.core.params import EncoderParams
+from rtctl.core.safe_action import (CENTER_RATE_M_S, HOLD_BANDWIDTH_RAD_S, HOLD_LIMIT_SHARE, SAFE_ACTIONS,
+                                    SafeAction)
 from rtctl.core.schema import Reader
 from rtctl.core.units import MA, MM
 
@@ -36,6 +38,7 @@ class LoopConfig:
 class LimitsConfig:
     current_limit_a: float
     safe_current_a: float
+    safe_action: SafeAction = SafeAction()   # what the device does outside ENABLED
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,13 +57,23 @@ def parse_loop(r: Reader, parsed: Parsed) -> LoopConfig:
 
 
 def parse_limits(r: Reader, parsed: Parsed) -> LimitsConfig:
+    """The current limit, the safe current (the valve's bias-compensated null) and the device's
+    safe action, its hold law derived from the model's valve gain (rtctl.core.safe_action)."""
+    from rtctl.controllers.model import third_order_model
     # The command can carry no more than the protocol's current field (drivers/wire/protocol.py).
     limit = r.number("current_limit_ma", gt=0.0, le=COMMAND.field("current").maximum / MA) * MA
     safe = r.number("safe_current_ma", 0.0) * MA
     if abs(safe) > limit:
         raise r.error("safe_current_ma", f"must lie within +-current_limit_ma ({limit / MA:g})")
+    name = r.string("safe_action", "hold", choices=tuple(SAFE_ACTIONS))
+    bandwidth = r.number("hold_bandwidth_rad_s", HOLD_BANDWIDTH_RAD_S, gt=0.0, le=100.0)
+    share = r.number("hold_limit_share", HOLD_LIMIT_SHARE, gt=0.0, le=1.0)
+    rate = r.number("center_rate_mm_s", CENTER_RATE_M_S / MM, gt=0.0, le=1000.0) * MM
     r.done()
-    return LimitsConfig(current_limit_a=limit, safe_current_a=safe)
+    model = parsed["model"]
+    action = SafeAction.derive(name, third_order_model(model).velocity_gain_m_s_per_a, model.rated_current_a,
+                               bandwidth_rad_s=bandwidth, limit_share=share, center_rate_m_s=rate)
+    return LimitsConfig(current_limit_a=limit, safe_current_a=safe, safe_action=action)
 
 
 def parse_encoder(r: Reader, parsed: Parsed) -> EncoderParams:

@@ -155,7 +155,8 @@ class DaemonParts:
             x0 = 0.5 * self.config.plant.stroke_m
         # The world as the config knows it, for a backend that simulates it (its RUN_OPTIONS).
         run = {"plant": self.config.plant, "encoder": self.config.encoder, "period_s": self.period_s,
-               "disturbance": DisturbanceParams(), "x0_m": x0, "safe_current_a": self.config.limits.safe_current_a}
+               "disturbance": DisturbanceParams(), "x0_m": x0, "safe_current_a": self.config.limits.safe_current_a,
+               "safe_action": self.config.limits.safe_action}
         try:
             return make_driver(name, run, **opts)
         except ValueError as exc:   # a value the simulated world cannot take: a start outside the stroke

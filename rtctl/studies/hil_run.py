@@ -167,7 +167,8 @@ def _loopback_for(config: Config, scenario: Scenario, rate_hz: float, faults: Se
     try:
         return LoopbackDriver(config.plant, config.encoder, 1.0 / rate_hz, scenario.disturbance,
                               scenario.initial_position_m, faults=faults,
-                              safe_current_a=config.limits.safe_current_a, stall=stall)
+                              safe_current_a=config.limits.safe_current_a,
+                              safe_action=config.limits.safe_action, stall=stall)
     except ValueError as exc:  # the plant cannot be stepped at this rate (its sub-step bound)
         raise ConfigError(f"{config.source}: plant at {rate_hz:g} Hz: {exc}") from None
 
