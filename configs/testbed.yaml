@@ -14,9 +14,9 @@ limits:
                                      # (disabled, watchdog, after a fault): hold keeps the position it had,
                                      # so the boat keeps its heading (a USV's choice); center steers
                                      # straight ahead, which may be a large move at speed; zero-current
-                                     # applies the null current only (a load drifts the piston into an end
-                                     # stop: 37 mm in 10 s under 3 kN), for rigs without a position loop
-                                     # on the device. docs/protocol.md "Safe action"
+                                     # applies the null current only, for rigs without a position loop on
+                                     # the device (a load drifts the piston into an end stop: under 3 kN
+                                     # from mid-stroke in 3.2 s). docs/protocol.md "Safe action"
   hold_bandwidth_rad_s: 10.0         # the hold's double pole: k_p = 2 w / K_v = 2.54 mA/mm, k_i = w^2 / K_v
                                      # = 12.7 mA/(mm s), K_v = 7.89 mm/s per mA; far below the hydraulic
                                      # mode (2800 rad/s) and any loop rate 250-2000 Hz

@@ -74,6 +74,9 @@ def test_the_dsp_holds_when_the_host_stops_sending():
     with DspProcess("--transport", "serial", "--port", "pty", "--initial-position-mm", "37.5",
                     "--force-n", str(LOAD_N), "--safe-action", "hold") as dsp:
         with SerialDriver(dsp.port) as d:
+            assert d.status().extra["device_safe_action"] == HOLD          # read at the handshake
+            assert d.request_param(protocol.PARAM_HOLD_GAIN_A_PER_M) == pytest.approx(
+                CFG.limits.safe_action.gain_a_per_m, rel=1e-6)
             fb = d.read()
             for _ in range(300):        # a host P loop near mid-stroke
                 fb = d.read()

@@ -13,7 +13,8 @@ import time
 from rtctl.drivers.base import Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback
 from rtctl.drivers.wire.protocol import (CMD_COMMAND, CMD_FEEDBACK, CMD_FW_VERSION, CMD_HEARTBEAT, CMD_PARAM_READ,
                                     CMD_PARAM_VALUE, CMD_VERSION_REQUEST, COMMAND, FEEDBACK, FW_VERSION,
-                                    HEARTBEAT, PARAM_ENCODER_RESOLUTION_M, PARAM_READ, PARAM_VALUE,
+                                    HEARTBEAT, PARAM_ENCODER_RESOLUTION_M, PARAM_READ, PARAM_SAFE_ACTION,
+                                    PARAM_VALUE,
                                     PROTOCOL_VERSION, pack_command)
 from rtctl.core.units import MM
 
@@ -130,11 +131,14 @@ class ProtocolDriver(Driver):
                 raise
 
     def _handshake(self) -> None:
-        """Ask for the version and the encoder resolution; check them against ours."""
+        """Ask for the version, the encoder resolution and the safe action (status().extra);
+        check the first two against ours."""
         deadline = time.monotonic() + self._open_timeout_s
         next_ask = 0.0
         req = PARAM_READ.encode(param_id=PARAM_ENCODER_RESOLUTION_M)
-        while self.version is None or PARAM_ENCODER_RESOLUTION_M not in self.params:
+        req_action = PARAM_READ.encode(param_id=PARAM_SAFE_ACTION)
+        while self.version is None or PARAM_ENCODER_RESOLUTION_M not in self.params \
+                or PARAM_SAFE_ACTION not in self.params:
             now = time.monotonic()
             if now >= deadline:
                 raise DriverInitError(f"{self._describe()}: no answer from the DSP within "
@@ -142,6 +146,7 @@ class ProtocolDriver(Driver):
             if now >= next_ask:
                 self._send(CMD_VERSION_REQUEST, b"")
                 self._send(CMD_PARAM_READ, req)
+                self._send(CMD_PARAM_READ, req_action)
                 next_ask = now + 0.1
             self._poll(now)
             time.sleep(0.001)
@@ -198,6 +203,8 @@ class ProtocolDriver(Driver):
         st = self._status
         ex = st.extra
         ex["device_state"] = float(self.device_state)
+        ex["device_lock"] = float(self.device_lock)
+        ex["device_safe_action"] = float(self.params.get(PARAM_SAFE_ACTION, math.nan))
         ex["device_rx_ok"] = float(self.device_rx_ok)
         ex["device_rx_errors"] = float(self.device_rx_errors)
         ex["device_watchdog_trips"] = float(self.device_watchdog_trips)

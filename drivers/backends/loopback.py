@@ -108,6 +108,11 @@ class LoopbackDriver(Driver):
         return self.device.state
 
     @property
+    def device_lock(self) -> bool:
+        """The device's hydraulic lock output (asserted outside ENABLED)."""
+        return self.device.lock
+
+    @property
     def applied_a(self) -> float:
         return self.device.current_a
 

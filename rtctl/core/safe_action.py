@@ -7,9 +7,9 @@ and the piston an integrator x' = K_v (i - i_null) - v_d (v_d: the drift a load 
 error causes): the loop s^2 + K_v k_p s + K_v k_i is given a double pole at omega_hold,
 k_p = 2 omega_hold / K_v, k_i = omega_hold^2 / K_v. A proportional hold alone leaves
 e = v_d / (K_v k_p): 2.3 mm for the leakage under 3 kN at 7 rad/s; the integral removes
-it, and a drift that starts with the hold peaks at v_d / (e omega_hold). A flow gain off by
-0.6-1.4x moves the poles to 0.6-1.4 x the design's (never oscillatory at 1.4x: the product
-K_v k_i grows by 1.4, the damping term too, zeta = sqrt(1.4) > 1).
+it, and a drift that starts with the hold peaks at about v_d / (e omega_hold). A flow gain g
+of 0.6-1.4x gives s^2 + 2 g w s + g w^2: w_n = sqrt(g) w, zeta = sqrt(g) = 0.77-1.18 (a 2 %
+overshoot at 0.6x, none at 1.4x). docs/protocol.md "Safe action".
 """
 
 from __future__ import annotations
