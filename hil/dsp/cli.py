@@ -9,8 +9,9 @@
 time.monotonic at `--loop-rate-hz`: it drains the link, applies the last valid command
 (zero-order hold), steps the plant one period, and sends FEEDBACK every 1/feedback-rate and
 HEARTBEAT every 1/heartbeat-rate. Its watchdog: while ENABLED, no valid new command for
-`--watchdog-ms` puts the valve at the safe current, latches FAULT_WATCHDOG and enters
-SAFE_FAULT, which only a command with enable = 0 (then enable = 1) leaves.
+`--watchdog-ms` latches FAULT_WATCHDOG and enters SAFE_FAULT, which only a command with
+enable = 0 (then enable = 1) leaves. Outside ENABLED the device runs its safe action
+(`--safe-action`, default the config's limits.safe_action: hold, center or zero-current).
 
 Events (ready, state changes, exit) are printed as one `dsp: key=value ...` line each.
 

@@ -199,7 +199,8 @@ class DeviceCore:
         self._target_m = target
         e = target - x
         lim = sa.limit_a
-        self._integral_a = integral = max(-lim, min(lim, self._integral_a + sa.integral_a_per_m_s * e * period_s))
+        integral = max(-lim, min(lim, self._integral_a + sa.integral_a_per_m_s * e * period_s))
+        self._integral_a = integral     # clamped: no wind-up beyond what the output may use
         i = null + max(-lim, min(lim, sa.gain_a_per_m * e + integral))
         rated = self.rated_current_a
         self.current_a = max(-rated, min(rated, i))
