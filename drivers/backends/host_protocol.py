@@ -13,7 +13,8 @@ import time
 from rtctl.drivers.base import Driver, DriverError, DriverInitError, DriverIOError, DriverStatus, Feedback
 from rtctl.drivers.wire.protocol import (CMD_COMMAND, CMD_FEEDBACK, CMD_FW_VERSION, CMD_HEARTBEAT, CMD_PARAM_READ,
                                     CMD_PARAM_VALUE, CMD_VERSION_REQUEST, COMMAND, FEEDBACK, FW_VERSION,
-                                    HEARTBEAT, PARAM_ENCODER_RESOLUTION_M, PARAM_READ, PARAM_VALUE,
+                                    HEARTBEAT, PARAM_ENCODER_RESOLUTION_M, PARAM_READ, PARAM_SAFE_ACTION,
+                                    PARAM_VALUE,
                                     PROTOCOL_VERSION, pack_command)
 from rtctl.core.units import MM
 
@@ -26,6 +27,7 @@ _FB_CMD_SEQ = _FB.field("cmd_seq")
 _FB_FAULTS = _FB.field("faults")
 _FB_TIME = _FB.field("time")
 _HB_STATE = HEARTBEAT.field("state")
+_HB_LOCK = HEARTBEAT.field("lock")
 _HB_FAULTS = HEARTBEAT.field("faults")
 _HB_RX_OK = HEARTBEAT.field("rx_ok")
 _HB_RX_ERR = HEARTBEAT.field("rx_errors")
@@ -102,6 +104,7 @@ class ProtocolDriver(Driver):
         self._last_echo = -1
         self.rtt_s = float("nan")
         self.device_state = -1
+        self.device_lock = False            # the device's hydraulic lock output (HEARTBEAT.lock)
         self.device_rx_ok = 0
         self.device_rx_errors = 0
         self.device_watchdog_trips = 0
@@ -128,11 +131,14 @@ class ProtocolDriver(Driver):
                 raise
 
     def _handshake(self) -> None:
-        """Ask for the version and the encoder resolution; check them against ours."""
+        """Ask for the version, the encoder resolution and the safe action (status().extra);
+        check the first two against ours."""
         deadline = time.monotonic() + self._open_timeout_s
         next_ask = 0.0
         req = PARAM_READ.encode(param_id=PARAM_ENCODER_RESOLUTION_M)
-        while self.version is None or PARAM_ENCODER_RESOLUTION_M not in self.params:
+        req_action = PARAM_READ.encode(param_id=PARAM_SAFE_ACTION)
+        while self.version is None or PARAM_ENCODER_RESOLUTION_M not in self.params \
+                or PARAM_SAFE_ACTION not in self.params:
             now = time.monotonic()
             if now >= deadline:
                 raise DriverInitError(f"{self._describe()}: no answer from the DSP within "
@@ -140,6 +146,7 @@ class ProtocolDriver(Driver):
             if now >= next_ask:
                 self._send(CMD_VERSION_REQUEST, b"")
                 self._send(CMD_PARAM_READ, req)
+                self._send(CMD_PARAM_READ, req_action)
                 next_ask = now + 0.1
             self._poll(now)
             time.sleep(0.001)
@@ -196,6 +203,8 @@ class ProtocolDriver(Driver):
         st = self._status
         ex = st.extra
         ex["device_state"] = float(self.device_state)
+        ex["device_lock"] = float(self.device_lock)
+        ex["device_safe_action"] = float(self.params.get(PARAM_SAFE_ACTION, math.nan))
         ex["device_rx_ok"] = float(self.device_rx_ok)
         ex["device_rx_errors"] = float(self.device_rx_errors)
         ex["device_watchdog_trips"] = float(self.device_watchdog_trips)
@@ -240,6 +249,7 @@ class ProtocolDriver(Driver):
                     self.rtt_s = rx_s - self._tx_time[echo]
         elif cmd_id == CMD_HEARTBEAT:
             self.device_state = _HB_STATE.raw(w)
+            self.device_lock = _HB_LOCK.raw(w) == 1
             self.feedback.device_faults = _HB_FAULTS.raw(w)
             self.device_rx_ok = _HB_RX_OK.raw(w)
             self.device_rx_errors = _HB_RX_ERR.raw(w)
