@@ -81,7 +81,9 @@ def parse_envelope(r: Reader, parsed: Parsed) -> OperatingEnvelope:
     bias = r.number("null_bias_error_ma", DEFAULT.null_bias_error_a / MA, ge=0.0) * MA
     if bias < set_bias - 1e-12:
         raise r.error("null_bias_error_ma", f"must cover the uncertainty set's {set_bias / MA:g} mA "
-                                            f"(uncertainty.valve_null_bias_ma), got {bias / MA:g}")
+                                            f"(uncertainty.valve_null_bias_ma against the model's "
+                                            f"{parsed.model_key('valve_null_bias_ma')} = "
+                                            f"{model.valve_null_bias_a / MA:g} mA), got {bias / MA:g}")
     if bias >= model.rated_current_a:
         raise r.error("null_bias_error_ma", f"must be < the valve's rating {model.rated_current_a / MA:g} mA "
                                             f"({parsed.model_key('rated_current_ma')}), got {bias / MA:g}")
