@@ -12,7 +12,7 @@ from rtctl.controllers.model import third_order_model
 from rtctl.controllers.observer_gains import ObserverGains
 from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.studies.tuning import coupled_observer_check, exact_zoh
-from smc_support import make_params, quantise
+from support.smc import make_params, quantise
 
 DT = 1e-3
 GAINS = ObserverGains.levant(3e4, substeps=4)      # the smc-sdob observer, ideal model (no spool lag)

@@ -91,5 +91,5 @@ def test_spool_history_matches_the_plant_spool():
     xv, _ = spool_positions(p, u, PERIOD)
     plant = Plant(p, 0.0375)
     for k in range(600):
-        assert plant.spool_m == pytest.approx(xv[k], rel=1e-9, abs=1e-15)
+        assert plant.state()[0] == pytest.approx(xv[k], rel=1e-9, abs=1e-15)
         plant.step(float(u[k]), 0.0, PERIOD)

@@ -11,7 +11,7 @@ from scipy.linalg import logm
 
 from rtctl.hil.plant.hydraulics import Plant
 from rtctl.controllers.model import disturbance_m_s3, third_order_model
-from smc_support import make_params
+from support.smc import make_params
 
 
 def _operating_point(p, x0=0.04, xv0=1e-9):

@@ -14,7 +14,7 @@ from rtctl.controllers.smc import make_smc
 from rtctl.reference import RefSample
 from rtctl.reference.scenario import load_scenario
 from rtctl.studies.hil_run import run_hil
-from smc_support import make_params
+from support.smc import make_params
 from test_smc import CONFIG_PATH, DT, LIMIT, _section
 
 BIAS_A = 0.4e-3   # +2 % of rated, the data-sheet limit

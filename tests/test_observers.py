@@ -18,7 +18,7 @@ from rtctl.controllers.observer_gains import LEVANT_COEFFS, ObserverGains, check
 from rtctl.controllers.observers import SlidingModeObserver
 from rtctl.core.schema import ConfigError
 from rtctl.studies.tuning import exact_zoh
-from smc_support import RESOLUTION_M, make_params
+from support.smc import RESOLUTION_M, make_params
 
 DT = 1e-3
 # Paper-variant gains matched to Levant's at one count of error (e0 = 1e-5 m, L = 1e5 m/s^3):

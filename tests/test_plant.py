@@ -111,7 +111,7 @@ def test_coarse_single_step_rk4_is_not_good_enough() -> None:
         i_a = _profile_current(k * DT)
         fine.step(i_a, 50.0, DT)
         coarse.step(i_a, 50.0, DT)
-        worst = max(worst, abs(fine.pressure_pa - coarse.pressure_pa))
+        worst = max(worst, abs(fine.state()[1] - coarse.state()[1]))
     assert fine.substeps_per_step >= 10
     assert worst > 1e4
 
@@ -128,7 +128,7 @@ def test_end_stop_clamps_holds_and_releases(upper: bool) -> None:
     for k in range(500):                           # 0.5 s into the stop at rated current
         plant.step(i_in, 0.0, DT)
         assert 0.0 <= plant.x_m <= P.stroke_m      # never penetrates
-        assert abs(plant.pressure_pa) <= P.supply_pressure_pa
+        assert abs(plant.state()[1]) <= P.supply_pressure_pa
         if plant.at_end_stop and arrived_at is None:
             arrived_at = k
         if arrived_at is not None:                  # held while the force pushes into the stop
@@ -138,7 +138,7 @@ def test_end_stop_clamps_holds_and_releases(upper: bool) -> None:
     assert arrived_at is not None and arrived_at < 150   # 10 mm at <= 0.158 m/s
     assert plant.end_stop_hits == 1
     # Valve open into a blocked piston: the load pressure goes to supply.
-    assert sign * plant.pressure_pa > 0.95 * P.supply_pressure_pa
+    assert sign * plant.state()[1] > 0.95 * P.supply_pressure_pa
     left_at = None
     for k in range(100):                            # reverse the current
         plant.step(-i_in, 0.0, DT)
@@ -194,7 +194,7 @@ def test_no_load_speed_is_rated_flow_over_area() -> None:
         run(plant, sign * P.rated_current_a, 0.0, 0.1)
         assert not plant.at_end_stop
         assert plant.v_m_s == pytest.approx(sign * 6.70e-3 / 60.0 / 7.07e-4, rel=2e-3)
-        assert abs(plant.pressure_pa) < 2e-3 * P.supply_pressure_pa
+        assert abs(plant.state()[1]) < 2e-3 * P.supply_pressure_pa
     half = Plant(free, 0.01)
     run(half, 0.5 * P.rated_current_a, 0.0, 0.1)
     assert half.v_m_s == pytest.approx(0.5 * free.max_speed_m_s, rel=2e-3)
@@ -213,7 +213,7 @@ def test_current_saturates_at_rating() -> None:
         rated.step(P.rated_current_a, 10.0, DT)
         over.step(3.0 * P.rated_current_a, 10.0, DT)
         assert over.state() == rated.state()
-    assert rated.spool_m == pytest.approx(P.spool_gain_m_per_a * P.rated_current_a, rel=1e-9)
+    assert rated.state()[0] == pytest.approx(P.spool_gain_m_per_a * P.rated_current_a, rel=1e-9)
     neg = Plant(IDEAL, 0.06)
     neg_over = Plant(IDEAL, 0.06)
     run(neg, -P.rated_current_a, 0.0, 0.05)
@@ -229,13 +229,13 @@ def test_spool_first_order_lag() -> None:
     for k in range(1, 11):
         plant.step(i_a, 0.0, DT)
         expected = target * (1.0 - math.exp(-k * DT / tau))
-        assert plant.spool_m == pytest.approx(expected, rel=1e-12)
+        assert plant.state()[0] == pytest.approx(expected, rel=1e-12)
     # Two half steps land on the same spool position as one full step.
     a, b = Plant(IDEAL, 0.03), Plant(IDEAL, 0.03)
     a.step(i_a, 0.0, DT)
     b.step(i_a, 0.0, DT / 2)
     b.step(i_a, 0.0, DT / 2)
-    assert b.spool_m == pytest.approx(a.spool_m, rel=1e-12)
+    assert b.state()[0] == pytest.approx(a.state()[0], rel=1e-12)
     assert b.x_m == pytest.approx(a.x_m, abs=1e-12)
 
 
@@ -269,10 +269,10 @@ def test_null_bias_moves_the_spool_centre() -> None:
     biased = dataclasses.replace(P, valve_null_bias_a=0.4e-3)   # +2 % of rated
     held = Plant(biased, 0.0375)
     run(held, -biased.valve_null_bias_a, 0.0, 0.2)
-    assert held.spool_m == pytest.approx(0.0, abs=1e-15) and abs(held.x_m - 0.0375) < 5e-5
+    assert held.state()[0] == pytest.approx(0.0, abs=1e-15) and abs(held.x_m - 0.0375) < 5e-5
     drift = Plant(biased, 0.0375)
     run(drift, 0.0, 0.0, 0.2)
-    assert drift.spool_m == pytest.approx(P.spool_gain_m_per_a * biased.valve_null_bias_a, rel=1e-9)
+    assert drift.state()[0] == pytest.approx(P.spool_gain_m_per_a * biased.valve_null_bias_a, rel=1e-9)
     assert drift.x_m - 0.0375 > 2e-4
 
 
@@ -289,7 +289,7 @@ def test_seal_friction_opposes_motion_with_the_stribeck_level() -> None:
     without = Plant(IDEAL, 0.01)
     run(with_friction, 0.3 * P.rated_current_a - P.valve_null_bias_a, 0.0, 0.08)
     run(without, 0.3 * P.rated_current_a, 0.0, 0.08)
-    extra = P.piston_area_m2 * (with_friction.pressure_pa - without.pressure_pa)
+    extra = P.piston_area_m2 * (with_friction.state()[1] - without.state()[1])
     assert extra == pytest.approx(P.seal_friction_n(with_friction.v_m_s), rel=0.05)
 
 

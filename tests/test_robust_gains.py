@@ -20,7 +20,7 @@ from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import ConfigError
 from rtctl.studies.tuning_robust import (Candidate, evaluate_candidate, objective, read_log, run_figures,
                                  summarise)
-from smc_support import make_params
+from support.smc import make_params
 from test_smc import CONFIG_PATH
 
 

@@ -18,7 +18,7 @@ from rtctl.reference import RefSample
 from rtctl.reference.scenario import load_scenario
 from rtctl.core.schema import ConfigError
 from rtctl.studies.tuning import run_case
-from smc_support import make_params
+from support.smc import make_params
 
 CONFIG_PATH = Path(__file__).resolve().parent.parent / "configs" / "testbed.yaml"
 DT = 1e-3
@@ -274,7 +274,7 @@ def test_compiled_kernels_match_the_interpreted_ones_bit_for_bit(tmp_path):
     import numpy as np
 
     from rtctl.core.jit import JIT_ENABLED
-    from smc_support import kernel_trace
+    from support.smc import kernel_trace
 
     if not JIT_ENABLED:
         pytest.skip("the kernels are not compiled in this process (RTCTL_JIT=0 or no numba)")
@@ -282,7 +282,7 @@ def test_compiled_kernels_match_the_interpreted_ones_bit_for_bit(tmp_path):
     tests = Path(__file__).resolve().parent
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np; "
             "from rtctl.core.jit import JIT_ENABLED; assert not JIT_ENABLED; "
-            "from smc_support import kernel_trace; "
+            "from support.smc import kernel_trace; "
             "np.save(sys.argv[3], np.array(kernel_trace(sys.argv[2]), dtype=np.float64))")
     env = {**os.environ, "RTCTL_JIT": "0"}
     proc = subprocess.run([sys.executable, "-c", code, str(tests), str(CONFIG_PATH), str(out)],

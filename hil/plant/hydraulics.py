@@ -299,15 +299,6 @@ class Plant:
         return self._s.item(V)
 
     @property
-    def pressure_pa(self) -> float:
-        """Load pressure P_L = P1 - P2."""
-        return self._s.item(PL)
-
-    @property
-    def spool_m(self) -> float:
-        return self._s.item(XV)
-
-    @property
     def at_end_stop(self) -> bool:
         return self._s.item(STOP) != 0.0
 

@@ -16,7 +16,8 @@ import numpy as np
 from rtctl.studies.plotting import COLORS, LABELS
 from rtctl.studies.robustness import Campaign, iter_runs
 from rtctl.studies.metrics import BELOW_ONE_COUNT
-from rtctl.studies.robustness_report import COUNTS, METRICS, SCATTER, WORST_BY, Metric, _value, fmt, markdown_table
+from rtctl.studies.robustness_report import (COUNTS, METRICS, SCATTER, WORST_BY, Metric, fmt, markdown_table,
+                                             metric_value)
 
 
 def _axis(c: Campaign, scenario: str, pname: str) -> tuple[str, Callable[[Any], float]]:
@@ -75,7 +76,7 @@ def _distribution_figure(plt, c: Campaign, scenario: str, ms: list[Metric], res:
     fig, axes = plt.subplots(len(ms), 1, figsize=(8, 2.6 * len(ms)), squeeze=False)
     for ax, m in zip(axes[:, 0], ms):
         for name in c.controllers:
-            vals = np.sort([_value(r, m.key) for r in c.runs[(scenario, name)]])
+            vals = np.sort([metric_value(r, m.key) for r in c.runs[(scenario, name)]])
             vals = vals[np.isfinite(vals)]
             if vals.size == 0:
                 continue
@@ -108,7 +109,7 @@ def _scatter_figure(plt, c: Campaign, scenario: str, m: Metric, res: float, out:
         for name in c.controllers:
             runs = c.runs[(scenario, name)]
             x = [xof(variants[r["variant"]]) for r in runs]
-            y = [_value(r, m.key) for r in runs]
+            y = [metric_value(r, m.key) for r in runs]
             ax.scatter(x, y, s=6, alpha=0.6, color=COLORS.get(name), label=LABELS.get(name, name))
         ax.set_xlabel(xlabel, fontsize=8)
         ax.tick_params(labelsize=7)
@@ -133,7 +134,7 @@ def _save(plt, fig, title: str, path: Path, dpi: int) -> Path:
 
 
 def _log_if_wide(ax, m: Metric, c: Campaign, scenario: str, axis: str = "x") -> None:
-    vals = np.array([_value(r, m.key) for name in c.controllers for r in c.runs[(scenario, name)]])
+    vals = np.array([metric_value(r, m.key) for name in c.controllers for r in c.runs[(scenario, name)]])
     vals = vals[np.isfinite(vals) & (vals > 0)]
     if vals.size and vals.max() / vals.min() > 100.0:
         (ax.set_xscale if axis == "x" else ax.set_yscale)("log")

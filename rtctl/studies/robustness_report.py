@@ -76,7 +76,7 @@ def percentile(values: Sequence[float], q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q, method="inverted_cdf"))
 
 
-def _value(summary: dict[str, Any], key: str) -> float:
+def metric_value(summary: dict[str, Any], key: str) -> float:
     v = summary.get(key)
     return math.inf if v is None else float(v)
 
@@ -93,7 +93,7 @@ def _count(runs: list[dict[str, Any]], c: Count) -> dict[str, Any] | None:
 
 def _badness(r: dict[str, Any]) -> tuple[int, float]:
     bad = any(c.hit(r.get(c.key)) for c in COUNTS if c.name in ("runaways", "faults"))
-    v = _value(r, WORST_BY)
+    v = metric_value(r, WORST_BY)
     return (1 if bad else 0, v if math.isfinite(v) else math.inf)
 
 
@@ -110,7 +110,7 @@ def aggregate(c: Campaign) -> dict[str, Any]:
         for m in METRICS:
             if not any(m.key in r for r in runs):
                 continue
-            vals = [_value(r, m.key) for r in runs]
+            vals = [metric_value(r, m.key) for r in runs]
             row = {"nominal": nominal.get(m.key),
                    **{f"p{q}": percentile(vals, q) for q in PERCENTILES},
                    "max": max(vals), "missing": sum(1 for v in vals if not math.isfinite(v))}
