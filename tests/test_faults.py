@@ -25,7 +25,8 @@ def test_parse_with_and_without_duration():
     assert str(F.parse_fault("rx-drop@1.0:0.001")) == "rx-drop@1:0.001"
     assert str(F.parse_fault("nan@1.5")) == "nan@1.5"
     assert set(F.FAULT_NAMES) == {"link-loss", "rx-drop", "tx-drop", "corrupt", "stale", "freeze",
-                                  "jump", "nan", "overrun", "dsp-stall"}
+                                  "jump", "nan", "overrun", "dsp-stall", "clock-freeze", "clock-rewind",
+                                  "valve-stuck", "sign-error", "observer-divergence"}
 
 
 @pytest.mark.parametrize("spec, words", [
@@ -200,6 +201,7 @@ def test_dsp_stall_holds_the_valve_and_then_obeys():
 @pytest.mark.parametrize("spec, words", [
     ("smoke@1", "argument --inject: fault 'smoke@1': unknown fault 'smoke'"),
     ("overrun@1", "rtctl: fault overrun@1: an overrun is a host-side fault"),
+    ("sign-error@1", "rtctl: fault sign-error@1: sign-error is a host-side fault"),
 ])
 def test_dsp_refuses_bad_faults_with_exit_2(spec, words):
     import subprocess

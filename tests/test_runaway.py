@@ -157,7 +157,9 @@ class Stuck(Controller):
         return 0.02
 
     def innovation_m(self):
-        return 0.01 if self.n > 20 else 0.0   # 10 mm from cycle 20 on: trips 5 ms later
+        # 10 mm from cycle 5 on: trips 5 ms later, before the full current it holds shows as a
+        # departure (after the spool lag, ~14 ms)
+        return 0.01 if self.n > 5 else 0.0
 
 
 def _hil_with(monkeypatch, ctl_factory, fallback: str | None, scenario: str = "disturbance-step"):
@@ -176,7 +178,7 @@ def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause(monkeypatch):
     s = run.summary()
     assert s["fault"] is None and s["final_state"] == "stopping"   # ran to the end
     rw = s["runaway"]
-    assert rw["controller"] == "smc-sob" and "innovation" in rw["cause"] and rw["cycle"] == 25
+    assert rw["controller"] == "smc-sob" and "innovation" in rw["cause"] and rw["cycle"] == 10
     assert rw["t_s"] == pytest.approx(rw["cycle"] * DT)
     assert s["fallback_active"] and s["fallback"]["controller"] == "pid"
     ev = [e for e in run.events if e.kind == "fallback"]
@@ -193,7 +195,7 @@ def test_a_runaway_hands_over_to_the_fallback_and_logs_the_cause(monkeypatch):
 def test_without_a_fallback_the_runaway_latches_and_the_valve_goes_safe(monkeypatch):
     run = _hil_with(monkeypatch, Stuck, None)
     s = run.summary()
-    assert s["runaway"]["cycle"] == 25 and not s["fallback_active"]
+    assert s["runaway"]["cycle"] == 10 and not s["fallback_active"]
     assert s["fault"].startswith("runaway: innovation of smc-sob") and s["final_state"] == "fault"
     u = run.recorder.column("u_a")
     assert np.all(u[26:] == shipped_config().limits.safe_current_a)
@@ -207,17 +209,19 @@ class StuckPid(Stuck):
 
 
 def test_a_runaway_of_the_fallback_latches(monkeypatch):
-    """The fallback (PID) is the one that runs away: no other fallback, the fault latches on
-    the tracking-error bound; without an innovation it takes the hold time of that bound."""
+    """The fallback (PID) is the one that runs away: no other fallback, the fault latches. Its
+    full current drives the piston away from the reference at the valve's speed: a departure,
+    within the spool lag and a few mm (the tracking bound would take its hold time)."""
     run = _hil_with(monkeypatch, StuckPid, "pid")
     s = run.summary()
-    assert "runaway: tracking-error of pid" in s["fault"] and s["final_state"] == "fault"
+    assert "runaway: departure of pid" in s["fault"] and s["final_state"] == "fault"
+    assert s["runaway"]["cycle"] < 30
     assert "the fallback itself" in s["fault"] and s["runaway"]["controller"] == "pid"
 
 
 def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     """smc-sob runs away (innovation) and PID takes over, then PID runs away as well (a stuck
-    valve, say): the fault latches on PID's tracking error and the valve goes safe; the first
+    valve, say): the fault latches on PID's departure and the valve goes safe; the first
     runaway stays the SMC's."""
     import rtctl.studies.hil_run as session
 
@@ -230,8 +234,8 @@ def test_when_the_fallback_runs_away_too_the_fault_latches(monkeypatch):
     monkeypatch.setattr(session, "make_controller", build)
     run = run_hil(cfg, load_scenario("disturbance-step"), "smc-sob", duration_s=1.5)
     s = run.summary()
-    assert s["runaway"]["controller"] == "smc-sob" and s["runaway"]["cycle"] == 25
-    assert s["fault"].startswith("runaway: tracking-error of pid") and s["final_state"] == "fault"
+    assert s["runaway"]["controller"] == "smc-sob" and s["runaway"]["cycle"] == 10
+    assert s["fault"].startswith("runaway: departure of pid") and s["final_state"] == "fault"
     assert not s["fallback_active"] and s["fallback"]["controller"] == "pid"
     assert [e.kind for e in run.events if e.kind in ("fallback", "fault")] == ["fallback", "fault"]
     k = next(e.cycle for e in run.events if e.kind == "fault")

@@ -9,7 +9,7 @@ import time
 from collections.abc import Sequence
 
 from rtctl.drivers.wire import protocol
-from rtctl.hil.plant.faults import (CORRUPT, DSP_STALL, LINK_LOSS, RX_DROP, TX_DROP, FaultSchedule,
+from rtctl.hil.plant.faults import (CORRUPT, DSP_STALL, HOST_FAULTS, LINK_LOSS, RX_DROP, TX_DROP, FaultSchedule,
                                   FaultSpec, flip_bits)
 from rtctl.hil.dsp.ports import BytePort
 from rtctl.hil.dsp.runner import DspCore, Link
@@ -58,14 +58,18 @@ class FaultyLink:
     on a serial or slcan line (a CAN controller drops a frame with a bad CRC, so on a CAN
     bus it loses the frame instead); link-loss closes the port (the host sees EIO) for good;
     dsp-stall stops the whole DSP loop for DURATION (nothing of the device runs meanwhile).
-    stale, freeze, jump and nan are the device core's (rtctl.hil.plant.device). `overrun` is a
-    host-side fault and is refused here.
+    stale, freeze, jump, nan, clock-freeze, clock-rewind and valve-stuck are the device core's
+    and its servo's (rtctl.hil.plant.device, .servo). `overrun`, `sign-error` and
+    `observer-divergence` are host-side faults and are refused here.
     """
 
     def __init__(self, link: Link, core: DspCore, specs: Sequence[FaultSpec], seed: int = 0) -> None:
         for spec in specs:
             if spec.name == "overrun":
                 raise ValueError(f"fault {spec}: an overrun is a host-side fault; inject it in the host")
+            if spec.bit & HOST_FAULTS:
+                raise ValueError(f"fault {spec}: {spec.name} is a host-side fault; inject it in the "
+                                 f"host (rtctl hil --inject)")
         self.link = link
         self.core = core
         self.kind = link.kind

@@ -20,8 +20,10 @@ the link): `inject()` takes the active mask each period and the feedback frame o
 sample is spoilt accordingly: stale re-sends the previous frame (its sequence number does
 not advance), freeze holds the last reading sent, jump offsets the reading by JUMP_M
 towards mid-stroke, nan sends an invalid reading (the most negative count, FAULT_SENSOR
-set) as an encoder error is reported on the wire. `stalled` (dsp-stall): the device
-applies no command, its watchdog is frozen and it sends nothing.
+set) as an encoder error is reported on the wire; clock-freeze holds the frames' device time
+and clock-rewind steps it back a tick per frame (the sequence number and the reading go on).
+`stalled` (dsp-stall): the device applies no command, its watchdog is frozen and it sends
+nothing. Valve-stuck acts in the servo (rtctl.hil.plant.servo): the spool no longer follows.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from rtctl.core.safe_action import CENTER, ZERO_CURRENT, SafeAction
 
 DEFAULT_WATCHDOG_S = 0.1
 # The faults the core applies to its feedback frames.
-DEVICE_FAULTS = F.STALE | F.FREEZE | F.JUMP | F.NAN
+DEVICE_FAULTS = F.STALE | F.FREEZE | F.JUMP | F.NAN | F.CLOCK_FREEZE | F.CLOCK_REWIND | F.VALVE_STUCK
+_CLOCK_FAULTS = F.CLOCK_FREEZE | F.CLOCK_REWIND
 # Binary noise of a clock that counts periods (n * T - m * T against the watchdog time);
 # far below the resolution of any wall clock the virtual DSP runs on.
 TIME_TOLERANCE_S = 1e-9
@@ -64,7 +67,7 @@ class DeviceCore:
                  "watchdog_trips", "repeats", "cmd_seq", "last_cmd_s", "_last_seq", "injected",
                  "stalled", "fb_seq", "frame_counts", "frame_seq", "frame_echo", "frame_faults",
                  "frame_time_s", "frame_valid", "_sent", "_frozen", "_jump", "safe_action", "_res_m",
-                 "_target_m", "_integral_a")
+                 "_target_m", "_integral_a", "_clock_s")
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, *, safe_current_a: float = 0.0,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, on_state: StateListener | None = None,
@@ -106,6 +109,7 @@ class DeviceCore:
         self._sent = False
         self._frozen: int | None = None
         self._jump: int | None = None
+        self._clock_s: float | None = None     # the spoilt device time (clock-freeze, clock-rewind)
         self._target_m: float | None = None    # the safe action's position target
         self._integral_a = 0.0                  # its integral term
 
@@ -230,6 +234,8 @@ class DeviceCore:
             self._frozen = None
         if not mask & F.JUMP:
             self._jump = None
+        if not mask & _CLOCK_FAULTS:
+            self._clock_s = None
         self.injected = mask
 
     def feedback(self, counts: int, time_s: float) -> int:
@@ -245,6 +251,8 @@ class DeviceCore:
             if injected & F.STALE and self._sent:
                 return REPEATED_FRAME
             counts = self._spoil(injected, counts)
+            if injected & _CLOCK_FAULTS:
+                time_s = self._spoil_clock(injected, time_s)
             if injected & F.NAN:
                 valid = False
                 counts = INVALID_COUNTS
@@ -272,6 +280,17 @@ class DeviceCore:
                 self._jump = -self._jump_step if sampled > self._mid_counts else self._jump_step
             counts += self._jump
         return counts
+
+    def _spoil_clock(self, injected: int, time_s: float) -> float:
+        """Clock-freeze: the time of the last frame sent, from then on; clock-rewind: one tick
+        (the time field's 10 us) further back with each frame."""
+        held = self._clock_s
+        if held is None:
+            held = self.frame_time_s if self._sent else time_s
+        if injected & F.CLOCK_REWIND:
+            held -= _TIME.scale
+        self._clock_s = held
+        return held
 
     def feedback_word(self) -> int:
         """The last frame as a FEEDBACK payload word (drivers/wire/protocol.py)."""

@@ -26,11 +26,19 @@ JUMP = 1 << 6         # the encoder reading jumps by JUMP_M (a miscount) and kee
 NAN = 1 << 7          # the position is not a number (loopback) / an invalid reading (DSP)
 OVERRUN = 1 << 8      # the host's cycle stalls for DURATION once, at SECONDS
 DSP_STALL = 1 << 9    # the device stops: no feedback, commands not applied, its watchdog frozen
+CLOCK_FREEZE = 1 << 10   # the frames' device time stands still while the sequence number advances
+CLOCK_REWIND = 1 << 11   # the frames' device time steps back one tick per frame
+VALVE_STUCK = 1 << 12    # the servo valve's spool sticks where it is: the current no longer moves it
+# Host-side faults: the study wraps the controller (rtctl.studies.host_faults); a device ignores them.
+SIGN_ERROR = 1 << 13           # the controller's output has the wrong sign
+OBSERVER_DIVERGENCE = 1 << 14  # the SMC observer's input gain is corrupted (sign flipped)
+HOST_FAULTS = SIGN_ERROR | OBSERVER_DIVERGENCE
 
 FAULTS: dict[str, int] = {
     "link-loss": LINK_LOSS, "rx-drop": RX_DROP, "tx-drop": TX_DROP, "corrupt": CORRUPT,
     "stale": STALE, "freeze": FREEZE, "jump": JUMP, "nan": NAN, "overrun": OVERRUN,
-    "dsp-stall": DSP_STALL,
+    "dsp-stall": DSP_STALL, "clock-freeze": CLOCK_FREEZE, "clock-rewind": CLOCK_REWIND,
+    "valve-stuck": VALVE_STUCK, "sign-error": SIGN_ERROR, "observer-divergence": OBSERVER_DIVERGENCE,
 }
 FAULT_NAMES: tuple[str, ...] = tuple(FAULTS)
 FAULT_DESCRIPTIONS: dict[str, str] = {
@@ -44,7 +52,13 @@ FAULT_DESCRIPTIONS: dict[str, str] = {
     "nan": "the position is not a number (loopback) / an invalid reading (DSP)",
     "overrun": "the host's cycle stalls for DURATION once, at SECONDS",
     "dsp-stall": "the device stops: no feedback, commands not applied, its watchdog frozen",
+    "clock-freeze": "the device time in the frames stands still while the sequence number advances",
+    "clock-rewind": "the device time in the frames steps back one tick (10 us) per frame",
+    "valve-stuck": "the valve's spool sticks where it is: the current no longer moves it",
+    "sign-error": "host side: the controller's output has the wrong sign (rtctl hil only)",
+    "observer-divergence": "host side: the SMC observer's input gain flips sign (rtctl hil only)",
 }
+HOST_FAULT_NAMES: tuple[str, ...] = tuple(n for n, b in FAULTS.items() if b & HOST_FAULTS)
 
 INF = math.inf
 DEFAULT_DURATION_S: dict[str, float] = {name: INF for name in FAULT_NAMES}

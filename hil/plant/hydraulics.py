@@ -298,6 +298,10 @@ class Plant:
     def v_m_s(self) -> float:
         return self._s.item(V)
 
+    def spool_current_a(self) -> float:
+        """The current whose spool target is the spool's present position (a stuck spool's)."""
+        return float(self._s[XV] / self._c[KV] - self._c[BIAS])
+
     @property
     def at_end_stop(self) -> bool:
         return self._s.item(STOP) != 0.0

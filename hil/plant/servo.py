@@ -16,6 +16,7 @@ from __future__ import annotations
 from rtctl.core.params import DisturbanceParams, EncoderParams, HydraulicParams
 from rtctl.core.safe_action import SafeAction
 from rtctl.core.units import MM
+from rtctl.hil.plant import faults as F
 from rtctl.hil.plant.device import DEFAULT_WATCHDOG_S, DeviceCore, StateListener
 from rtctl.hil.plant.disturbance import DelayedDisturbance, Disturbance
 from rtctl.hil.plant.encoder import Encoder
@@ -26,7 +27,7 @@ class SimulatedServo:
     """Device core, plant, encoder and disturbance, stepped by one `period_s` per `step()`."""
 
     __slots__ = ("device", "params", "period_s", "x0_m", "plant", "encoder", "disturbance", "steps",
-                 "force_n", "sample_x_m", "sample_counts", "sample_time_s")
+                 "force_n", "sample_x_m", "sample_counts", "sample_time_s", "_stuck_a")
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, period_s: float,
                  disturbance: DisturbanceParams | None = None, x0_m: float = 0.0, *,
@@ -55,6 +56,7 @@ class SimulatedServo:
         self.disturbance.reset()
         self.device.reset()
         self.steps = 0
+        self._stuck_a: float | None = None   # valve-stuck: the current whose spool target is where it stuck
         self.force_n = self.disturbance.force_n(0.0)    # held over the coming period
         self._sample()
 
@@ -69,7 +71,14 @@ class SimulatedServo:
         dt = self.period_s
         device.check_watchdog(self.steps * dt)
         device.safe_output(self.sample_counts, dt)
-        self.plant.step(device.current_a, self.force_n, dt)
+        current = device.current_a
+        if device.injected & F.VALVE_STUCK:
+            if self._stuck_a is None:
+                self._stuck_a = self.plant.spool_current_a()
+            current = self._stuck_a
+        elif self._stuck_a is not None:
+            self._stuck_a = None
+        self.plant.step(current, self.force_n, dt)
         self.steps += 1
         self.force_n = self.disturbance.force_n(self.steps * dt)
         self._sample()

@@ -7,7 +7,7 @@ import shlex
 import sys
 
 from rtctl.commands.common import (add_config_arg, add_duration_arg, add_rate_arg, add_samples_arg, add_seed_arg,
-                                   add_workers_arg, load, positive_float)
+                                   add_workers_arg, bounded_float, load, positive_float, whole_number)
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.text import dump_json, format_figure
 
@@ -42,7 +42,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--write-variant", nargs=2, metavar=("K", "FILE"),
                    help="write sample K as a config FILE for `rtctl hil --config` (and its scenarios)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--envelope", action="store_true",
+                   help="the safety study instead: false trips over the rigs (samples, nominal and the "
+                        "set's corners) x the envelope's scenarios x --rates, and a fault-injection study "
+                        "(detection latency, the nozzle's excursion after detection)")
+    p.add_argument("--rates", type=_rates, metavar="HZ[,HZ...]",
+                   help="--envelope: loop rates of the false-trip study (default: the config's loop.rate_hz)")
+    p.add_argument("--fault-samples", type=whole_number(0, 10_000), default=20, metavar="N",
+                   help="--envelope: sampled rigs of the fault-injection study, besides the nominal plant "
+                        "and the corners (default: 20; 0: those alone)")
+    p.add_argument("--fault-kinds", type=_fault_kinds, metavar="KIND[,KIND...]",
+                   help="--envelope: the faults injected (default: all of freeze, jump, clock-freeze, "
+                        "clock-rewind, stale, link-loss, valve-stuck, sign-error, observer-divergence; none: "
+                        "the false-trip study alone)")
     p.set_defaults(func=main)
+
+
+def _fault_kinds(text: str) -> list[str]:
+    """argparse type of --fault-kinds: names of rtctl.studies.envelope_study.FAULT_KINDS."""
+    from rtctl.studies.envelope_study import FAULT_KINDS
+
+    if text.strip() == "none":
+        return []
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    bad = [k for k in kinds if k not in FAULT_KINDS]
+    if bad or not kinds:
+        raise argparse.ArgumentTypeError(f"{', '.join(bad) or repr(text)}: choose from {', '.join(FAULT_KINDS)}")
+    return list(dict.fromkeys(kinds))
+
+
+def _rates(text: str) -> list[float]:
+    """argparse type of --rates: comma-separated loop rates within the loop's range."""
+    from rtctl.config import LOOP_RATE_HZ_RANGE
+
+    parse = bounded_float(*LOOP_RATE_HZ_RANGE)
+    rates = [parse(part) for part in text.split(",") if part.strip()]
+    if not rates:
+        raise argparse.ArgumentTypeError(f"no rate in {text!r}")
+    return list(dict.fromkeys(rates))
 
 
 def main(args: argparse.Namespace) -> int:
@@ -64,12 +101,12 @@ def main(args: argparse.Namespace) -> int:
     for name in controllers:
         if name not in config.controllers:
             raise ConfigError(f"{config.source}: controllers: no section for {name!r}")
-    scenarios = [load_scenario(s, config.plant.stroke_m) for s in dict.fromkeys(args.scenario or ["step"])]
-    if args.variant is not None:
+    scenarios = [] if args.envelope else [load_scenario(s, config.plant.stroke_m) for s in dict.fromkeys(args.scenario or ["step"])]
+    if args.variant is not None and not args.envelope:
         return _one_variant(args, config, scenarios, controllers)
     if args.write_variant:
         return _write_variant(args, config, scenarios)
-    if args.out:   # before the campaign: a report that cannot be written costs no run
+    if args.out and not args.envelope:   # before the campaign: a report that cannot be written costs no run
         from rtctl.studies.plotting import require_matplotlib
         from rtctl.telemetry.logfile import check_output_dir
         require_matplotlib("--out")
@@ -81,6 +118,8 @@ def main(args: argparse.Namespace) -> int:
         except CampaignError as exc:   # an installation the option cannot use: a usage error
             error(str(exc))
             return EXIT_CONFIG
+    if args.envelope:
+        return _envelope(args, config, controllers)
     workers = args.workers or default_workers()
     total = len(scenarios) * len(controllers) * (args.samples + 1)
     progress = None if args.no_progress else ProgressBar(total)
@@ -117,6 +156,12 @@ def _check_options(args: argparse.Namespace) -> int | None:
         raise ConfigError("--variant and --write-variant: give one of them")
     if args.dask and args.workers:
         raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
+    if args.envelope and (args.variant is not None or args.write_variant or args.scenario
+                          or args.duration_s is not None or args.rate_hz is not None):
+        raise ConfigError("--envelope runs its own scenarios, rigs and --rates; drop --scenario, "
+                          "--duration-s, --rate-hz, --variant and --write-variant")
+    if not args.envelope and (args.rates is not None or args.fault_samples != 20 or args.fault_kinds is not None):
+        raise ConfigError("--rates, --fault-samples and --fault-kinds belong to --envelope")
     if args.dask and (args.variant is not None or args.write_variant):
         raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
     try:
@@ -125,6 +170,57 @@ def _check_options(args: argparse.Namespace) -> int | None:
         error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
         return EXIT_CONFIG
     return None
+
+
+def _envelope(args: argparse.Namespace, config, controllers: list[str]) -> int:
+    """`--envelope`: both campaigns of rtctl.studies.envelope_study, a table and the report."""
+    from rtctl.commands.common import error
+    from rtctl.core.schema import ConfigError
+    from rtctl.core.exit_codes import EXIT_LINK
+    from rtctl.studies.envelope_report import aggregate, text_table, write_report
+    from rtctl.studies.envelope_study import plan, run_envelope
+    from rtctl.studies.robustness import CampaignError, ProgressBar, default_workers
+
+    _check_out(args)
+    lo, hi = config.envelope.loop_rate_hz
+    for rate in args.rates or []:
+        if not lo <= rate <= hi:
+            raise ConfigError(f"--rates: {rate:g} Hz lies outside the envelope's {lo:g}-{hi:g} Hz "
+                              f"(envelope.loop_rate_hz of {config.source})")
+    study = plan(config, controllers, args.samples, args.seed, args.rates or [config.loop.rate_hz],
+                 min(args.fault_samples, args.samples), args.fault_kinds)
+    workers = args.workers or default_workers()
+    progress = None if args.no_progress else ProgressBar(len(study.tasks))
+    try:
+        run_envelope(study, workers=workers, dask_address=args.dask, dask_timeout_s=args.dask_timeout_s,
+                     progress=progress)
+    except CampaignError as exc:
+        error(str(exc))
+        return EXIT_LINK
+    agg = aggregate(study)
+    if args.json:
+        print(dump_json(agg))
+    else:
+        where = f"Dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
+        print(f"envelope study of {config.source} (seed {args.seed}), {where}: {len(study.tasks)} runs, "
+              f"{study.wall_s:.1f} s")
+        print(text_table(agg))
+    if args.out:
+        paths = write_report(study, agg, args.out, _command())
+        print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
+    return 0
+
+
+def _command() -> str:
+    return "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
+
+
+def _check_out(args: argparse.Namespace) -> None:
+    """An --out directory that cannot be written is refused before any run."""
+    if args.out:
+        from rtctl.telemetry.logfile import check_output_dir
+        check_output_dir(args.out, "--out")
 
 
 def _one_variant(args, config, scenarios, controllers) -> int:

@@ -37,6 +37,16 @@ from the model's), db_set the set's; null = the model's null current (-valve_nul
   g_m = Qr_lo sqrt((Ps_lo - P_m) / Ps) / i_r, P_m = (Fs_hi + k_hi stroke + b_hi v_nom) / Ap
   (the rig's own forces): a move that keeps up with the integral of v_m, less the lag and
   the noise, is the valve's limit, not a runaway.
+* runaway, departure: while the current pushes one way beyond db (so its sign is the true one
+  whatever the null's error) and has not eased by more than db, the piston may run away from
+  the reference by at most v_away t + 2 dF / K_lo + k sigma_hi sqrt(2) + 2 counts after the lag,
+  v_away = Ctl_hi dF / Ap^2: what a load step leaks past the current that held the old load.
+  Faster, the current drives it away (a sign error) or the valve does not obey (stuck). The
+  distance is the lesser of the piston's own motion away and the error's growth (a reference
+  moving the same way is no departure).
+* runaway, tracking floor: `runaway_error_floor_mm` + e_L, e_L = Ctl_hi F_max / Ap^2 x lag, the
+  deflection the envelope's largest load change leaks past a follower with the tracking
+  bound's lag (`runaway_error_lag_ms`, the PID's position-loop time constant).
 """
 
 from __future__ import annotations
@@ -102,6 +112,11 @@ class SafetyBounds:
     move_bias_a: float           # db_set
     move_lag_s: float
     move_margin_m: float
+    # runaway: the current driving the piston away from the reference
+    away_speed_m_s: float        # v_away: what a load step leaks past the current that held the old load
+    away_margin_m: float
+    # runaway: tracking floor
+    load_error_m: float          # e_L: the deflection the envelope's load change leaves a sane follower
 
     @classmethod
     def from_config(cls, config: Config, period_s: float, safety: SafetyConfig | None = None) -> SafetyBounds:
@@ -156,7 +171,11 @@ class SafetyBounds:
             stall_floor_s=envelope.host_stall_s, watchdog_s=safety.device_watchdog_s,
             move_gain_m_s_per_a=g_m / ap, move_drain_m_s=ctl_hi * p_m / ap,
             move_bias_a=set_null_bias_error_a(u, m.valve_null_bias_a), move_lag_s=lag,
-            move_margin_m=noise + 2.0 * encoder.resolution_m)
+            move_margin_m=noise + 2.0 * encoder.resolution_m,
+            away_speed_m_s=ctl_hi * f_step / (ap * ap),
+            load_error_m=ctl_hi * max(f_load, f_step) * safety.runaway_error_lag_s / (ap * ap),
+            away_margin_m=2.0 * f_step * m.total_volume_m3 / (4.0 * beta_lo * ap * ap) + noise
+            + 2.0 * encoder.resolution_m)
 
     # --- evaluated in the cycle (plain floats) ---------------------------------------------
 
@@ -203,4 +222,5 @@ class SafetyBounds:
             "blind_at_limit_ms": self.blind_limit_s(self.null_a + current_limit_a) / MS,
             "move_speed_at_limit_mm_s": self.move_speed_m_s(current_limit_a) / MM,
             "clock_slack_ms": self.clock_slack_s / MS,
+            "load_error_mm": self.load_error_m / MM, "away_speed_mm_s": self.away_speed_m_s / MM, "away_margin_mm": self.away_margin_m / MM,
         }

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from rtctl.runtime.safety import SafetyConfig
 
 # Short names of the runaway codes (RunawayMonitor.OK / TRACKING / INNOVATION), for causes and telemetry.
-RUNAWAY_KEYS: tuple[str, ...] = ("ok", "tracking-error", "innovation")
+RUNAWAY_KEYS: tuple[str, ...] = ("ok", "tracking-error", "innovation", "departure")
 
 
 class RunawayMonitor:
@@ -28,13 +28,21 @@ class RunawayMonitor:
       sluggish but sane first-order follower: v * lag on a ramp at speed v, D e^(-t/lag)
       after a raw step of D; k covers a follower slower than that (a PID on a plant with
       less valve gain, the phase of its integral). The floor covers what a standing load
-      leaves (the PID's steady error).
+      leaves (the PID's steady error): `runaway_error_floor_mm` (friction, noise, a small load)
+      plus what the envelope's load change leaks past a follower of that lag at the set's
+      leakiest rig (`SafetyBounds.load_error_m`).
     * A valve-limited move is not a runaway: while the current applied pushes towards the
       reference and the piston's progress towards it keeps up with what the slowest rig of
       the set makes of that current (`SafetyBounds.move_speed_m_s`, integrated over the move,
       less the spool lag and the noise), the tracking timer does not run; a saturated valve on
       a slow rig, and a sluggish fallback, are then the valve's limit. A reading that does not
       follow (a frozen encoder, a stuck valve) falls behind within a few ms and the timer runs.
+    * Departure: while the current applied pushes one way (beyond the null's error) and does
+      not ease, the piston may run away from the reference only as far as a load step explains
+      (`SafetyBounds.away_speed_m_s`, after the spool lag). Further, the current drives it away
+      (a sign error: pushing away, not turning round as a sane law does when the error grows)
+      or the valve does not obey it (stuck: pushing towards the reference while the piston
+      runs off). Caught within the lag and a few mm, long before the tracking bound.
     * Innovation, for controllers that declare one (`Controller.innovation_m`, the SMCs'
       |y - x1^|): above runaway_innovation_m continuously for runaway_innovation_s. A
       diverging observer shows here well before the position error grows.
@@ -49,13 +57,15 @@ class RunawayMonitor:
     OK = 0
     TRACKING = 1    # |r - y| beyond what the reference's motion explains, for runaway_error_s
     INNOVATION = 2  # the controller's observer has lost the measurement: |y - x1^| too large
+    DEPARTURE = 3   # the piston runs away from the reference, the current not turning it
 
     __slots__ = ("floor_m", "lag_factor", "error_s", "innov_m", "innov_s", "_k_lag", "_r_lag", "_t_err",
                  "_t_inn", "code", "value", "limit", "held_s", "bounds", "_mv_dir", "_mv_y0", "_mv_t",
-                 "_mv_expect")
+                 "_mv_expect", "_aw_dir", "_aw_t0", "_aw_y0", "_aw_p0", "_aw_e0")
 
     def __init__(self, cfg: SafetyConfig, period_s: float, bounds: SafetyBounds | None = None) -> None:
-        self.floor_m = cfg.runaway_error_floor_m
+        # what a load of the envelope deflects a follower with the bound's lag: the floor's second part
+        self.floor_m = cfg.runaway_error_floor_m + (bounds.load_error_m if bounds is not None else 0.0)
         self.lag_factor = cfg.runaway_error_lag_factor
         self.error_s = cfg.runaway_error_s - 1e-9     # float slack: hold / period cycles exactly
         self.innov_m = cfg.runaway_innovation_m
@@ -75,6 +85,8 @@ class RunawayMonitor:
         self._t_inn = math.nan
         self._mv_dir = 0.0
         self._mv_y0 = self._mv_t = self._mv_expect = 0.0
+        self._aw_dir = 0.0
+        self._aw_t0 = self._aw_y0 = self._aw_p0 = self._aw_e0 = 0.0
         self.code = self.OK
 
     def _trip(self, code: int, value: float, limit: float, held_s: float) -> int:
@@ -101,6 +113,40 @@ class RunawayMonitor:
         self._mv_t = t_s
         return d * (y_m - self._mv_y0) >= self._mv_expect - b.move_margin_m - v * b.move_lag_s
 
+    def _departing(self, e_m: float, y_m: float, u_a: float, t_s: float) -> bool:
+        """The piston runs away from the reference faster than a load explains (the class docstring)."""
+        b = self.bounds
+        a = e_m if e_m >= 0.0 else -e_m
+        if b is None or not u_a == u_a or a <= b.move_margin_m:
+            self._aw_dir = 0.0
+            return False
+        d = 1.0 if e_m > 0.0 else -1.0
+        push = d * (u_a - b.null_a)      # > 0: towards the reference
+        db = b.bias_error_a
+        if -db < push < db:
+            self._aw_dir = 0.0
+            return False
+        side = d if push > 0.0 else -d   # the episode's direction and the push's sign, in one
+        p0 = self._aw_p0
+        if side != self._aw_dir or (push - p0 < -db if push > 0.0 else push - p0 > db):
+            # new, or the current eased (a sane law turning round): judge from here
+            self._aw_dir, self._aw_t0, self._aw_y0, self._aw_p0, self._aw_e0 = side, t_s, y_m, push, a
+            return False
+        held = t_s - self._aw_t0
+        if held < b.move_lag_s:
+            return False
+        # the piston's own motion away from the reference, and the error's growth: both, so
+        # that a reference moving the same way (a follower just ahead of it) is no departure
+        away = d * (self._aw_y0 - y_m)
+        grown = a - self._aw_e0
+        if grown < away:
+            away = grown
+        allowed = b.away_speed_m_s * held + b.away_margin_m
+        if away > allowed:
+            self._trip(self.DEPARTURE, away, allowed, held)
+            return True
+        return False
+
     def follow(self, r_m: float) -> float:
         """Advance the lagged reference by one cycle of reference r_m; |r - r_lag| (m)."""
         rl = self._r_lag
@@ -119,6 +165,8 @@ class RunawayMonitor:
         allowed = self.floor_m + self.lag_factor * self.follow(r_m)
         e_signed = r_m - y_m
         e = e_signed if e_signed >= 0.0 else -e_signed
+        if self._departing(e_signed, y_m, u_a, t_s):
+            return self.DEPARTURE
         if self._valve_limited(e_signed, y_m, u_a, t_s):
             self._t_err = math.nan
         elif e > allowed:
@@ -146,6 +194,9 @@ class RunawayMonitor:
         v, lim, held = self.value * 1e3, self.limit * 1e3, self.held_s * 1e3
         if code == self.TRACKING:
             return f"tracking error {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
+        if code == self.DEPARTURE:
+            return (f"the piston ran {v:.4g} mm away from the reference in {held:.4g} ms with the current "
+                    f"not turning it; a load step explains {lim:.4g} mm")
         if code == self.INNOVATION:
             return f"observer innovation |y - x1^| {v:.4g} mm above {lim:.4g} mm for {held:.4g} ms"
         return "no runaway"

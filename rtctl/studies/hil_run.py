@@ -10,6 +10,7 @@ from typing import Any
 from rtctl.hil.plant.faults import FaultSpec
 from rtctl.drivers.backends.loopback import ENABLED, LoopbackDriver
 from rtctl.studies import metrics
+from rtctl.studies.host_faults import inject_host_faults
 from rtctl.runtime.clock import Clock, MonotonicClock, SimClock
 from rtctl.config import Config, LimitsConfig
 from rtctl.controllers import make_controller
@@ -212,6 +213,10 @@ def run_hil(config: Config, scenario: Scenario, controller: str, *, rate_hz: flo
     detection = FirstDetection(driver)
     safety = SafetyMonitor(config, period, on_trip=detection, clock=clock)
     ctl = make_controller(controller, config.controllers, config.model, period, config.limits.current_limit_a)
+    try:
+        ctl = inject_host_faults(ctl, faults, lambda: driver.servo.time_s)
+    except ValueError as exc:
+        raise ConfigError(f"--inject: {exc}") from None
     reference = make_reference(scenario.reference, period)
     # after the config's own checks, so that a bad config is reported first
     cycles = _recorded_cycles(scenario, duration, rate, period)

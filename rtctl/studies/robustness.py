@@ -25,6 +25,7 @@ from types import MappingProxyType
 from typing import Any
 
 from rtctl.config import Config, parse_config
+from rtctl.hil.plant.faults import FaultSpec
 from rtctl.reference.scenario import Scenario
 from rtctl.core.schema import ConfigError
 from rtctl.studies.uncertainty import Variant, apply_variant, latin_hypercube, nominal_variant
@@ -62,6 +63,7 @@ class Task:
     values: tuple[tuple[str, float], ...]
     rate_hz: float | None = None
     duration_s: float | None = None
+    faults: tuple[FaultSpec, ...] = ()    # injected (rtctl.studies.envelope_faults judges them)
 
     def variant(self) -> Variant:
         return Variant(self.index, MappingProxyType(dict(self.values)), MappingProxyType({}))
@@ -84,10 +86,24 @@ def run_task(task: Task) -> dict[str, Any]:
     from rtctl.studies.hil_run import run_hil
 
     config, scenario = apply_variant(_config(task), task.scenario, task.variant())
-    run = run_hil(config, scenario, task.controller, rate_hz=task.rate_hz, duration_s=task.duration_s)
+    run = run_hil(config, scenario, task.controller, rate_hz=task.rate_hz, duration_s=task.duration_s,
+                  faults=task.faults)
     out = run.summary()
     out["variant"] = task.index
+    out["soft_zone_cycles"] = soft_zone_cycles(config, run)
+    if task.faults:
+        from rtctl.studies.envelope_faults import injection_outcome
+        out["injection"] = injection_outcome(config, run, task.faults[0])
     return out
+
+
+def soft_zone_cycles(config: Config, run: Any) -> int:
+    """Samples of the true position inside a soft-stroke zone (or beyond it): the nozzle near an end stop."""
+    import numpy as np
+
+    x = np.asarray(run.recorder.column("x_true_m"))
+    s = config.safety
+    return int(np.count_nonzero((x < s.soft_stroke_min_m) | (x > s.soft_stroke_max_m)))
 
 
 def run_batch(tasks: Sequence[Task]) -> list[dict[str, Any]]:
@@ -112,11 +128,11 @@ def config_payload(config: Config) -> tuple[dict[str, Any], str]:
 
 def make_tasks(config: Config, scenario: Scenario, controllers: Sequence[str],
                variants: Sequence[Variant], *, rate_hz: float | None = None,
-               duration_s: float | None = None) -> list[Task]:
+               duration_s: float | None = None, faults: tuple[FaultSpec, ...] = ()) -> list[Task]:
     """One task per controller and variant (controller-major, variants in their order)."""
     data, key = config_payload(config)
     return [Task(config.source, data, key, scenario, name, v.index,
-                 tuple((k, float(x)) for k, x in v.values.items()), rate_hz, duration_s)
+                 tuple((k, float(x)) for k, x in v.values.items()), rate_hz, duration_s, faults)
             for name in controllers for v in variants]
 
 

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from rtctl.config import Config
     from rtctl.reference.scenario import Scenario
 
-__all__ = ["PARAMETERS", "World", "Variant", "latin_hypercube", "nominal_variant", "apply_variant",
+__all__ = ["PARAMETERS", "World", "Variant", "latin_hypercube", "corner_variants", "nominal_variant", "apply_variant",
            "describe"]
 
 
@@ -154,6 +154,26 @@ def latin_hypercube(config: Config, scenario: Scenario, n: int, seed: int) -> li
 
     u = qmc.LatinHypercube(d=len(uset.ranges), seed=seed).random(n)
     return [_variant(i, uset, world, row) for i, row in enumerate(u)]
+
+
+# The weak rig of the set: each parameter at the edge that costs the servo authority or
+# margin (less flow and supply, a slower spool, softer oil, more mass, friction, leakage,
+# damping and spring, the most delay and noise, the negative bias).
+WEAK_EDGES: Mapping[str, float] = MappingProxyType({
+    "rated_flow_l_min": 0.0, "valve_null_bias_ma": 0.0, "spool_time_constant_ms": 1.0,
+    "bulk_modulus_pa": 0.0, "mass_kg": 1.0, "damping_n_s_per_m": 1.0, "spring_n_per_m": 1.0,
+    "leakage_m5_per_n_s": 1.0, "supply_pressure_bar": 0.0, "coulomb_friction_n": 1.0,
+    "noise_std_mm": 1.0, "delay_samples": 1.0, "disturbance_scale": 1.0})
+
+
+def corner_variants(config: Config, scenario: Scenario, first_index: int) -> list[Variant]:
+    """The set's corners: every parameter at its low edge, every one at its high edge, and the
+    weak rig (`WEAK_EDGES`), indices first_index.. (their noise seeds differ from the samples')."""
+    uset = config.uncertainty
+    world = _world(config, scenario)
+    rows = ([0.0] * len(uset.ranges), [1.0] * len(uset.ranges),
+            [WEAK_EDGES.get(r.name, 0.5) for r in uset.ranges])
+    return [_variant(first_index + k, uset, world, u) for k, u in enumerate(rows)]
 
 
 def nominal_variant(config: Config) -> Variant:

@@ -10,7 +10,7 @@ small batches while the loop sleeps (`SlackGate`) and writes
   daemon's `ctl_id` (index in CONTROLLER_NAMES), `state_id` (index in STATE_NAMES),
   `overruns` (cumulative), `latency_s`, `compute_s`, `runaway_id` (while the fallback runs
   in place of a controller that ran away: the index of the cause in
-  rtctl.runtime.runaway.RUNAWAY_KEYS, 1 tracking error, 2 innovation; else 0), `t_device_s` (the
+  rtctl.runtime.runaway.RUNAWAY_KEYS, 1 tracking error, 2 innovation, 3 departure; else 0), `t_device_s` (the
   device's time of the sample the cycle read: it stands still when a read found no new
   frame, and jumps when the device fell behind or frames were lost), then the terms of every
   controller (NaN where that controller was not the one running), after `#` metadata lines
