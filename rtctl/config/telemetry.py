@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rtctl.config.parsed import Parsed
-from rtctl.core.schema import Reader
+from rtctl.core.schema import Reader, short_repr
 
 __all__ = ["PLOTJUGGLER_UDP_PORT", "TelemetryConfig", "parse_telemetry"]
 
@@ -29,8 +29,8 @@ class TelemetryConfig:
 def parse_telemetry(r: Reader, parsed: Parsed | None = None) -> TelemetryConfig:
     """Absent: the defaults. Reads nothing of the other sections."""
     log_path = r.raw("log_path", None)
-    if log_path is not None and not isinstance(log_path, str):
-        raise r.error("log_path", f"must be a path or null, got {log_path!r}")
+    if log_path is not None and (not isinstance(log_path, str) or not log_path.strip()):
+        raise r.error("log_path", f"must be a path or null, got {short_repr(log_path)}")
     ring = r.integer("ring_records", 16384, ge=64, le=10_000_000)
     u = r.section("udp")
     cfg = TelemetryConfig(log_path=log_path, ring_records=ring,

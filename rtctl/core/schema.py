@@ -88,7 +88,7 @@ def load_yaml(path: str | Path) -> Mapping[str, Any]:
     return data
 
 
-def _short(value: Any, limit: int = 60) -> str:
+def short_repr(value: Any, limit: int = 60) -> str:
     """repr of a value cut to `limit` characters (an error line names it, it does not dump it)."""
     try:
         text = repr(value)
@@ -134,7 +134,7 @@ class Reader:
         """A finite real number within the given bounds."""
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(name, f"must be a number, got {_short(value)}")
+            raise self.error(name, f"must be a number, got {short_repr(value)}")
         try:
             value = float(value)
         except OverflowError:  # an integer beyond the float range
@@ -151,35 +151,35 @@ class Reader:
                 le: int | None = None) -> int:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(name, f"must be an integer, got {_short(value)}")
+            raise self.error(name, f"must be an integer, got {short_repr(value)}")
         if ge is not None and value < ge:
-            raise self.error(name, f"must be >= {ge}, got {_short(value)}")
+            raise self.error(name, f"must be >= {ge}, got {short_repr(value)}")
         if le is not None and value > le:
-            raise self.error(name, f"must be <= {le}, got {_short(value)}")
+            raise self.error(name, f"must be <= {le}, got {short_repr(value)}")
         return value
 
     def boolean(self, name: str, default: Any = _MISSING) -> bool:
         value = self.raw(name, default)
         if not isinstance(value, bool):
-            raise self.error(name, f"must be true or false, got {_short(value)}")
+            raise self.error(name, f"must be true or false, got {short_repr(value)}")
         return value
 
     def string(self, name: str, default: Any = _MISSING, *,
                choices: Iterable[str] | None = None) -> str:
         value = self.raw(name, default)
         if not isinstance(value, str):
-            raise self.error(name, f"must be a string, got {_short(value)}")
+            raise self.error(name, f"must be a string, got {short_repr(value)}")
         if choices is not None:
             options = tuple(choices)
             if value not in options:
-                raise self.error(name, f"must be one of {', '.join(options)}; got {_short(value)}")
+                raise self.error(name, f"must be one of {', '.join(options)}; got {short_repr(value)}")
         return value
 
     def numbers(self, name: str, default: Any = _MISSING) -> list[float]:
         """A list of finite numbers."""
         value = self.raw(name, default)
         if not isinstance(value, list) or not value:
-            raise self.error(name, f"must be a non-empty list of numbers, got {_short(value)}")
+            raise self.error(name, f"must be a non-empty list of numbers, got {short_repr(value)}")
         out = []
         for i, item in enumerate(value):
             try:
@@ -187,7 +187,7 @@ class Reader:
             except OverflowError:
                 ok = False
             if not ok:
-                raise self.error(f"{name}[{i}]", f"must be a finite number, got {_short(item)}")
+                raise self.error(f"{name}[{i}]", f"must be a finite number, got {short_repr(item)}")
             out.append(float(item))
         return out
 

@@ -23,7 +23,9 @@ from rtctl.runtime.safety import SafetyMonitor
 from rtctl.runtime.sdnotify import Notifier
 from rtctl.runtime.slack_gate import SlackGate
 from rtctl.runtime.supervisor import Supervisor
+from rtctl.telemetry.csvlog import check_parts
 from rtctl.telemetry.logfile import check_output_path, expand_time, log_metadata
+from rtctl.telemetry.udp import udp_target
 from rtctl.telemetry.writer import TelemetryRing, TelemetryWriter
 
 
@@ -120,14 +122,18 @@ class DaemonParts:
         """The telemetry writer and the log path (None: no log), checked before anything runs."""
         options, config, tc = self.options, self.config, self.telemetry_cfg
         start_s = time.time()
-        log_path = options.log_path or tc.log_path
+        # `--log ""` is a mistake (refused below), not "no option given"
+        log_path = options.log_path if options.log_path is not None else tc.log_path
         if options.serve and socket_is_live(self.socket_path):
             # another instance holds the socket: refused before any output is looked at
             raise ConfigError(f"another rtctl is listening on {self.socket_path}")
         if log_path is not None:
             log_path = expand_time(log_path, start_s)   # e.g. run-%Y%m%dT%H%M%SZ.csv: one file per start
             check_output_path(log_path, "log", overwrite=options.overwrite)  # before anything runs
-        udp = (tc.udp_host, tc.udp_port) if tc.udp_enabled else None
+            if tc.rotate_mb > 0:
+                check_parts(log_path, overwrite=options.overwrite)
+        # resolved once, now: the writer never waits on a name lookup
+        udp = udp_target(tc.udp_host, tc.udp_port) if tc.udp_enabled else None
         meta = log_metadata(command="run", config_source=config.source, controller=controller,
                             rate_hz=config.loop.rate_hz, scenario=None, driver=self.driver_name,
                             start_s=start_s)

@@ -102,7 +102,7 @@ class Daemon(DaemonParts):
             except ControlSocketError as exc:
                 raise ConfigError(str(exc)) from None
         try:
-            self.writer.open()   # ConfigError (one line) for a log that cannot be written
+            self.writer.open()   # ConfigError (one line) for a log that cannot be written or is locked
         except OSError as exc:
             raise ConfigError(f"cannot write the log {self.log_path}: {exc.strerror or exc}") from None
         self.driver.open()
@@ -134,17 +134,22 @@ class Daemon(DaemonParts):
         lat = self.loop.latency.summary_us()
         why = f"signal {signal.Signals(self.signal).name}" if self.signal is not None else (
             "stop request" if self.supervisor.stop_requested else "end of duration")
+        w = self.writer
+        # dropped_records: every cycle not in the log (the ring full, or the log failed)
         log.info("stopped (%s): cycles=%d overruns=%d latency_p99_us=%.1f latency_max_us=%.1f "
                  "log_rows=%d dropped_records=%d fault=%s", why, res.cycles, res.overruns, lat["p99"],
-                 lat["max"], self.writer.rows_written, self.ring.dropped, self.supervisor.latched)
+                 lat["max"], w.rows_written, self.ring.dropped + w.rows_lost, self.supervisor.latched)
         if self.ring.dropped:
             log.warning("telemetry: %d records were dropped (ring full): the log has gaps", self.ring.dropped)
-        from rtctl.core.exit_codes import EXIT_FAULT, EXIT_LINK
+        from rtctl.core.exit_codes import EXIT_FAULT, EXIT_LINK, EXIT_LOG
 
         if self.link_lost:
             return EXIT_LINK
         if self.supervisor.latched is not None:
             return EXIT_FAULT
+        if w.error is not None and self.log_path is not None:
+            log.error("telemetry: the log is not whole: %d records not written (%s)", w.rows_lost, w.error)
+            return EXIT_LOG
         return 0
 
 

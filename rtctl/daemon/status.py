@@ -46,7 +46,7 @@ def daemon_status(daemon: DaemonParts) -> dict[str, Any]:
                    "crc_errors": ds.crc_errors, "decode_errors": ds.decode_errors,
                    "last_error": ds.last_error},
         "telemetry": {"log": daemon.log_path, "dropped_records": daemon.ring.dropped,
-                      "rows_written": w.rows_written, "udp_sent": w.udp_sent,
+                      "rows_written": w.rows_written, "rows_lost": w.rows_lost, "udp_sent": w.udp_sent,
                       "udp_errors": w.udp_errors, "error": w.error},
     }
 

@@ -13,6 +13,8 @@ controller, rate, scenario, driver, UTC start, the code tables of `ctl_id` and
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
 import os
 import stat
@@ -81,13 +83,32 @@ def check_output_dir(path: str | os.PathLike[str], what: str) -> Path:
 
 
 def open_log(path: str | os.PathLike[str], *, overwrite: bool = False, what: str = "log") -> IO[str]:
-    """A new text file at `path` (mode 0640, never through a symlink); ConfigError if not possible."""
+    """A new text file at `path` (mode 0640, never through a symlink); ConfigError if not possible.
+
+    The file is locked (flock, exclusive) for as long as it is open, and an overwritten file
+    is truncated only once the lock is held: a second writer given the same path (another
+    daemon with `--overwrite`) is refused before it touches a byte of a live log.
+    """
     p = check_output_path(path, what, overwrite=overwrite)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | (os.O_TRUNC if overwrite else os.O_EXCL)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | (0 if overwrite else os.O_EXCL)
     try:
         fd = os.open(p, flags, LOG_MODE)
     except OSError as exc:
         raise ConfigError(f"{what} {p}: cannot create: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise ConfigError(f"{what} {p}: another process is writing it (the file is locked); "
+                              "refusing to touch it") from None
+        raise ConfigError(f"{what} {p}: cannot lock: {exc.strerror or exc}") from None
+    if overwrite:
+        try:
+            os.ftruncate(fd, 0)
+        except OSError as exc:
+            os.close(fd)
+            raise ConfigError(f"{what} {p}: cannot truncate: {exc.strerror or exc}") from None
     try:
         os.fchmod(fd, LOG_MODE)   # whatever the umask, and for an overwritten file too
     except OSError:

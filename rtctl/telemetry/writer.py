@@ -16,7 +16,10 @@ small batches while the loop sleeps (`SlackGate`) and writes
   controller (NaN where that controller was not the one running), after `#` metadata lines
   (rtctl.telemetry.logfile: `pandas.read_csv(path, comment="#")`). With `rotate_bytes` the log goes on
   in `NAME.001.csv`, `NAME.002.csv`, ... once a part reaches that size, each part with its
-  own metadata and header; with `keep_files` only the newest that many parts are kept;
+  own metadata and header; with `keep_files` only the newest that many parts are kept. Rows
+  are written whole or not at all (rtctl.telemetry.csvlog): after a write fails (a full disk,
+  the directory gone at a rotation) the writer goes on emptying the ring and counts the rows
+  it could not log in `rows_lost`, and `error` says why;
 * optionally a live stream of UDP datagrams, one JSON object each, as PlotJuggler's
   "UDP Server" (JSON protocol) reads them: `{"timestamp": t_s, "rtctl": {column: value}}`
   with engineering-unit names, non-finite values left out.
@@ -33,12 +36,12 @@ import threading
 import time
 from array import array
 from collections.abc import Mapping, Sequence
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
 from rtctl.reference import RefSample
-from rtctl.telemetry.logfile import open_log, remove_quietly, write_header
+from rtctl.telemetry.csvlog import CsvLog
 from rtctl.telemetry.records import BASE_COLUMNS, csv_header, csv_scales, engineering_name
 
 log = logging.getLogger("rtctl.telemetry.records")
@@ -155,29 +158,24 @@ class TelemetryWriter:
 
     def __init__(self, ring: TelemetryRing, *, csv_path: str | os.PathLike[str] | None = None,
                  udp_addr: tuple[str, int] | None = None, udp_every: int = 20, gate: Any = None,
-                 batch_rows: int = 64, idle_s: float = 0.02, flush_every_s: float = 1.0,
+                 batch_rows: int = 64, idle_s: float = 0.02,
                  metadata: Mapping[str, str] | None = None, overwrite: bool = False,
                  rotate_bytes: int = 0, keep_files: int = 0) -> None:
         self.ring = ring
         self.csv_path = csv_path
-        self.metadata = dict(metadata or {})
-        self.overwrite = overwrite
-        self.rotate_bytes = int(rotate_bytes)
-        self.keep_files = int(keep_files)
-        self.parts: list[str] = []     # every file written, oldest first (kept or not)
-        self._part_bytes = 0
+        self._log = None if csv_path is None else CsvLog(
+            os.fspath(csv_path), csv_header(ring.columns), metadata or {}, overwrite=overwrite,
+            rotate_bytes=rotate_bytes, keep_files=keep_files)
         self.udp_addr = udp_addr
         self.udp_every = max(1, int(udp_every))
         self.gate = gate
         self.batch_rows = batch_rows
         self.idle_s = idle_s
-        self.flush_every_s = flush_every_s
-        self.rows_written = 0
         self.udp_sent = 0
         self.udp_errors = 0
-        self.error: str | None = None
-        self._file: IO[str] | None = None
+        self._error: str | None = None
         self._sock: socket.socket | None = None
+        self._opened = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._scales = csv_scales(ring.columns)
@@ -189,47 +187,42 @@ class TelemetryWriter:
         period = getattr(getattr(gate, "loop", None), "period_s", None)
         self.burst_s = 0.3 * period if period else 300e-6
 
+    @property
+    def parts(self) -> list[str]:
+        """Every log file written, oldest first (kept or not)."""
+        return [] if self._log is None else self._log.parts
+
+    @property
+    def rows_written(self) -> int:
+        return 0 if self._log is None else self._log.rows_written
+
+    @property
+    def rows_lost(self) -> int:
+        """Rows taken from the ring but not in the log: the log failed (see `error`)."""
+        return 0 if self._log is None else self._log.rows_lost
+
+    @property
+    def error(self) -> str | None:
+        """Why the writer stopped logging (None: it did not)."""
+        return self._error or (None if self._log is None else self._log.error)
+
     def open(self) -> None:
-        """Open the outputs (CSV header written now). Raises OSError."""
-        if self.csv_path is not None:
-            self._open_part(os.fspath(self.csv_path), self.overwrite)
-        if self.udp_addr is not None:
-            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        """Open the outputs (CSV header written now). Raises ConfigError or OSError.
+
+        `udp_addr` must hold a numeric address (rtctl.telemetry.udp_target): a name would be
+        looked up at every datagram, in the writer's thread."""
+        if self._log is not None and not self._log.is_open:
+            self._log.open()
+        if self.udp_addr is not None and self._sock is None:
+            family = socket.AF_INET6 if ":" in self.udp_addr[0] else socket.AF_INET
+            self._sock = socket.socket(family, socket.SOCK_DGRAM)
             self._sock.setblocking(False)
-
-    def _part_path(self, k: int) -> str:
-        stem, ext = os.path.splitext(os.fspath(self.csv_path))  # type: ignore[arg-type]
-        return f"{stem}.{k:03d}{ext or '.csv'}"
-
-    def _open_part(self, path: str, overwrite: bool) -> None:
-        """Create one part (refusing an existing file unless `overwrite`): metadata, header."""
-        f = open_log(path, overwrite=overwrite)
-        try:
-            meta = dict(self.metadata)
-            if self.parts:
-                meta.update(part=str(len(self.parts)), previous_part=self.parts[-1])
-            write_header(f, meta, csv_header(self.ring.columns), name=f"log {path}")
-        except Exception:
-            f.close()
-            remove_quietly([path])
-            raise
-        self._file = f
-        self._part_bytes = 0
-        self.parts.append(path)
-
-    def _rotate(self) -> None:
-        """Close the full part, go on in the next; drop the oldest beyond `keep_files`."""
-        self._close_file()
-        self._open_part(self._part_path(len(self.parts)), False)
-        if self.keep_files > 0:
-            kept = [p for p in self.parts if os.path.exists(p)]
-            remove_quietly(kept[:-self.keep_files])
-        log.info("telemetry: log continues in %s", self.parts[-1])
+        self._opened = True
 
     def start(self) -> None:
         """Open the outputs if not yet done and start the thread (with no output it still
         empties the ring, so nothing counts as dropped)."""
-        if self._file is None and self._sock is None:
+        if not self._opened:
             self.open()
         self._thread = threading.Thread(target=self._run, name="rtctl-telemetry", daemon=True)
         self._thread.start()
@@ -245,7 +238,6 @@ class TelemetryWriter:
 
     def _run(self) -> None:
         ring = self.ring
-        last_flush = time.monotonic()
         try:
             while not self._stop.is_set():
                 self._stop.wait(self.idle_s)
@@ -260,33 +252,29 @@ class TelemetryWriter:
                     if len(rows):
                         per_row = (time.thread_time() - t) / len(rows)
                         self._row_s = min(max(0.8 * self._row_s + 0.2 * per_row, 1e-6), self.burst_s)
-                if self._file is not None and time.monotonic() - last_flush > self.flush_every_s:
-                    self._file.flush()
-                    last_flush = time.monotonic()
         except Exception as exc:  # noqa: BLE001 - reported in status; the loop must keep running
-            self.error = f"{type(exc).__name__}: {exc}"
-            log.error("telemetry writer stopped: %s", self.error)
+            self._error = f"{type(exc).__name__}: {exc}"
+            log.error("telemetry writer stopped: %s", self._error)
 
     def _drain(self) -> None:
         try:
             while self.ring.available():
                 self._emit(self.ring.take(4096))
         except Exception as exc:  # noqa: BLE001
-            self.error = f"{type(exc).__name__}: {exc}"
-            log.error("telemetry: could not write the last records: %s", self.error)
+            self._error = f"{type(exc).__name__}: {exc}"
+            log.error("telemetry: could not write the last records: %s", self._error)
 
     def _emit(self, rows: np.ndarray) -> None:
-        if not len(rows) or (self._file is None and self._sock is None):
+        if not len(rows) or (self._log is None and self._sock is None):
             return
+        if self._log is not None and not self._log.is_open:
+            self._log.write("", len(rows))    # the log failed: counted, not formatted
+            if self._sock is None:
+                return
         out = self.ring.expand(rows)
-        if self._file is not None:
+        if self._log is not None and self._log.is_open:
             eng = out * self._scales
-            text = (self._fmt * len(eng)) % tuple(eng.ravel().tolist())
-            self._file.write(text)
-            self.rows_written += len(eng)
-            self._part_bytes += len(text)
-            if self.rotate_bytes > 0 and self._part_bytes >= self.rotate_bytes:
-                self._rotate()
+            self._log.write((self._fmt * len(eng)) % tuple(eng.ravel().tolist()), len(eng))
         if self._sock is not None:
             self._stream(out)
 
@@ -305,17 +293,8 @@ class TelemetryWriter:
                 self.udp_errors += 1
 
     def _close(self) -> None:
-        self._close_file()
+        if self._log is not None:
+            self._log.close()
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def _close_file(self) -> None:
-        if self._file is not None:
-            try:
-                self._file.flush()
-                os.fsync(self._file.fileno())
-            except OSError:
-                pass
-            self._file.close()
-            self._file = None
