@@ -20,27 +20,32 @@ import logging
 import os
 import selectors
 import socket
-import stat
 import threading
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from rtctl.daemon.rate_limit import TokenBucket
-from rtctl.core.text import json_ready
+from rtctl.daemon.unix_socket import (LISTEN_BACKLOG, ControlSocketError, bind_unix, encode, request,
+                                      socket_is_live)
+
+__all__ = ["ALWAYS_SERVED", "LISTEN_BACKLOG", "MAX_LINE_BYTES", "ControlServer", "ControlSocketError",
+           "RequestError", "bind_unix", "encode", "parse_request", "request", "serve", "socket_is_live"]
 
 log = logging.getLogger("rtctl.control")
 
 MAX_LINE_BYTES = 64 * 1024
-# Connections the kernel queues before accept(): a burst of clients beyond the default 8
-# got EAGAIN; the client also retries (`request`).
-LISTEN_BACKLOG = 128
 # Open connections served at once; a new one beyond this closes the least recently active
 # (idle or half-open clients cannot lock `status` and `stop` out).
 MAX_CLIENTS = 32
+UNREAD_TIMEOUT_S = 1.0
+"""A reply the kernel would not take (the client's socket buffer full: it sends and never
+reads) for this long drops the client. Replies are sent without blocking and a client is
+served its next request only once its last reply is taken, so such a client costs the
+server no wait and no memory beyond one reply; a reading client takes a reply within
+microseconds of the loop's sleep, and a second is the old blocking send's timeout."""
 # An integer literal longer than this is not a number any request needs (JSON allows any).
 _MAX_INT_DIGITS = 30
-_MAX_PATH_BYTES = 107  # sun_path is 108 bytes including the terminating NUL
 
 REQUEST_RATE_HZ = 50.0
 """Requests a second served beyond `status` and `stop` (sustained). An operator or a
@@ -70,14 +75,6 @@ Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
 class RequestError(Exception):
     """A request that cannot be served; the message is the reply's one-line "error"."""
-
-
-class ControlSocketError(Exception):
-    """The socket could not be created or reached; the message is one line."""
-
-
-def encode(obj: Mapping[str, Any]) -> bytes:
-    return (json.dumps(json_ready(obj), allow_nan=False, separators=(",", ":")) + "\n").encode()
 
 
 def _parse_int(text: str) -> int:
@@ -115,56 +112,58 @@ def serve(req: dict[str, Any], handler: Handler) -> dict[str, Any]:
     return {"ok": True, **reply} if "ok" not in reply else reply
 
 
-def socket_is_live(path: str) -> bool:
-    """Whether a process accepts connections on the Unix socket at `path`."""
-    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    try:
-        probe.connect(path)
-    except OSError:
-        return False
-    finally:
-        probe.close()
-    return True
+
+class _Conn:
+    """One client: what it sent that is not served yet, what it was sent that it has not taken."""
+
+    __slots__ = ("sock", "inbuf", "outbuf", "active_s", "unread_since", "eof", "closing", "events")
+
+    def __init__(self, sock: socket.socket, now_s: float) -> None:
+        self.sock = sock
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.active_s = now_s          # last request or reply
+        self.unread_since = 0.0        # when the kernel first left part of a reply with us
+        self.eof = False               # the client shut its side: serve what it sent, then close
+        self.closing = False           # close once the reply in outbuf is taken
+        self.events = 0                # what the selector watches for it
+
+    def has_line(self) -> bool:
+        return b"\n" in self.inbuf
+
+    def servable(self) -> bool:
+        """A request is waiting and the client took its last reply."""
+        return not self.outbuf and not self.closing and self.has_line()
+
+    def wanted(self) -> int:
+        if self.outbuf:
+            return selectors.EVENT_WRITE
+        if self.eof or self.closing or self.has_line():
+            return 0       # nothing to read until the waiting request is served
+        return selectors.EVENT_READ
 
 
-def bind_unix(path: str) -> socket.socket:
-    """A listening socket at `path`, mode 0600; a stale socket file is replaced, a live one is an error."""
-    if len(os.fsencode(path)) > _MAX_PATH_BYTES:
-        raise ControlSocketError(f"control socket path too long ({len(os.fsencode(path))} > "
-                                 f"{_MAX_PATH_BYTES} bytes): {path}")
-    parent = os.path.dirname(path)
-    try:
-        if parent:
-            os.makedirs(parent, mode=0o700, exist_ok=True)
-        try:
-            mode = os.lstat(path).st_mode
-        except FileNotFoundError:
-            mode = None
-        if mode is not None:
-            if not stat.S_ISSOCK(mode):
-                raise ControlSocketError(f"control socket path exists and is not a socket: {path}")
-            if not socket_is_live(path):
-                os.unlink(path)  # stale: nobody listens
-            else:
-                raise ControlSocketError(f"another rtctl is listening on {path}")
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-        old = os.umask(0o177)
-        try:
-            sock.bind(path)
-        finally:
-            os.umask(old)
-        os.chmod(path, 0o600)
-        sock.listen(LISTEN_BACKLOG)
-    except OSError as exc:
-        raise ControlSocketError(f"cannot create the control socket {path}: {exc.strerror or exc}") from None
-    return sock
+def _eviction_order(conn: _Conn) -> tuple[int, float]:
+    """Who goes first when a newcomer needs a slot: a client leaving a reply unread (the
+    longest first), one pipelining requests (the most bytes waiting first), an idle or
+    half-open one (the least recently active), and last a client with one request waiting:
+    a newcomer sends one request and reads its reply, and is never closed for a flood."""
+    if conn.outbuf:
+        return 0, conn.unread_since
+    waiting = conn.inbuf.count(b"\n")
+    if waiting > 1:
+        return 1, -float(len(conn.inbuf))
+    return (3 if waiting else 2), conn.active_s
 
 
 class ControlServer:
     """Serves JSON-line requests on a Unix socket in one thread, with `handler` building replies.
 
-    `gate` (a rtctl.runtime.slack_gate.SlackGate) times the server's work into the loop's sleep; the
-    request rate and the duty cycle are bounded (REQUEST_RATE_HZ, DUTY_CYCLE).
+    Nothing blocks: replies are sent as far as the client's socket buffer takes them, and
+    every client is served one request a round, in turn, so pipelining clients that never
+    read cannot lock out a newcomer's `status` or `stop` (UNREAD_TIMEOUT_S, MAX_CLIENTS).
+    `gate` (a rtctl.runtime.slack_gate.SlackGate) times the server's work into the loop's
+    sleep; the request rate and the duty cycle are bounded (REQUEST_RATE_HZ, DUTY_CYCLE).
     `throttled` counts the pauses the duty cycle imposed, `busy` the requests refused.
     """
 
@@ -183,8 +182,8 @@ class ControlServer:
         self.duty = TokenBucket(duty, duty_burst_s)
         self._sock: socket.socket | None = None
         self._sel = selectors.DefaultSelector()
-        self._buffers: dict[socket.socket, bytearray] = {}
-        self._active: dict[socket.socket, float] = {}   # last activity (time.monotonic)
+        self._conns: dict[socket.socket, _Conn] = {}
+        self._turn = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -207,7 +206,7 @@ class ControlServer:
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
-        for conn in list(self._buffers):
+        for conn in list(self._conns.values()):
             self._drop(conn)
         if self._sock is not None:
             try:
@@ -223,7 +222,6 @@ class ControlServer:
         self._sel.close()
 
     def _run(self) -> None:
-        cpu = time.thread_time
         try:
             while not self._stop.is_set():
                 pause = self.duty.debt_s()
@@ -232,78 +230,128 @@ class ControlServer:
                     if self._stop.wait(min(pause, MAX_THROTTLE_S)):
                         return
                 try:
-                    events = self._sel.select(timeout=0.2)
+                    events = self._sel.select(timeout=self._select_timeout())
                 except OSError:
                     return
-                # Requests of open connections before a new connection: under the duty cycle
-                # the accepts would otherwise outrun the reads, and MAX_CLIENTS would close
-                # connections whose request is waiting.
-                events.sort(key=lambda ev: ev[0].fileobj is self._sock)
-                for key, _ in events:
-                    if self.gate is not None:
-                        self.gate.wait(self.budget_s)
-                    c0 = cpu()
-                    if key.fileobj is self._sock:
-                        self._accept()
-                    elif key.fileobj in self._buffers:   # not dropped by an accept above
-                        self._read(key.fileobj)  # type: ignore[arg-type]
-                    used = cpu() - c0
-                    self.cpu_s += used
-                    self.duty.charge(used)
-                    if self.duty.tokens < 0.0:
-                        break   # the rest are still ready at the next select
+                self._charged(self._io, events)
+                self._serve_round()
+                self._drop_unread()
         finally:
             log.info("control socket: %d requests served, %d refused busy, %.3f s CPU, "
                      "%d pauses for the duty cycle", self.requests, self.busy, self.cpu_s, self.throttled)
 
+    def _charged(self, work: Callable[..., None], *args: Any) -> None:
+        """Run `work`, its CPU time charged to the duty cycle."""
+        c0 = time.thread_time()
+        work(*args)
+        used = time.thread_time() - c0
+        self.cpu_s += used
+        self.duty.charge(used)
+
+    def _select_timeout(self) -> float:
+        if any(c.servable() for c in self._conns.values()):
+            return 0.0
+        waits = [c.unread_since + UNREAD_TIMEOUT_S - time.monotonic() for c in self._conns.values() if c.outbuf]
+        return max(0.0, min([0.2, *waits]))
+
+    def _io(self, events: list[tuple[selectors.SelectorKey, int]]) -> None:
+        """Accept, read and write what the selector found ready (cheap: no request is served here)."""
+        for key, mask in events:
+            if key.fileobj is self._sock:
+                self._accept()
+                continue
+            conn = key.data
+            if conn is None or conn.sock not in self._conns:
+                continue   # dropped by an accept above
+            if mask & selectors.EVENT_WRITE:
+                self._flush(conn)
+            elif mask & selectors.EVENT_READ:
+                self._recv(conn)
+
+    def _serve_round(self) -> None:
+        """One request of each client that has one waiting, starting one client further each
+        round; clients with a single request waiting before those pipelining several."""
+        ready = [c for c in self._conns.values() if c.servable()]
+        if not ready:
+            return
+        self._turn = (self._turn + 1) % len(ready)
+        ready = ready[self._turn:] + ready[:self._turn]
+        ready.sort(key=lambda c: c.inbuf.count(b"\n", 0, MAX_LINE_BYTES) > 1)   # stable: the turn kept
+        for conn in ready:
+            if self.gate is not None:
+                self.gate.wait(self.budget_s)
+            self._charged(self._serve_one, conn)
+            if self.duty.tokens < 0.0:
+                break   # the rest wait for the next round
+
+    def _serve_one(self, conn: _Conn) -> None:
+        nl = conn.inbuf.find(b"\n")
+        line = bytes(conn.inbuf[:nl])
+        del conn.inbuf[:nl + 1]
+        if line.strip():
+            self.requests += 1
+            self._send(conn, self._reply(line))
+        self._settle(conn)
+
     def _accept(self) -> None:
         assert self._sock is not None
         try:
-            conn, _ = self._sock.accept()
+            sock, _ = self._sock.accept()
         except OSError:
             return
-        conn.settimeout(1.0)  # replies are small; a client that does not read is dropped
-        if len(self._buffers) >= MAX_CLIENTS:
-            self._drop(min(self._active, key=self._active.__getitem__))
-        self._buffers[conn] = bytearray()
-        self._active[conn] = time.monotonic()
-        self._sel.register(conn, selectors.EVENT_READ)
+        sock.setblocking(False)
+        if len(self._conns) >= MAX_CLIENTS:
+            self._drop(min(self._conns.values(), key=_eviction_order))
+        conn = _Conn(sock, time.monotonic())
+        self._conns[sock] = conn
+        self._settle(conn)
 
-    def _drop(self, conn: socket.socket) -> None:
-        self._buffers.pop(conn, None)
-        self._active.pop(conn, None)
-        try:
-            self._sel.unregister(conn)
-        except (KeyError, ValueError):
-            pass
-        conn.close()
+    def _settle(self, conn: _Conn) -> None:
+        """Watch for what the client's state needs next; close it when it is done."""
+        if conn.sock not in self._conns:
+            return
+        if not conn.outbuf and (conn.closing or (conn.eof and not conn.has_line())):
+            self._drop(conn)
+            return
+        want = conn.wanted()
+        if want == conn.events:
+            return
+        if conn.events:
+            self._sel.unregister(conn.sock)
+        if want:
+            self._sel.register(conn.sock, want, conn)
+        conn.events = want
 
-    def _read(self, conn: socket.socket) -> None:
+    def _drop(self, conn: _Conn) -> None:
+        if self._conns.pop(conn.sock, None) is not None and conn.events:
+            try:
+                self._sel.unregister(conn.sock)
+            except (KeyError, ValueError):
+                pass
+        conn.events = 0
+        conn.sock.close()
+
+    def _drop_unread(self) -> None:
+        now = time.monotonic()
+        for conn in [c for c in self._conns.values() if c.outbuf and now - c.unread_since > UNREAD_TIMEOUT_S]:
+            self._drop(conn)
+
+    def _recv(self, conn: _Conn) -> None:
         try:
-            data = conn.recv(4096)
+            data = conn.sock.recv(4096)
+        except BlockingIOError:
+            return
         except OSError:
             data = b""
         if not data:
-            self._drop(conn)
-            return
-        self._active[conn] = time.monotonic()
-        buf = self._buffers[conn]
-        buf += data
-        while True:
-            nl = buf.find(b"\n")
-            if nl < 0:
-                if len(buf) > MAX_LINE_BYTES:
-                    self._send(conn, {"ok": False, "error": f"request longer than {MAX_LINE_BYTES} bytes"})
-                    self._drop(conn)
-                return
-            line = bytes(buf[:nl])
-            del buf[:nl + 1]
-            if not line.strip():
-                continue
-            self.requests += 1
-            if not self._send(conn, self._reply(line)):
-                self._drop(conn)
-                return
+            conn.eof = True
+        else:
+            conn.active_s = time.monotonic()
+            conn.inbuf += data
+            if not conn.has_line() and len(conn.inbuf) > MAX_LINE_BYTES:
+                self._send(conn, {"ok": False, "error": f"request longer than {MAX_LINE_BYTES} bytes"})
+                conn.closing = True
+        self._settle(conn)
 
     def _reply(self, line: bytes) -> dict[str, Any]:
         try:
@@ -316,56 +364,22 @@ class ControlServer:
                                           "socket; try again later (status and stop always answer)"}
         return {"ok": False, "error": error} if req is None else serve(req, self.handler)
 
-    @staticmethod
-    def _send(conn: socket.socket, reply: Mapping[str, Any]) -> bool:
-        try:
-            conn.sendall(encode(reply))
-        except OSError:
-            return False
-        return True
+    def _send(self, conn: _Conn, reply: Mapping[str, Any]) -> None:
+        """Queue the reply and hand the kernel what it takes now (the rest when it is writable)."""
+        if not conn.outbuf:
+            conn.unread_since = time.monotonic()
+        conn.outbuf += encode(reply)
+        conn.active_s = time.monotonic()
+        self._flush(conn)
 
-
-def request(path: str, obj: Mapping[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
-    """Send one request to the daemon at `path` and return its reply (ControlSocketError if unreachable)."""
-    give_up = time.monotonic() + timeout_s
-    nap = 0.001
-    while True:
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        sock.settimeout(timeout_s)
+    def _flush(self, conn: _Conn) -> None:
         try:
-            sock.connect(path)
-            break
+            n = conn.sock.send(conn.outbuf)
         except BlockingIOError:
-            # EAGAIN: the daemon's accept queue is full (a burst of clients); it drains within
-            # a few ms, so wait and try again (on a fresh socket) until the timeout.
-            sock.close()
-            if time.monotonic() + nap > give_up:
-                raise ControlSocketError(f"cannot connect to {path}: the daemon's queue stayed full "
-                                         f"for {timeout_s:g} s") from None
-            time.sleep(nap)
-            nap = min(2 * nap, 0.05)
-        except OSError as exc:
-            sock.close()
-            raise ControlSocketError(f"cannot connect to {path}: {exc.strerror or exc} "
-                                     "(is `rtctl run` running?)") from None
-    try:
-        try:
-            sock.sendall(encode(obj))
-            buf = bytearray()
-            while b"\n" not in buf:
-                chunk = sock.recv(65536)
-                if not chunk:
-                    break
-                buf += chunk
-        except OSError as exc:
-            raise ControlSocketError(f"{path}: {exc.strerror or exc}") from None
-    finally:
-        sock.close()
-    line, _, _ = bytes(buf).partition(b"\n")
-    try:
-        reply = json.loads(line.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise ControlSocketError(f"{path}: the daemon's reply is not JSON: {line[:80]!r}") from None
-    if not isinstance(reply, dict):
-        raise ControlSocketError(f"{path}: the daemon's reply is not a JSON object")
-    return reply
+            n = 0
+        except OSError:   # the client went away: nothing more to send it
+            conn.outbuf.clear()
+            conn.closing = True
+            n = 0
+        del conn.outbuf[:n]
+        self._settle(conn)

@@ -12,7 +12,8 @@ from rtctl.controllers import CONTROLLER_NAMES, controller_id, make_controller, 
 from rtctl.controllers.base import Controller
 from rtctl.core.params import DisturbanceParams
 from rtctl.core.schema import ConfigError
-from rtctl.daemon.control_socket import ControlServer, socket_is_live
+from rtctl.daemon.control_socket import ControlServer
+from rtctl.daemon.unix_socket import ControlSocketError, socket_is_live
 from rtctl.drivers.base import Driver
 from rtctl.reference.program import ReferenceProgram
 from rtctl.runtime import rt_os
@@ -124,7 +125,11 @@ class DaemonParts:
         start_s = time.time()
         # `--log ""` is a mistake (refused below), not "no option given"
         log_path = options.log_path if options.log_path is not None else tc.log_path
-        if options.serve and socket_is_live(self.socket_path):
+        try:
+            live = options.serve and socket_is_live(self.socket_path)
+        except ControlSocketError as exc:   # EACCES: perhaps another user's daemon; never "stale"
+            raise ConfigError(str(exc)) from None
+        if live:
             # another instance holds the socket: refused before any output is looked at
             raise ConfigError(f"another rtctl is listening on {self.socket_path}")
         if log_path is not None:
