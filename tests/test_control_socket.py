@@ -8,6 +8,7 @@ import socket
 import stat
 import threading
 import time
+from concurrent.futures import Future
 
 import pytest
 
@@ -222,7 +223,9 @@ def test_daemon_rejects_bad_requests_before_the_loop(daemon, req, words):
     sup = daemon.supervisor
     initial = sup._reference  # the start-up hold, posted at construction
     with pytest.raises(RequestError) as e:
-        daemon.requests.handle(req)
+        reply = daemon.requests.handle(req)
+        if isinstance(reply, Future):   # a scenario: read in a child process, off the server's thread
+            reply.result(timeout=60)
     assert words in str(e.value) and "\n" not in str(e.value)
     assert sup._switch is None and sup._reset is None and sup._reference is initial
 

@@ -8,7 +8,7 @@ from typing import Any
 
 from rtctl.config.sections import Config, parse_config
 from rtctl.core.resources import resolve_config_path
-from rtctl.core.schema import ConfigError, load_yaml
+from rtctl.core.schema import ConfigError, load_yaml, short_repr
 
 __all__ = ["load_config", "load_config_data"]
 
@@ -24,6 +24,12 @@ def _merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any
     return out
 
 
+MAX_EXTENDS_DEPTH = 8
+"""Files a config may stack with `extends:` (the shipped ones stack two; an identify overlay
+on a rig's config on the test bed's, three). With each file at most MAX_YAML_BYTES, the
+merge's cost is bounded too."""
+
+
 def load_config_data(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     """The file's mapping, on top of the file its `extends:` key names (relative to it)."""
     data = dict(load_yaml(path))
@@ -31,12 +37,16 @@ def load_config_data(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if parent is None:
         return data
     if not isinstance(parent, str):
-        raise ConfigError(f"{path}: extends: must be a file name, got {parent!r}")
+        raise ConfigError(f"{path}: extends: must be a file name, got {short_repr(parent)}")
     base_path = (path.parent / parent).resolve()
     if base_path in seen:
         raise ConfigError(f"{path}: extends: {parent} includes itself")
-    if not base_path.is_file():
+    if len(seen) >= MAX_EXTENDS_DEPTH:
+        raise ConfigError(f"{path}: extends: more than {MAX_EXTENDS_DEPTH} files stacked")
+    if not base_path.exists():
         raise ConfigError(f"{path}: extends: {parent}: file not found")
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: extends: {parent}: not a regular file")
     return _merge(load_config_data(base_path, (*seen, base_path)), data)
 
 

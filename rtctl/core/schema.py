@@ -17,8 +17,63 @@ from rtctl.core.text import exception_line
 _MISSING: Any = object()
 
 
+# No config, scenario or reference profile comes near this; a device or a FIFO is refused.
+MAX_INPUT_FILE_BYTES = 4 * 1024 * 1024
+
+MAX_YAML_BYTES = 256 * 1024
+"""The largest YAML file read (config, scenario, overlay). The largest shipped one is 21 kB
+(configs/testbed.yaml); a scenario is ~2 kB, long set-point lists belong in a profile CSV.
+PyYAML's pure-Python parser reads ~110-150 kB/s on the 2-core test machine
+(`scripts/bench yaml`), so the largest accepted file costs ~2 s of parsing, not the 81 s a
+1 MiB file took."""
+MAX_YAML_NODES = MAX_YAML_BYTES // 2
+"""The most nodes a YAML document may hold once its aliases are expanded. Without aliases a
+file of MAX_YAML_BYTES holds at most this many (a one-character scalar and a separator
+each), so the bound refuses only what aliases multiply beyond what the file could spell
+out: the 578-byte "billion laughs" is refused after composing its few dozen nodes, before
+anything walks, prints or merges the expansion."""
+
+
+def expanded_size(node: yaml.Node, limit: int) -> int:
+    """Nodes in the document under `node` with every alias expanded, counted up to `limit`
+    (a value above it means "more"); each distinct node is visited once."""
+    memo: dict[int, int] = {}
+
+    def size(n: yaml.Node) -> int:
+        key = id(n)
+        if key not in memo:
+            total = 1
+            if isinstance(n, yaml.MappingNode):
+                children = [c for pair in n.value for c in pair]
+            elif isinstance(n, yaml.SequenceNode):
+                children = n.value
+            else:
+                children = []
+            for c in children:
+                total += size(c)
+                if total > limit:
+                    break
+            memo[key] = min(total, limit + 1)
+        return memo[key]
+
+    return size(node)
+
+
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads `7e8` and `7.0e8` as floats (YAML 1.2; PyYAML's 1.1 needs `7.0e+8`)."""
+    """SafeLoader that also reads `7e8` and `7.0e8` as floats (YAML 1.2; PyYAML's 1.1 needs
+    `7.0e+8`), and refuses a document whose aliases expand beyond MAX_YAML_NODES before it
+    is constructed."""
+
+    def compose_document(self) -> yaml.Node:
+        node = super().compose_document()
+        if node is not None and expanded_size(node, MAX_YAML_NODES) > MAX_YAML_NODES:
+            raise _TooBig(f"more than {MAX_YAML_NODES} values once its aliases are expanded "
+                          "(an alias bomb?)")
+        return node
+
+
+class _TooBig(Exception):
+    """A YAML document over the size bound (load_yaml turns it into a ConfigError)."""
 
 
 _Loader.add_implicit_resolver(
@@ -29,10 +84,6 @@ _Loader.add_implicit_resolver(
 
 class ConfigError(Exception):
     """A config or scenario file is unusable; the message is the one line a user sees."""
-
-
-# No config, scenario or reference profile comes near this; a device or a FIFO is refused.
-MAX_INPUT_FILE_BYTES = 4 * 1024 * 1024
 
 
 def read_input_file(path: str | Path, max_bytes: int = MAX_INPUT_FILE_BYTES) -> str:
@@ -71,9 +122,11 @@ def read_input_file(path: str | Path, max_bytes: int = MAX_INPUT_FILE_BYTES) -> 
 def load_yaml(path: str | Path) -> Mapping[str, Any]:
     """Read a YAML file whose top level is a mapping."""
     p = Path(path)
-    text = read_input_file(p)
+    text = read_input_file(p, MAX_YAML_BYTES)
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except _TooBig as exc:
+        raise ConfigError(f"{p}: {exc}") from None
     except (ValueError, RecursionError) as exc:  # a 5000-digit integer; nesting too deep
         raise ConfigError(f"{p}: invalid YAML: {exception_line(exc)}") from None
     except yaml.YAMLError as exc:

@@ -15,7 +15,6 @@ the loop).
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import selectors
@@ -23,14 +22,17 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future
 from typing import Any
 
 from rtctl.daemon.rate_limit import TokenBucket
+from rtctl.daemon.replies import Handler, RequestError, outcome, parse_request, serve
 from rtctl.daemon.unix_socket import (LISTEN_BACKLOG, ControlSocketError, bind_unix, encode, request,
                                       socket_is_live)
 
 __all__ = ["ALWAYS_SERVED", "LISTEN_BACKLOG", "MAX_LINE_BYTES", "ControlServer", "ControlSocketError",
-           "RequestError", "bind_unix", "encode", "parse_request", "request", "serve", "socket_is_live"]
+           "Handler", "RequestError", "bind_unix", "encode", "outcome", "parse_request", "request", "serve",
+           "socket_is_live"]
 
 log = logging.getLogger("rtctl.control")
 
@@ -44,8 +46,6 @@ reads) for this long drops the client. Replies are sent without blocking and a c
 served its next request only once its last reply is taken, so such a client costs the
 server no wait and no memory beyond one reply; a reading client takes a reply within
 microseconds of the loop's sleep, and a second is the old blocking send's timeout."""
-# An integer literal longer than this is not a number any request needs (JSON allows any).
-_MAX_INT_DIGITS = 30
 
 REQUEST_RATE_HZ = 50.0
 """Requests a second served beyond `status` and `stop` (sustained). An operator or a
@@ -66,57 +66,19 @@ full speed measured ~230-500 requests/s and 1-20 % missed deadlines without this
 DUTY_BURST_S = 0.010
 """CPU time the server may spend at once above its duty cycle (a burst of requests after an
 idle spell: ~50 `status` replies)."""
+PENDING_POLL_S = 0.01
+"""How often a reply built off the server's thread (a scenario being read) is looked for:
+a hundredth of a second on a request that takes ~0.3 s or more."""
 MAX_THROTTLE_S = 0.5
 """Longest pause the duty cycle imposes at once (one very costly request must not stall the
 server for longer)."""
-
-Handler = Callable[[dict[str, Any]], dict[str, Any]]
-
-
-class RequestError(Exception):
-    """A request that cannot be served; the message is the reply's one-line "error"."""
-
-
-def _parse_int(text: str) -> int:
-    if len(text.lstrip("-")) > _MAX_INT_DIGITS:
-        raise RequestError(f"malformed request: an integer of {len(text)} digits")
-    return int(text)
-
-
-def parse_request(line: bytes) -> dict[str, Any]:
-    """One request line -> its object; RequestError when it is not a JSON object with a string "cmd"."""
-    try:
-        obj = json.loads(line.decode("utf-8"), parse_int=_parse_int)
-    except UnicodeDecodeError:
-        raise RequestError("malformed request: not UTF-8") from None
-    except json.JSONDecodeError as exc:
-        raise RequestError(f"malformed request: invalid JSON ({exc.msg} at column {exc.colno})") from None
-    except RecursionError:
-        raise RequestError("malformed request: nested too deeply") from None
-    if not isinstance(obj, dict):
-        raise RequestError(f"malformed request: expected a JSON object, got {type(obj).__name__}")
-    if not isinstance(obj.get("cmd"), str):
-        raise RequestError('malformed request: needs a string "cmd"')
-    return obj
-
-
-def serve(req: dict[str, Any], handler: Handler) -> dict[str, Any]:
-    """The reply to one parsed request (never raises)."""
-    try:
-        reply = handler(req)
-    except RequestError as exc:
-        return {"ok": False, "error": str(exc)}
-    except Exception as exc:  # noqa: BLE001 - a bug in a handler must not kill the server
-        log.exception("control request failed")
-        return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
-    return {"ok": True, **reply} if "ok" not in reply else reply
 
 
 
 class _Conn:
     """One client: what it sent that is not served yet, what it was sent that it has not taken."""
 
-    __slots__ = ("sock", "inbuf", "outbuf", "active_s", "unread_since", "eof", "closing", "events")
+    __slots__ = ("sock", "inbuf", "outbuf", "active_s", "unread_since", "eof", "closing", "events", "pending")
 
     def __init__(self, sock: socket.socket, now_s: float) -> None:
         self.sock = sock
@@ -127,18 +89,19 @@ class _Conn:
         self.eof = False               # the client shut its side: serve what it sent, then close
         self.closing = False           # close once the reply in outbuf is taken
         self.events = 0                # what the selector watches for it
+        self.pending: Future | None = None   # a reply being built off the server's thread
 
     def has_line(self) -> bool:
         return b"\n" in self.inbuf
 
     def servable(self) -> bool:
         """A request is waiting and the client took its last reply."""
-        return not self.outbuf and not self.closing and self.has_line()
+        return not self.outbuf and not self.closing and self.pending is None and self.has_line()
 
     def wanted(self) -> int:
         if self.outbuf:
             return selectors.EVENT_WRITE
-        if self.eof or self.closing or self.has_line():
+        if self.eof or self.closing or self.pending is not None or self.has_line():
             return 0       # nothing to read until the waiting request is served
         return selectors.EVENT_READ
 
@@ -234,6 +197,7 @@ class ControlServer:
                 except OSError:
                     return
                 self._charged(self._io, events)
+                self._charged(self._complete_pending)
                 self._serve_round()
                 self._drop_unread()
         finally:
@@ -251,6 +215,8 @@ class ControlServer:
     def _select_timeout(self) -> float:
         if any(c.servable() for c in self._conns.values()):
             return 0.0
+        if any(c.pending is not None for c in self._conns.values()):
+            return PENDING_POLL_S
         waits = [c.unread_since + UNREAD_TIMEOUT_S - time.monotonic() for c in self._conns.values() if c.outbuf]
         return max(0.0, min([0.2, *waits]))
 
@@ -290,8 +256,17 @@ class ControlServer:
         del conn.inbuf[:nl + 1]
         if line.strip():
             self.requests += 1
-            self._send(conn, self._reply(line))
+            reply = self._reply(line)
+            if isinstance(reply, Future):
+                conn.pending = reply   # served meanwhile: nothing more is read from this client
+            else:
+                self._send(conn, reply)
         self._settle(conn)
+
+    def _complete_pending(self) -> None:
+        for conn in [c for c in self._conns.values() if c.pending is not None and c.pending.done()]:
+            reply, conn.pending = outcome(conn.pending), None   # type: ignore[arg-type]
+            self._send(conn, reply)
 
     def _accept(self) -> None:
         assert self._sock is not None
@@ -353,7 +328,7 @@ class ControlServer:
                 conn.closing = True
         self._settle(conn)
 
-    def _reply(self, line: bytes) -> dict[str, Any]:
+    def _reply(self, line: bytes) -> dict[str, Any] | Future:
         try:
             req = parse_request(line)
         except RequestError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from concurrent.futures import Future
 from typing import TYPE_CHECKING, Any
 
 from rtctl.core.params import DisturbanceParams
@@ -15,7 +16,8 @@ from rtctl.daemon.control_socket import RequestError
 from rtctl.daemon.status import daemon_status
 from rtctl.reference import RefSample
 from rtctl.reference.program import ReferenceProgram
-from rtctl.reference.scenario import load_scenario, make_reference  # imported here, not by the first request
+from rtctl.reference.scenario import make_reference  # imported here, not by the first request
+from rtctl.daemon.scenario_reader import ScenarioReader, ScenarioReadError, read_scenario
 from rtctl.runtime.supervisor import FAULT, STATE_NAMES, STOPPING, Request
 
 if TYPE_CHECKING:
@@ -32,8 +34,9 @@ class ControlRequests:
         self.daemon = daemon
         self.supervisor = daemon.supervisor
         self.cfg = daemon.cfg
+        self.reader = ScenarioReader()
 
-    def handle(self, req: Mapping[str, Any]) -> dict[str, Any]:
+    def handle(self, req: Mapping[str, Any]) -> dict[str, Any] | Future:
         """Validate and serve one request; RequestError for anything malformed or refused."""
         cmd = req["cmd"]
         if cmd == "status":
@@ -86,23 +89,39 @@ class ControlRequests:
         self._wait(req, "switch")
         return {"controller": name, "cycle": req.cycle}
 
-    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any]:
+    def _reference(self, req: Mapping[str, Any]) -> dict[str, Any] | Future:
         has_pos, has_scn = "position_mm" in req, "scenario" in req
         if has_pos == has_scn:
             raise RequestError('reference: give exactly one of "position_mm" or "scenario"')
         self._check_live()
         self._check_not_faulted("reference")
-        on_commit = None
         if has_pos:
-            program = self._set_point(req["position_mm"])
-        else:
-            program, dist = self._scenario(req["scenario"])
-            driver = self.daemon.driver
+            return self._commit(self._set_point(req["position_mm"]), None)
+        name = req["scenario"]
+        if not isinstance(name, str) or not name:
+            raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
+        # read in a child process, waited for in the reader's thread: the server goes on
+        # serving status and stop meanwhile
+        pending = self.reader.submit(lambda: self._scenario_reference(name))
+        if pending is None:
+            raise RequestError("busy: another scenario is being read; try again when it is done")
+        return pending
 
-            def on_commit(t_s: float, dist: DisturbanceParams = dist) -> None:
-                # Runs in the loop at commit: a simulated device's force starts with the
-                # scenario's reference (a real rig has its own water).
-                driver.start_disturbance(dist, driver.feedback.device_time_s + program.move_s)
+    def _scenario_reference(self, name: str) -> dict[str, Any]:
+        """Read the scenario (off the loop's path), then commit its reference as a set-point's."""
+        program, dist = self._scenario(name)
+        # the daemon may have faulted or been stopped while the file was read
+        self._check_live()
+        self._check_not_faulted("reference")
+        driver = self.daemon.driver
+
+        def on_commit(t_s: float) -> None:
+            # Runs in the loop at commit: a simulated device's force starts with the
+            # scenario's reference (a real rig has its own water).
+            driver.start_disturbance(dist, driver.feedback.device_time_s + program.move_s)
+        return self._commit(program, on_commit)
+
+    def _commit(self, program: ReferenceProgram, on_commit: Any) -> dict[str, Any]:
         r = self.supervisor.request_reference(program, on_commit)
         self._wait(r, "reference")
         return {"reference": program.label, "cycle": r.cycle, "move_s": program.move_s}
@@ -115,19 +134,17 @@ class ControlRequests:
             raise RequestError(f"reference: {x:g} mm is outside the stroke 0..{stroke / MM:g} mm")
         return ReferenceProgram(x * MM, self.cfg.setpoint_speed_m_s)
 
-    def _scenario(self, name: Any) -> tuple[ReferenceProgram, DisturbanceParams]:
+    def _scenario(self, name: str) -> tuple[ReferenceProgram, DisturbanceParams]:
         """A scenario's reference after a min-snap lead-in, and its disturbance."""
-        if not isinstance(name, str) or not name:
-            raise RequestError(f'reference: "scenario" must be a name or a path, got {name!r}')
         try:
-            scenario = load_scenario(name, self.daemon.stroke_m)
-            then = make_reference(scenario.reference, self.daemon.period_s)
-        except (ConfigError, ValueError) as exc:
+            label, spec, dist = read_scenario(name, self.daemon.stroke_m)
+            then = make_reference(spec, self.daemon.period_s)
+        except (ScenarioReadError, ConfigError, ValueError) as exc:
             raise RequestError(f"reference: {exc}") from None
         start = RefSample()
         then.sample(0.0, start)
-        program = ReferenceProgram(start.x_m, self.cfg.setpoint_speed_m_s, then, label=f"scenario {scenario.name}")
-        return program, scenario.disturbance
+        program = ReferenceProgram(start.x_m, self.cfg.setpoint_speed_m_s, then, label=f"scenario {label}")
+        return program, dist
 
     def _reset(self) -> dict[str, Any]:
         sup = self.supervisor

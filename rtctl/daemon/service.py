@@ -84,6 +84,7 @@ class Daemon(DaemonParts):
             self.driver.close()
             if self.server is not None:
                 self.server.stop()
+            self.requests.reader.close()
             self.writer.stop()
             self.house.stop()
             self.house.drain_events()

@@ -24,6 +24,12 @@ MAX_TIME_S = 3600.0
 MAX_FREQUENCY_HZ = 1000.0
 MAX_OMEGA_RAD_S = 2.0 * 3.141592653589793 * MAX_FREQUENCY_HZ
 MAX_FORCE_N = 1e6
+MAX_MULTISINE_COMPONENTS = 64
+"""A multisine's tones: the loop samples every one each cycle (~0.3 us a tone, `scripts/bench
+multisine`), and 64 cost ~19 us, 4 % of the 500 us period at the envelope's top rate of
+2 kHz; 2000 tones took 0.6 ms, more than a 1 kHz period, and the daemon faulted on
+overruns. An identification excitation needs a tone a frequency decade or so (the shipped
+`identify` scenario uses 9)."""
 REFERENCE_TYPES = ("hold", "step", "minsnap-step", "prefilter-step", "sine", "chirp", "multisine", "setpoints",
                    "csv")
 STEP_TYPES = ("step", "minsnap-step", "prefilter-step")   # references the step evaluation takes
@@ -112,6 +118,9 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
         spec["center_m"] = r.number("center_mm", ge=0.0) * MM
         freqs = r.numbers("frequencies_hz")
         amps = r.numbers("amplitudes_mm")
+        if len(freqs) > MAX_MULTISINE_COMPONENTS:
+            raise r.error("frequencies_hz", f"{len(freqs)} tones, more than the {MAX_MULTISINE_COMPONENTS} "
+                                            "a cycle has time for")
         if not freqs or len(freqs) != len(amps):
             raise r.error("amplitudes_mm", f"needs one entry per frequency ({len(freqs)}), got {len(amps)}")
         if any(not 0.0 < f <= MAX_FREQUENCY_HZ for f in freqs):
@@ -134,6 +143,10 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
             raise r.error("times_s", "must be strictly increasing")
         spec["times_s"], spec["positions_m"] = times, positions
         spec["transition_s"] = r.number("transition_s", gt=0.0, le=MAX_TIME_S)
+        for a, b in zip(times, times[1:]):   # moves must not overlap (reference.min_snap.Setpoints)
+            if b - a < spec["transition_s"]:
+                raise r.error("times_s", f"set-points at {a:g} s and {b:g} s are closer than "
+                                         f"transition_s ({spec['transition_s']:g} s)")
     else:  # csv
         path = Path(r.string("path"))
         spec["path"] = str(path if path.is_absolute() else base / path)
