@@ -54,6 +54,16 @@ def add_duration_arg(p: argparse.ArgumentParser, what: str, parse=None) -> None:
     p.add_argument("--duration-s", type=parse or duration_float, metavar="S", help=what)
 
 
+MAX_RUN_S = 1e9
+"""The longest `rtctl run --duration-s` (31.7 years; without it the daemon runs until stopped).
+The loop's deadlines are monotonic-clock floats: at 1e9 s their resolution is 0.12 us, still
+finer than the 1 us its latency is kept to (beyond ~8.6e9 s it is coarser than 1 us), and
+1e308 overflowed the deadline's arithmetic (OverflowError, exit 1)."""
+MAX_WAIT_S = 3600.0
+"""The longest a command waits on another party (`robustness --dask-timeout-s`): an hour, like
+`ctl --timeout`; 1e308 waited for ever."""
+
+
 def positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -88,6 +98,16 @@ def whole_number(lo: int, hi: int | None = None):
             raise argparse.ArgumentTypeError(f"must be {lo}..{hi}, got {n}")
         return n
     return parse
+
+
+def run_duration_float(text: str) -> float:
+    """argparse type of `rtctl run --duration-s`: seconds, at most MAX_RUN_S."""
+    return bounded_float(0.0, MAX_RUN_S)(text)
+
+
+def wait_float(text: str) -> float:
+    """argparse type of a timeout: seconds, at most MAX_WAIT_S."""
+    return bounded_float(0.0, MAX_WAIT_S)(text)
 
 
 def duration_float(text: str) -> float:
@@ -146,3 +166,17 @@ def read_json(path: str, what: str = "") -> object:
         raise ConfigError(f"{name}: cannot read: {exc.strerror or exc}") from None
     except (UnicodeDecodeError, ValueError) as exc:   # JSONDecodeError is a ValueError
         raise ConfigError(f"{name}: not JSON: {exc}") from None
+
+
+def check_figure_path(path: str, what: str) -> None:
+    """ConfigError (one line) unless matplotlib can write a figure in the format `path` names
+    (checked before the run: `x.txt` failed after it)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from rtctl.core.schema import ConfigError
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    suffix = Path(path).suffix.lstrip(".").lower()
+    if suffix not in kinds:
+        raise ConfigError(f"{what} {path}: not a figure format matplotlib writes; one of "
+                          f"{', '.join('.' + k for k in sorted(kinds))}")

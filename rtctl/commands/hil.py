@@ -49,12 +49,15 @@ def main(args: argparse.Namespace) -> int:
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
+    _check_injections(args.inject, args.duration_s or scenario.duration_s)
     # Every output checked (and the log created) before the run: a bad path costs no run.
     if args.plot:
         from rtctl.telemetry.logfile import check_output_path
+        from rtctl.commands.common import check_figure_path
         from rtctl.studies.plotting import require_matplotlib
         require_matplotlib("--plot")
         check_output_path(args.plot, "plot", overwrite=True)
+        check_figure_path(args.plot, "--plot")
     run = _run_logged(args, config, scenario)
     if args.plot:
         from rtctl.studies.plotting import plot_runs
@@ -69,6 +72,15 @@ def main(args: argparse.Namespace) -> int:
         error(f"fault at cycle {run.result.fault.cycle}: {run.result.fault}; valve set to the safe current")
         return EXIT_FAULT
     return 0
+
+
+def _check_injections(faults, run_s: float) -> None:
+    """A fault that starts at or after the run's end would never be injected: a usage error."""
+    from rtctl.core.schema import ConfigError
+
+    for f in faults:
+        if f.start_s >= run_s:
+            raise ConfigError(f"--inject {f}: starts at {f.start_s:g} s, but the run lasts {run_s:g} s")
 
 
 def _run_logged(args: argparse.Namespace, config, scenario):

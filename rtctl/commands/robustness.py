@@ -7,7 +7,7 @@ import shlex
 import sys
 
 from rtctl.commands.common import (add_config_arg, add_duration_arg, add_rate_arg, add_samples_arg, add_seed_arg,
-                                   add_workers_arg, load, positive_float)
+                                   add_workers_arg, load, wait_float)
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.text import dump_json, format_figure
 
@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="write report.md, campaign.json, samples.csv and figures")
     p.add_argument("--dask", metavar="ADDRESS", help="run on this Dask distributed scheduler "
                    "(e.g. tcp://host:8786) instead of local processes")
-    p.add_argument("--dask-timeout-s", type=positive_float, default=5.0, metavar="S",
+    p.add_argument("--dask-timeout-s", type=wait_float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler (default: 5)")
     p.add_argument("--variant", metavar="K", help="rerun sample K (0..samples-1 of this --samples and "
                    "--seed) alone, or 'nominal', and print its factors and every run's summary")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, add_duration_arg, positive_float
+from rtctl.commands.common import add_config_arg, add_duration_arg, run_duration_float
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "strftime fields such as %%Y%%m%%dT%%H%%M%%SZ take the UTC start; rotated every "
                    "telemetry.rotate_mb; an existing file is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true", help="replace an existing log file")
-    add_duration_arg(p, "stop after S seconds (default: run until stopped)", positive_float)
+    add_duration_arg(p, "stop after S seconds (default: run until stopped)", run_duration_float)
     p.add_argument("--socket", metavar="PATH", help="control socket (default: the config's daemon.socket_path)")
     p.add_argument("--initial-position-mm", type=float, metavar="MM",
                    help="loopback only: where the simulated piston starts (default: daemon.loopback_"

@@ -7,6 +7,7 @@ lines starting with `#` are metadata and skipped wherever they are. Every proble
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +35,16 @@ LATE_READ_SHARE = 0.25
 # and whether the device applied each command of that stretch in its period is not known:
 # those rows and the first sample after them break the log.
 MAX_STALE_READS = 1
+
+
+MAX_LOG_BYTES = 256 << 20
+"""The largest log read (checked by size before a byte is read): 256 MiB is ~1.7 M rows of a
+daemon log at ~160 bytes a row, 28 min at 1 kHz, more than any identification run needs (the
+shipped `identify` scenario lasts a minute); the fit holds ~3x the file in memory (the lines,
+then the table), so this keeps it under 1 GB."""
+MAX_LINE_BYTES = 64 << 10
+"""A row is ~160 bytes (a metadata line a few hundred): a "line" longer than this is not a log
+of rtctl's (a sparse file of zeros has no newline at all) and is refused as it is read."""
 
 
 class LogError(ValueError):
@@ -75,10 +86,15 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from None
     with fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size > MAX_LOG_BYTES:
+            raise LogError(f"{path}: {size} bytes, larger than the {MAX_LOG_BYTES >> 20} MiB a log may be")
         try:
             header: list[str] | None = None
             lines = []
-            for line in fh:
+            for line in iter(lambda: fh.readline(MAX_LINE_BYTES + 1), ""):
+                if len(line) > MAX_LINE_BYTES:
+                    raise LogError(f"{path}: a line longer than {MAX_LINE_BYTES} characters: not a CSV log")
                 s = line.strip()
                 if not s or s.startswith("#"):
                     continue
@@ -191,6 +207,12 @@ def check_excitation(log: IdentLog, *, resolution_m: float, current_limit_a: flo
     if n * log.period_s < min_duration_s:
         raise LogError(f"{log.source}: too short: {n * log.period_s:.3g} s of usable cycles, "
                        f"need at least {min_duration_s:g} s")
+    over = np.abs(log.u_a) > 1.001 * current_limit_a    # the loop never applies more; 0.1 %: the log's rounding
+    if over.any():
+        k = int(np.argmax(over))
+        raise LogError(f"{log.source}: {int(over.sum())} rows with a current beyond the limit "
+                       f"{current_limit_a / MA:g} mA (the first at t = {log.t_s[k]:g} s: "
+                       f"{log.u_a[k] / MA:.4g} mA); not a log of this config's valve")
     u, y = log.u_a[v], log.y_m[log.compared]
     saturated = np.abs(u) >= 0.99 * current_limit_a
     if float(saturated.mean()) > 0.5:
