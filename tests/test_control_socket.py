@@ -216,18 +216,28 @@ def daemon(tmp_path_factory):
     ({"cmd": "reference", "position_mm": 10, "scenario": "step"}, "exactly one of"),
     ({"cmd": "reference", "position_mm": "ten"}, "must be a number"),
     ({"cmd": "reference", "position_mm": 80.0}, "outside the stroke 0..75 mm"),
-    ({"cmd": "reference", "scenario": "no-such"}, "unknown scenario 'no-such'"),
     ({"cmd": "reset"}, "not in fault"),
 ])
 def test_daemon_rejects_bad_requests_before_the_loop(daemon, req, words):
     sup = daemon.supervisor
     initial = sup._reference  # the start-up hold, posted at construction
     with pytest.raises(RequestError) as e:
-        reply = daemon.requests.handle(req)
-        if isinstance(reply, Future):   # a scenario: read in a child process, off the server's thread
-            reply.result(timeout=60)
+        daemon.requests.handle(req)
     assert words in str(e.value) and "\n" not in str(e.value)
     assert sup._switch is None and sup._reset is None and sup._reference is initial
+
+
+@pytest.mark.process
+def test_daemon_refuses_an_unknown_scenario_from_the_readers_child(daemon):
+    """A scenario is read in a child process (rtctl/daemon/scenario_reader.py): the handler's
+    Future holds the refusal, and nothing reaches the loop."""
+    sup = daemon.supervisor
+    initial = sup._reference
+    reply = daemon.requests.handle({"cmd": "reference", "scenario": "no-such"})
+    assert isinstance(reply, Future)
+    with pytest.raises(RequestError, match="unknown scenario 'no-such'"):
+        reply.result(timeout=60)
+    assert sup._reference is initial
 
 
 def test_daemon_status_fields(daemon):

@@ -24,7 +24,7 @@ MAX_YAML_BYTES = 256 * 1024
 """The largest YAML file read (config, scenario, overlay). The largest shipped one is 21 kB
 (configs/testbed.yaml); a scenario is ~2 kB, long set-point lists belong in a profile CSV.
 PyYAML's pure-Python parser reads ~110-150 kB/s on the 2-core test machine
-(`scripts/bench yaml`), so the largest accepted file costs ~2 s of parsing, not the 81 s a
+(docs/daemon.md, "Limits"), so the largest accepted file costs ~2 s of parsing, not the 81 s a
 1 MiB file took."""
 MAX_YAML_NODES = MAX_YAML_BYTES // 2
 """The most nodes a YAML document may hold once its aliases are expanded. Without aliases a

@@ -25,8 +25,8 @@ MAX_FREQUENCY_HZ = 1000.0
 MAX_OMEGA_RAD_S = 2.0 * 3.141592653589793 * MAX_FREQUENCY_HZ
 MAX_FORCE_N = 1e6
 MAX_MULTISINE_COMPONENTS = 64
-"""A multisine's tones: the loop samples every one each cycle (~0.3 us a tone, `scripts/bench
-multisine`), and 64 cost ~19 us, 4 % of the 500 us period at the envelope's top rate of
+"""A multisine's tones: the loop samples every one each cycle (~0.3 us a tone, measured as
+docs/daemon.md says), and 64 cost ~19 us, 4 % of the 500 us period at the envelope's top rate of
 2 kHz; 2000 tones took 0.6 ms, more than a 1 kHz period, and the daemon faulted on
 overruns. An identification excitation needs a tone a frequency decade or so (the shipped
 `identify` scenario uses 9)."""
