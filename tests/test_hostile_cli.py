@@ -103,14 +103,15 @@ def test_fuzz_numeric_arguments(capsys, value, which):
 @given(rate=st.sampled_from(["50", "333.3", "1000", "5000", "20000"]),
        start=st.sampled_from(["0", "0.05", "3600"]))
 def test_accepted_arguments_give_a_run_that_ends(rate, start):
-    """What the parser accepts runs (in process) and ends: a 0.2 s tracking run."""
+    """What the parser accepts runs (in process) and ends: a 0.2 s tracking run. A fault
+    injected at or after the run's end would never happen: exit 2 before the run (issue 22 row 20)."""
     from rtctl.cli import main
 
     with hostile("cli: accepted numbers run"):
         t0 = time.monotonic()
         rc = main(["hil", "--scenario", "tracking", "--rate-hz", rate, "--duration-s", "0.2",
                    "--inject", f"jump@{start}", "--json"])
-        assert rc in (0, 4) and time.monotonic() - t0 < 60.0
+        assert rc in ((2,) if float(start) >= 0.2 else (0, 4)) and time.monotonic() - t0 < 60.0
 
 
 def test_as_a_user_runs_it():

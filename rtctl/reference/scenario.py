@@ -97,6 +97,22 @@ def _tone(r: Reader, kind: str, spec: dict[str, Any]) -> None:
     spec["ramp_s"] = r.number("ramp_s", 0.0, ge=0.0, le=MAX_TIME_S)
 
 
+def _setpoints(r: Reader, spec: dict[str, Any]) -> None:
+    """A set-point list's keys into `spec`; its moves must not overlap (min_snap.Setpoints)."""
+    times = r.numbers("times_s")
+    positions = [x * MM for x in r.numbers("positions_mm")]
+    if len(times) != len(positions):
+        raise r.error("positions_mm", f"needs one entry per time ({len(times)}), got {len(positions)}")
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise r.error("times_s", "must be strictly increasing")
+    spec["times_s"], spec["positions_m"] = times, positions
+    spec["transition_s"] = r.number("transition_s", gt=0.0, le=MAX_TIME_S)
+    for a, b in zip(times, times[1:]):
+        if b - a < spec["transition_s"]:
+            raise r.error("times_s", f"set-points at {a:g} s and {b:g} s are closer than "
+                                     f"transition_s ({spec['transition_s']:g} s)")
+
+
 def _reference(r: Reader, base: Path) -> dict[str, Any]:
     kind = r.string("type", choices=REFERENCE_TYPES)
     spec: dict[str, Any] = {"type": kind}
@@ -135,18 +151,7 @@ def _reference(r: Reader, base: Path) -> dict[str, Any]:
         spec["x_min_m"] = spec["center_m"] - sum(spec["amplitudes_m"])
         spec["x_max_m"] = spec["center_m"] + sum(spec["amplitudes_m"])
     elif kind == "setpoints":
-        times = r.numbers("times_s")
-        positions = [x * MM for x in r.numbers("positions_mm")]
-        if len(times) != len(positions):
-            raise r.error("positions_mm", f"needs one entry per time ({len(times)}), got {len(positions)}")
-        if any(b <= a for a, b in zip(times, times[1:])):
-            raise r.error("times_s", "must be strictly increasing")
-        spec["times_s"], spec["positions_m"] = times, positions
-        spec["transition_s"] = r.number("transition_s", gt=0.0, le=MAX_TIME_S)
-        for a, b in zip(times, times[1:]):   # moves must not overlap (reference.min_snap.Setpoints)
-            if b - a < spec["transition_s"]:
-                raise r.error("times_s", f"set-points at {a:g} s and {b:g} s are closer than "
-                                         f"transition_s ({spec['transition_s']:g} s)")
+        _setpoints(r, spec)
     else:  # csv
         path = Path(r.string("path"))
         spec["path"] = str(path if path.is_absolute() else base / path)
