@@ -210,3 +210,17 @@ def test_envelope_options_are_checked_before_any_run(args, message):
     p = run_main("robustness", *args)
     assert p.returncode == 2 and message in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) <= 2
+
+
+def test_under_the_envelopes_sustained_load_the_hold_takes_over_without_a_bump():
+    """Holding 37.5 mm under 4.95 kN (0.7 of stall) the controller's current (~4.6 mA) lies within
+    the hold's 5 mA clamp: the device's integral starts from it, and the nozzle stays where it
+    went safe (an empty integral let the load push it 1.2 mm before the hold caught up)."""
+    cfg = shipped_config()
+    sc = load_scenario("hold-loaded", cfg.plant.stroke_m)
+    for kind in ("jump", "link-loss", "stale"):
+        (spec,) = parse_faults([f"{kind}@2.0"])
+        run = run_hil(cfg, sc, "pid", faults=(spec,))
+        out = injection_outcome(cfg, run, spec)
+        assert out["outcome"] == "fault" and out["window_s"] >= 10.0 - 1e-9, out
+        assert out["excursion_mm"] <= 0.05, out

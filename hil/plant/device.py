@@ -67,7 +67,7 @@ class DeviceCore:
                  "watchdog_trips", "repeats", "cmd_seq", "last_cmd_s", "_last_seq", "injected",
                  "stalled", "fb_seq", "frame_counts", "frame_seq", "frame_echo", "frame_faults",
                  "frame_time_s", "frame_valid", "_sent", "_frozen", "_jump", "safe_action", "_res_m",
-                 "_target_m", "_integral_a", "_clock_s")
+                 "_target_m", "_integral_a", "_clock_s", "_enabled_a")
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, *, safe_current_a: float = 0.0,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, on_state: StateListener | None = None,
@@ -112,6 +112,7 @@ class DeviceCore:
         self._clock_s: float | None = None     # the spoilt device time (clock-freeze, clock-rewind)
         self._target_m: float | None = None    # the safe action's position target
         self._integral_a = 0.0                  # its integral term
+        self._enabled_a = self.safe_current_a   # the last current applied while ENABLED
 
     @property
     def lock(self) -> bool:
@@ -145,7 +146,6 @@ class DeviceCore:
                 self.latched = 0
         if new == STATE_ENABLED:
             self._target_m = None       # the next safe state holds where it then is
-            self._integral_a = 0.0
             rated = self.rated_current_a
             if -rated <= current_a <= rated:
                 if self.live_faults & FAULT_OVERCURRENT:
@@ -154,6 +154,7 @@ class DeviceCore:
                 self.live_faults |= FAULT_OVERCURRENT
                 current_a = math.copysign(rated, current_a)
             self.current_a = current_a
+            self._enabled_a = current_a
         else:
             self.live_faults &= ~FAULT_OVERCURRENT
             self.current_a = self.safe_current_a
@@ -195,14 +196,18 @@ class DeviceCore:
             return
         x = reading * self._res_m
         target = self._target_m
+        lim = sa.limit_a
         if target is None:
             target = x                  # the position held at the moment it went safe
+            # bumpless from a current the hold could apply itself (one that held a load); a larger
+            # one drove a move or a runaway, and the integral starts empty
+            held = self._enabled_a - null
+            self._integral_a = held if -lim <= held <= lim else 0.0
         if sa.action == CENTER:
             step = sa.center_rate_m_s * period_s
             target += max(-step, min(step, self._mid_counts * self._res_m - target))
         self._target_m = target
         e = target - x
-        lim = sa.limit_a
         integral = max(-lim, min(lim, self._integral_a + sa.integral_a_per_m_s * e * period_s))
         self._integral_a = integral     # clamped: no wind-up beyond what the output may use
         i = null + max(-lim, min(lim, sa.gain_a_per_m * e + integral))
