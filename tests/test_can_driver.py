@@ -112,6 +112,31 @@ def test_other_nodes_and_malformed_frames(channel):
         assert st.extra["foreign_frames"] >= 1 and st.decode_errors == 1
 
 
+def test_a_second_host_commanding_the_same_node_is_a_link_fault(channel):
+    """Issue 22 row 16: another host's COMMAND frames to this node (two masters on one valve: the
+    DSP applies whichever came last) were only counted. Now the read fails, naming them, and the
+    loop latches a link fault with the valve safe; commands to other nodes stay harmless."""
+    from rtctl.drivers.base import DriverIOError
+
+    name, _ = channel
+    with can.Bus(interface="virtual", channel=name) as other, \
+            CanDriver("virtual", name, node_id=NODE) as d:
+        spin(d, 10, 0.0, enable=False)
+        cmd = bytearray(protocol.COMMAND.length)
+        protocol.pack_command(cmd, 0, 77, True, 0.005)
+        other.send(can.Message(arbitration_id=protocol.can_id(NODE + 1, protocol.CMD_COMMAND),
+                               is_extended_id=False, data=bytes(cmd)))
+        time.sleep(0.01)
+        d.read()                                   # another node's command: not ours to judge
+        assert d.status().extra["rival_commands"] == 0
+        other.send(can.Message(arbitration_id=protocol.can_id(NODE, protocol.CMD_COMMAND),
+                               is_extended_id=False, data=bytes(cmd)))
+        time.sleep(0.01)
+        with pytest.raises(DriverIOError, match="another host sends COMMAND frames to this device"):
+            d.read()
+        assert d.status().extra["rival_commands"] == 1
+
+
 def test_open_errors_are_one_line_driver_init_errors():
     with pytest.raises(DriverInitError) as exc:
         CanDriver("no-such-interface", "x").open()

@@ -216,6 +216,10 @@ def daemon(tmp_path_factory):
     ({"cmd": "reference", "position_mm": 10, "scenario": "step"}, "exactly one of"),
     ({"cmd": "reference", "position_mm": "ten"}, "must be a number"),
     ({"cmd": "reference", "position_mm": 80.0}, "outside the stroke 0..75 mm"),
+    # issue 22 row 15: inside a soft zone the clip holds the current and the PID winds up
+    ({"cmd": "reference", "position_mm": 0.0}, "lies in a soft zone; the usable stroke is 1.5..73.5 mm"),
+    ({"cmd": "reference", "position_mm": 75.0}, "lies in a soft zone"),
+    ({"cmd": "reference", "position_mm": 1.49}, "lies in a soft zone"),
     ({"cmd": "reset"}, "not in fault"),
 ])
 def test_daemon_rejects_bad_requests_before_the_loop(daemon, req, words):

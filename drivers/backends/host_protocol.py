@@ -68,6 +68,7 @@ class ProtocolDriver(Driver):
         self._status = DriverStatus(name=self.name)
         self._cmd = bytearray(COMMAND.length)
         self._tx_time = [0.0] * (_CMD_SEQ.mask + 1)   # send time per command seq, for the RTT
+        self._tx_word = [-1] * (_CMD_SEQ.mask + 1)    # the command sent per seq: its echo is no rival
         self._reset_session()
 
     # -- transport hooks --------------------------------------------------------------
@@ -112,6 +113,7 @@ class ProtocolDriver(Driver):
         self.version: tuple[int, int, int, int] | None = None
         self.params: dict[int, float] = {}
         self.foreign_frames = 0
+        self.rival_commands = 0     # COMMAND frames to this device that this host did not send
 
     def open(self) -> None:
         if self._status.open:
@@ -178,6 +180,10 @@ class ProtocolDriver(Driver):
         now = time.monotonic()
         fb.fresh = False
         self._poll(now)
+        if self.rival_commands:
+            # two masters on one valve: the device applies whichever command came last
+            raise DriverIOError(f"{self._describe()}: another host sends COMMAND frames to this device "
+                                f"({self.rival_commands} seen): two masters on one valve")
         fb.age_s = now - self._fb_rx_s if now >= self._fb_rx_s else 0.0
         return fb
 
@@ -188,6 +194,7 @@ class ProtocolDriver(Driver):
         pack_command(self._cmd, 0, seq, enable, current_a)
         self._cmd_seq = seq
         self._tx_time[seq] = time.monotonic()
+        self._tx_word[seq] = int.from_bytes(self._cmd, "little")
         self._send(CMD_COMMAND, self._cmd)
         self._status.frames_tx += 1
 
@@ -212,6 +219,7 @@ class ProtocolDriver(Driver):
         ex["rtt_s"] = self.rtt_s
         ex["feedback_lost"] = float(self._fb_lost)
         ex["foreign_frames"] = float(self.foreign_frames)
+        ex["rival_commands"] = float(self.rival_commands)
         ex["resolution_m"] = self._resolution_m
         return st
 
@@ -262,9 +270,11 @@ class ProtocolDriver(Driver):
         elif cmd_id == CMD_PARAM_VALUE:
             v = PARAM_VALUE.decode(payload)
             self.params[int(v["param_id"])] = float(v["value"])
-        else:           # a host-to-DSP message: another host on the link
+        else:           # a host-to-DSP message: this host's own echoed, or another host's
             self._status.frames_rx -= 1
             self.foreign_frames += 1
+            if cmd_id == CMD_COMMAND and self._tx_word[_CMD_SEQ.raw(w)] != w:
+                self.rival_commands += 1
 
     @property
     def cmd_seq(self) -> int:

@@ -132,6 +132,12 @@ class ControlRequests:
             raise RequestError(f'reference: "position_mm" must be a number, got {x!r}')
         if not 0.0 <= x * MM <= stroke:
             raise RequestError(f"reference: {x:g} mm is outside the stroke 0..{stroke / MM:g} mm")
+        # inside a soft zone the output limits clip every current towards the end stop: the
+        # set-point could never be reached, and an integrator would wind up against the clip
+        lo, hi = self.daemon.config.safety.soft_stroke_min_m, self.daemon.config.safety.soft_stroke_max_m
+        if not lo <= x * MM <= hi:
+            raise RequestError(f"reference: {x:g} mm lies in a soft zone; the usable stroke is "
+                               f"{lo / MM:g}..{hi / MM:g} mm (safety.soft_stroke_min_mm/max_mm)")
         return ReferenceProgram(x * MM, self.cfg.setpoint_speed_m_s)
 
     def _scenario(self, name: str) -> tuple[ReferenceProgram, DisturbanceParams]:
