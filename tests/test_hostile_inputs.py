@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import CONFIGS, ROOT, hostile, run_cli, run_main, shipped_config, write_recorder_csv
 from rtctl.core.schema import MAX_YAML_BYTES
@@ -146,3 +147,18 @@ def test_a_plot_format_matplotlib_does_not_write_and_a_fault_after_the_run(tmp_p
             proc = run_cli("hil", "--scenario", "step", *args)
             one_line_2(proc, words)
             assert not (tmp_path / "x.txt").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["identify", "no-such-log.csv", "--model-out", "/proc/rtctl-model.yaml"],
+    ["hil", "--scenario", "step", "--controller", "pid", "--plot", "/proc/rtctl-run.png"],
+    ["robustness", "--samples", "2", "--write-variant", "0", "/proc/rtctl-variant.yaml"],
+])
+def test_an_output_in_a_directory_nothing_can_be_created_in_is_refused_before_any_work(args):
+    """Issue 22 row 13: as root `os.access` says yes to any directory, so an output was refused
+    only after the work (identify after ~17 s). A file is now created and removed there first;
+    /proc takes no new file from anyone, root included. (identify's log does not exist: the
+    output is judged before it is read.)"""
+    p = run_main(*args)
+    assert p.returncode == 2 and "is not writable" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1

@@ -55,7 +55,21 @@ def check_output_path(path: str | os.PathLike[str], what: str, *, overwrite: boo
             raise ConfigError(f"{what} {p}: not writable")
     elif not os.access(parent, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} {p}: directory {parent} is not writable")
+    else:
+        _probe(parent, what, p)    # root passes os.access on a directory nothing can be created in
     return p
+
+
+def _probe(parent: Path, what: str, p: Path) -> None:
+    """Create and remove a file in `parent`: the one proof that the output can be written there."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=".rtctl-probe-"):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{what} {p}: directory {parent} is not writable "
+                          f"({exc.strerror or type(exc).__name__})") from None
 
 
 def check_output_dir(path: str | os.PathLike[str], what: str) -> Path:
