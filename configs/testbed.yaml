@@ -20,7 +20,10 @@ limits:
   hold_bandwidth_rad_s: 10.0         # the hold's double pole: k_p = 2 w / K_v = 2.54 mA/mm, k_i = w^2 / K_v
                                      # = 12.7 mA/(mm s), K_v = 7.89 mm/s per mA; far below the hydraulic
                                      # mode (2800 rad/s) and any loop rate 250-2000 Hz
-  hold_limit_share: 0.25             # |i - null| <= 5 mA: a wrong sign or a broken encoder cannot slam
+  hold_limit_share: 1.0              # |i - null| up to the rating: the envelope's sustained load (0.7 of
+                                     # stall) needs 4.6 mA on the documented rig and more than the rating
+                                     # on the set's leakiest (i_hold 33 mA, docs/safety.md); at 0.25 (5 mA)
+                                     # the hold let the load push 11 of 23 rigs into an end stop
   center_rate_mm_s: 10.0             # center: the target's slew (mid-stroke from an end in 3.75 s)
 
 # The simulated plant: the truth the HIL simulator integrates (docs/model.md section 1).

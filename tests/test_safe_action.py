@@ -24,6 +24,7 @@ from tests.support.dsp import DspProcess, spin
 
 CONFIG_PATH = Path(__file__).resolve().parents[1] / "configs" / "testbed.yaml"
 CFG = load_config("testbed")
+DT = 1e-3
 X_MID = 0.0375
 LOAD_N = 3000.0
 KV = third_order_model(CFG.model).velocity_gain_m_s_per_a
@@ -39,7 +40,7 @@ def test_the_config_derives_the_hold_law_from_the_valve_gain():
     assert sa.action == HOLD
     assert sa.gain_a_per_m == pytest.approx(2 * 10.0 / KV)          # 2.54 mA/mm
     assert sa.integral_a_per_m_s == pytest.approx(100.0 / KV)       # 12.7 mA/(mm s)
-    assert sa.limit_a == pytest.approx(0.25 * CFG.model.rated_current_a)
+    assert sa.limit_a == pytest.approx(1.0 * CFG.model.rated_current_a)    # the envelope's load needs it
 
 
 def loaded_run(action: int, fault: str) -> tuple[float, float]:
@@ -202,3 +203,26 @@ def test_the_config_accepts_the_actions_and_refuses_the_rest(tmp_path, line, ok)
     else:
         with pytest.raises(ConfigError, match=f"limits.{key}"):
             load_config(str(path))
+
+
+def test_the_hold_takes_over_the_current_of_a_still_piston_only():
+    """The device core watches its own reading while ENABLED: a piston that stayed within
+    TAKEOVER_BAND_M for the take-over window (1 / w_h) held a load, and the hold's integral starts
+    from its current; a moving piston's current drove the move, and the integral starts empty."""
+    from rtctl.hil.plant.device import TAKEOVER_BAND_M, DeviceCore
+    from rtctl.drivers.wire.protocol import STATE_IDLE
+
+    sa = CFG.limits.safe_action
+    res = CFG.encoder.resolution_m
+    for moving, expect in ((False, 0.004), (True, 0.0)):
+        dev = DeviceCore(CFG.plant, CFG.encoder, safe_action=sa)
+        steps = round(1.5 * sa.takeover_window_s / DT)
+        for k in range(steps):
+            dev.command(k + 1, True, 0.004, k * DT)
+            counts = 3750 + (round(k * 0.1e-3 / res) if moving else 0)    # 100 mm/s, or still
+            dev.safe_output(counts, DT)
+        dev.command(steps + 1, False, 0.0, steps * DT)
+        assert dev.state == STATE_IDLE
+        dev.safe_output(counts, DT)
+        assert dev._integral_a == pytest.approx(expect), moving
+    assert TAKEOVER_BAND_M / sa.takeover_window_s == pytest.approx(0.01)   # 10 mm/s

@@ -46,6 +46,11 @@ _CLOCK_FAULTS = F.CLOCK_FREEZE | F.CLOCK_REWIND
 # far below the resolution of any wall clock the virtual DSP runs on.
 TIME_TOLERANCE_S = 1e-9
 
+# The hold takes over the last current of a piston that moved less than this within its
+# take-over window (1 / w_h, SafeAction.takeover_window_s): 10 mm/s at 10 rad/s, whose own
+# settling the hold overshoots by v / (e w_h) < 0.4 mm. A faster piston was moving or running away.
+TAKEOVER_BAND_M = 1e-3
+
 # What feedback() made of a sample.
 NO_FRAME, NEW_FRAME, REPEATED_FRAME = 0, 1, 2
 
@@ -67,7 +72,7 @@ class DeviceCore:
                  "watchdog_trips", "repeats", "cmd_seq", "last_cmd_s", "_last_seq", "injected",
                  "stalled", "fb_seq", "frame_counts", "frame_seq", "frame_echo", "frame_faults",
                  "frame_time_s", "frame_valid", "_sent", "_frozen", "_jump", "safe_action", "_res_m",
-                 "_target_m", "_integral_a", "_clock_s", "_enabled_a")
+                 "_target_m", "_integral_a", "_clock_s", "_enabled_a", "_anchor", "_still_s")
 
     def __init__(self, plant: HydraulicParams, encoder: EncoderParams, *, safe_current_a: float = 0.0,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, on_state: StateListener | None = None,
@@ -113,6 +118,8 @@ class DeviceCore:
         self._target_m: float | None = None    # the safe action's position target
         self._integral_a = 0.0                  # its integral term
         self._enabled_a = self.safe_current_a   # the last current applied while ENABLED
+        self._anchor = None                      # stillness: a reading, and how long the piston
+        self._still_s = 0.0                      # has stayed within TAKEOVER_BAND_M of it
 
     @property
     def lock(self) -> bool:
@@ -185,8 +192,12 @@ class DeviceCore:
 
     def safe_output(self, counts: int, period_s: float) -> None:
         """Outside ENABLED: the safe action's valve current for the coming period, from the
-        device's own reading `counts` (as spoilt by an injected encoder fault)."""
-        if self.state == STATE_ENABLED or self.stalled:
+        device's own reading `counts` (as spoilt by an injected encoder fault). In ENABLED: how
+        long the piston has been still (the hold takes over a still piston's current)."""
+        if self.stalled:
+            return
+        if self.state == STATE_ENABLED:
+            self._watch_still(counts, period_s)
             return
         sa = self.safe_action
         null = self.safe_current_a
@@ -199,10 +210,10 @@ class DeviceCore:
         lim = sa.limit_a
         if target is None:
             target = x                  # the position held at the moment it went safe
-            # bumpless from a current the hold could apply itself (one that held a load); a larger
-            # one drove a move or a runaway, and the integral starts empty
-            held = self._enabled_a - null
-            self._integral_a = held if -lim <= held <= lim else 0.0
+            # bumpless from the current that held a still piston (a load); a moving one's drove a
+            # move or a runaway, and the integral starts empty
+            held = max(-lim, min(lim, self._enabled_a - null))
+            self._integral_a = held if self._still_s >= sa.takeover_window_s else 0.0
         if sa.action == CENTER:
             step = sa.center_rate_m_s * period_s
             target += max(-step, min(step, self._mid_counts * self._res_m - target))
@@ -213,6 +224,18 @@ class DeviceCore:
         i = null + max(-lim, min(lim, sa.gain_a_per_m * e + integral))
         rated = self.rated_current_a
         self.current_a = max(-rated, min(rated, i))
+
+    def _watch_still(self, counts: int, period_s: float) -> None:
+        """Time the reading has stayed within TAKEOVER_BAND_M of an anchor (0 when invalid)."""
+        reading = self._reading(counts)
+        if reading is None:
+            self._anchor, self._still_s = None, 0.0
+            return
+        anchor = self._anchor
+        if anchor is None or abs(reading - anchor) * self._res_m > TAKEOVER_BAND_M:
+            self._anchor, self._still_s = reading, 0.0
+        else:
+            self._still_s += period_s
 
     def _reading(self, counts: int) -> int | None:
         """The device's own encoder reading under the injected faults; None when invalid."""

@@ -21,7 +21,7 @@ SAFE_ACTIONS = {"zero-current": ZERO_CURRENT, "hold": HOLD, "center": CENTER}
 SAFE_ACTION_NAMES = {v: k for k, v in SAFE_ACTIONS.items()}
 
 HOLD_BANDWIDTH_RAD_S = 10.0     # well below the hydraulic mode (~ sqrt(a2)) and the host loop's
-HOLD_LIMIT_SHARE = 0.25         # of rated current: a wrong sign or a broken encoder cannot slam
+HOLD_LIMIT_SHARE = 1.0          # of rated current: what a load of the envelope needs (docs/safety.md)
 CENTER_RATE_M_S = 0.01          # the centre target's slew: 37.5 mm take 3.75 s
 
 
@@ -38,6 +38,11 @@ class SafeAction:
     @property
     def name(self) -> str:
         return SAFE_ACTION_NAMES[self.action]
+
+    @property
+    def takeover_window_s(self) -> float:
+        """1 / omega_hold = k_p / (2 k_i): a piston still this long held a load (inf without a hold)."""
+        return self.gain_a_per_m / (2.0 * self.integral_a_per_m_s) if self.integral_a_per_m_s > 0.0 else float("inf")
 
     @classmethod
     def derive(cls, name: str, velocity_gain_m_s_per_a: float, rated_current_a: float, *,
