@@ -149,12 +149,16 @@ def test_loopback_stale_and_frozen_encoder():
     loopback_row("stale (same frame)", row)
     # Within the shipped envelope no current proves a still reading frozen (a held 4.95 kN load
     # needs 33 mA at the set's worst corner: tests/test_safety.py); during a move the runaway
-    # tracking bound catches it, once the reference has settled and 200 ms have passed.
+    # tracking bound catches it, once the reference has settled and 200 ms have passed: within
+    # the bound docs/safety.md documents for it (rtctl.studies.envelope_faults)
+    from rtctl.studies.envelope_faults import detection_bound_s
+
     assert not BOUNDS.freeze_possible
     run = hil("freeze@0.3", duration_s=1.5)
     row = tripped(run, "runaway")
     assert row["cause"].startswith("runaway: tracking-error of pid")
-    assert round(CFG.safety.runaway_error_s / PERIOD) <= row["cycles_to_detect"] <= 700
+    bound = round(detection_bound_s(CFG, "freeze", PERIOD) / PERIOD)
+    assert round(CFG.safety.runaway_error_s / PERIOD) <= row["cycles_to_detect"] <= bound
     assert row["safe_after_detection"] == 0
     loopback_row("freeze (runaway bound)", row)
 
