@@ -97,6 +97,10 @@ def test_identify_cli_writes_a_config_overlay_the_checker_accepts(logs, tmp_path
     assert "bulk_modulus_pa" in res["not_identified"]
     assert {Path(f).name for f in res["files"]} == {"model.yaml", "residuals.png", "validation.png"}
     model = out / "model.yaml"
+    # the base by its shipped name, not a path into this installation (breaks on a reinstall)
+    assert "\nextends: testbed.yaml\n" in model.read_text()
+    again = run_cli("identify", str(logs["run"]), "--out", str(out))   # refused before the fit
+    assert again.returncode == 2 and ": exists; refusing to overwrite" in again.stderr
     check = run_cli("check-config", str(model))
     assert check.returncode == 0, check.stderr
     cfg = load_config(model)

@@ -146,3 +146,28 @@ def read_json(path: str, what: str = "") -> object:
         raise ConfigError(f"{name}: cannot read: {exc.strerror or exc}") from None
     except (UnicodeDecodeError, ValueError) as exc:   # JSONDecodeError is a ValueError
         raise ConfigError(f"{name}: not JSON: {exc}") from None
+
+
+# -- outputs: one policy (an existing file is refused unless --overwrite), checked before any work
+
+def add_overwrite_arg(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--overwrite", action="store_true", help=f"replace existing output files ({what}); "
+                   "without it an existing file is refused before any work")
+
+
+def check_output_file(path: str | Path, what: str, overwrite: bool) -> Path:
+    """`path` can be created (or, with `overwrite`, replaced): ConfigError (one line) if not."""
+    from rtctl.telemetry.logfile import check_output_path
+
+    return check_output_path(path, what, overwrite=overwrite)
+
+
+def check_output_files(directory: str | Path, names: list[str], what: str, overwrite: bool) -> Path:
+    """Directory `directory` (created if needed) can take the files `names`: each is new, or
+    `overwrite` is given. ConfigError (one line, naming the first existing file) if not."""
+    from rtctl.telemetry.logfile import check_output_dir
+
+    d = check_output_dir(directory, what)
+    for name in names:
+        check_output_file(d / name, what, overwrite)
+    return d

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, add_rate_arg, load
+from rtctl.commands.common import add_config_arg, add_overwrite_arg, add_rate_arg, load
 from rtctl.core.text import dump_json
 
 
@@ -18,21 +18,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_rate_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object keyed by controller")
     p.add_argument("--out", metavar="DIR", help="write PNG figures and a Markdown report to DIR")
+    add_overwrite_arg(p, "the --out files")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    from rtctl.controllers import CONTROLLER_NAMES
     from rtctl.core.exit_codes import EXIT_FAULT
-    from rtctl.studies.compare import as_json, run_compare, table, write_outputs
+    from rtctl.studies.compare import as_json, output_names, run_compare, table, write_outputs
     from rtctl.reference.scenario import load_scenario
 
     config = load(args)
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
     if args.out:   # before the runs: a figure that cannot be drawn or written costs no run
-        from rtctl.telemetry.logfile import check_output_dir
+        from rtctl.commands.common import check_output_files
         from rtctl.studies.plotting import require_matplotlib
         require_matplotlib("--out")
-        check_output_dir(args.out, "--out")
+        names = output_names(scenario.name, args.rate_hz or config.loop.rate_hz, list(CONTROLLER_NAMES))
+        check_output_files(args.out, names, "--out", args.overwrite)
     runs = run_compare(config, scenario, rate_hz=args.rate_hz)
     if args.json:
         print(dump_json(as_json(runs)))

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import add_config_arg, add_controller_arg, add_duration_arg, add_rate_arg, load
+from rtctl.commands.common import (add_config_arg, add_controller_arg, add_duration_arg, add_overwrite_arg,
+                                   add_rate_arg, load)
 from rtctl.core.text import dump_json, format_figure
 
 
@@ -23,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.add_argument("--log", metavar="CSV", help="write one row per cycle (`#` metadata lines, then the "
                    "columns of the daemon's log; an existing file is refused unless --overwrite)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --log file")
+    add_overwrite_arg(p, "--log, --plot")
     p.add_argument("--plot", metavar="PNG", help="plot reference, position, error and current "
                    "(needs the [plot] extra: matplotlib)")
     p.add_argument("--inject", metavar="FAULT@SECONDS[:DURATION]", action="append", default=[],
@@ -51,10 +52,10 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, config.plant.stroke_m)
     # Every output checked (and the log created) before the run: a bad path costs no run.
     if args.plot:
-        from rtctl.telemetry.logfile import check_output_path
+        from rtctl.commands.common import check_output_file
         from rtctl.studies.plotting import require_matplotlib
         require_matplotlib("--plot")
-        check_output_path(args.plot, "plot", overwrite=True)
+        check_output_file(args.plot, "--plot", args.overwrite)
     run = _run_logged(args, config, scenario)
     if args.plot:
         from rtctl.studies.plotting import plot_runs

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rtctl.commands.common import add_overwrite_arg
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="fit the valve and cylinder model to a logged run (grey box)",
@@ -22,6 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR|YAML", help="directory for the residual plots (and model.yaml "
                    "when --model-out is not given); a path ending in .yaml is taken as --model-out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_overwrite_arg(p, "--model-out, the --out files")
     p.set_defaults(func=main)
 
 
@@ -44,14 +47,15 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
     if model is not None and model.is_dir():
         raise ConfigError(f"--model-out {model}: is a directory")
     # before the fit: an output that cannot be written costs no fit
+    from rtctl.commands.common import check_output_file, check_output_files
+
     if plots is not None:
         from rtctl.studies.plotting import require_matplotlib
-        from rtctl.telemetry.logfile import check_output_dir
         require_matplotlib("--out")
-        check_output_dir(plots, "--out")
+        check_output_files(plots, ["residuals.png"] + (["validation.png"] if args.validate else []), "--out",
+                           args.overwrite)
     if model is not None:
-        from rtctl.telemetry.logfile import check_output_path
-        check_output_path(model, "--model-out" if args.model_out else "--out", overwrite=True)
+        check_output_file(model, "--model-out" if args.model_out else "--out", args.overwrite)
     return model, plots
 
 

@@ -7,7 +7,7 @@ import shlex
 import sys
 
 from rtctl.commands.common import (add_config_arg, add_duration_arg, add_rate_arg, add_samples_arg, add_seed_arg,
-                                   add_workers_arg, load, positive_float)
+                                   add_overwrite_arg, add_workers_arg, load, positive_float)
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.text import dump_json, format_figure
 
@@ -41,6 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "--seed) alone, or 'nominal', and print its factors and every run's summary")
     p.add_argument("--write-variant", nargs=2, metavar=("K", "FILE"),
                    help="write sample K as a config FILE for `rtctl hil --config` (and its scenarios)")
+    add_overwrite_arg(p, "the --out files, --write-variant")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=main)
 
@@ -70,10 +71,10 @@ def main(args: argparse.Namespace) -> int:
     if args.write_variant:
         return _write_variant(args, config, scenarios)
     if args.out:   # before the campaign: a report that cannot be written costs no run
+        from rtctl.commands.common import check_output_files
         from rtctl.studies.plotting import require_matplotlib
-        from rtctl.telemetry.logfile import check_output_dir
         require_matplotlib("--out")
-        check_output_dir(args.out, "--out")
+        check_output_files(args.out, ["report.md", "campaign.json", "samples.csv"], "--out", args.overwrite)
     if args.dask:
         from rtctl.studies.robustness import _import_distributed
         try:
@@ -161,7 +162,7 @@ def _write_variant(args, config, scenarios) -> int:
 
     spec, path = args.write_variant
     variant = select_variant(config, scenarios[0], spec, args.samples, args.seed)
-    check_output_path(path, "--write-variant", overwrite=True)
+    check_output_path(path, "--write-variant", overwrite=args.overwrite)
     written = write_variant(config, scenarios, variant, path)
     scen = [str(p) for p in written[1:]] or [sc.source for sc in scenarios]
     print(f"wrote {', '.join(str(p) for p in written)}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands.common import (add_config_arg, add_duration_arg, add_samples_arg, add_seed_arg,
+from rtctl.commands.common import (add_config_arg, add_duration_arg, add_overwrite_arg, add_samples_arg, add_seed_arg,
                                    add_workers_arg, whole_number)
 from rtctl.controllers import CONTROLLER_NAMES
 
@@ -44,9 +44,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--first", type=whole_number(0), default=0, metavar="K",
                    help="start at sample K (to go on with a campaign cut short; with --log)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    p.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE (replaced if it exists)")
+    p.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE")
     p.add_argument("--log", metavar="FILE", help="append one JSON line per run to FILE as it completes")
     p.add_argument("--summarise", metavar="FILE", help="summarise the runs of a --log FILE instead of running")
+    add_overwrite_arg(p, "--out; --log is appended to, to go on with a campaign")
     p.add_argument("--no-progress", action="store_true", help="no run count on stderr")
     p.set_defaults(func=main)
 
@@ -91,7 +92,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
     from rtctl.telemetry.logfile import check_output_path
 
     if args.out:
-        check_output_path(args.out, "--out", overwrite=True)
+        check_output_path(args.out, "--out", overwrite=args.overwrite)
     if args.log:
         if args.summarise:
             from rtctl.core.schema import ConfigError

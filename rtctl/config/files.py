@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from rtctl.config.sections import Config, parse_config
-from rtctl.core.resources import resolve_config_path
+from rtctl.core.resources import resolve_config_path, resolve_extends
 from rtctl.core.schema import ConfigError, load_yaml
 
 __all__ = ["load_config", "load_config_data"]
@@ -25,18 +25,20 @@ def _merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any
 
 
 def load_config_data(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """The file's mapping, on top of the file its `extends:` key names (relative to it)."""
+    """The file's mapping, on top of the file its `extends:` key names (relative to it, else a
+    shipped config of that name)."""
     data = dict(load_yaml(path))
     parent = data.pop("extends", None)
     if parent is None:
         return data
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: extends: must be a file name, got {parent!r}")
-    base_path = (path.parent / parent).resolve()
+    base_path = resolve_extends(path, parent)
+    if base_path is None:
+        raise ConfigError(f"{path}: extends: {parent}: file not found (neither beside the config nor a "
+                          f"shipped config: rtctl list configs)")
     if base_path in seen:
         raise ConfigError(f"{path}: extends: {parent} includes itself")
-    if not base_path.is_file():
-        raise ConfigError(f"{path}: extends: {parent}: file not found")
     return _merge(load_config_data(base_path, (*seen, base_path)), data)
 
 

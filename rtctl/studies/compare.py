@@ -86,24 +86,34 @@ def table(runs: dict[str, HilRun], markdown: bool = False) -> str:
     return "\n".join([fmt(header), fmt(["-" * w for w in widths]), *map(fmt, lines)])
 
 
+PAIRS = (("pid", "smc-sdob"), ("smc-sob", "smc-sdob"))   # the paper's Fig. 10 and Fig. 11 pairs
+
+
+def output_names(scenario: str, rate_hz: float, controllers: Sequence[str]) -> list[str]:
+    """The files `write_outputs` writes for these runs: all three, the pairs, the report."""
+    stem = f"{scenario}-{rate_hz:g}hz"
+    pairs = [f"{stem}-{a}-vs-{b}.png" for a, b in PAIRS if a in controllers and b in controllers]
+    return [f"{stem}.png", *pairs, f"{stem}.md"]
+
+
 def write_outputs(runs: dict[str, HilRun], out_dir: str | Path, config: Config) -> list[Path]:
     """PNG figures in the manner of the paper's Figs. 7-11 and a Markdown report."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     first = next(iter(runs.values()))
     scen = first.scenario
-    stem = f"{scen.name}-{first.rate_hz:g}hz"
+    names = output_names(scen.name, first.rate_hz, list(runs))
     written = []
-    all_png = out / f"{stem}.png"
+    all_png = out / names[0]
     plot_runs(list(runs.values()), all_png, config=config)
     written.append(all_png)
-    for a, b in (("pid", "smc-sdob"), ("smc-sob", "smc-sdob")):  # Fig. 10 and Fig. 11 pairs
-        if a in runs and b in runs:
-            p = out / f"{stem}-{a}-vs-{b}.png"
-            plot_runs([runs[a], runs[b]], p, f"{scen.name}: {LABELS[a]} vs {LABELS[b]} ({first.rate_hz:g} Hz)",
-                      config=config)
-            written.append(p)
-    report = out / f"{stem}.md"
+    pairs = [(a, b) for a, b in PAIRS if a in runs and b in runs]
+    for (a, b), name in zip(pairs, names[1:-1]):
+        p = out / name
+        plot_runs([runs[a], runs[b]], p, f"{scen.name}: {LABELS[a]} vs {LABELS[b]} ({first.rate_hz:g} Hz)",
+                  config=config)
+        written.append(p)
+    report = out / names[-1]
     report.write_text(
         f"# {scen.name} at {first.rate_hz:g} Hz\n\n{scen.description}.\n\n"
         f"Config: `{Path(config.source).name}`; scenario: `{Path(scen.source).name}`; "

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 from rtctl.studies.identification.fit import DELAY_KEY, FitResult
+from rtctl.core.resources import extends_reference, resolve_config_path
 from rtctl.core.units import MM
 
 NARROW_SIGMAS = 3.0   # the narrowed uncertainty set spans the identified value +- 3 standard errors
@@ -22,8 +22,7 @@ def overlay_text(result: FitResult, base_config: str | Path, out_path: str | Pat
     """A config that `extends:` the base and puts the identified values in `model:` (what the
     controllers believe) and `plant:` (the simulated rig), with `uncertainty:` narrowed to
     +-3 combined standard errors (fit + held parameters) around them."""
-    out_dir = Path(out_path).resolve().parent
-    rel = os.path.relpath(Path(base_config).resolve(), out_dir)
+    rel = extends_reference(resolve_config_path(base_config), Path(out_path).resolve().parent)
     kinds = {r.name: r.kind for r in base_uncertainty.ranges}
     keys = [k for k in result.names if k != DELAY_KEY]
     delay = result.values[DELAY_KEY]
