@@ -65,7 +65,7 @@ class DspOptions:
     feedback_rate_hz: float | None = None
     heartbeat_rate_hz: float = 10.0
     watchdog_s: float = 0.1
-    initial_position_m: float = 0.0
+    initial_position_m: float | None = None   # None: mid-stroke
     force_n: float = 0.0                # constant disturbance force
     safe_action: str | None = None      # None: the config's limits.safe_action
     duration_s: float | None = None     # None: until SIGTERM/SIGINT
@@ -98,8 +98,10 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
     from rtctl.config import default_config_path, load_config
 
     cfg = load_config(o.config or default_config_path())
-    if not 0.0 <= o.initial_position_m <= cfg.plant.stroke_m:
-        raise ConfigError(f"--initial-position-mm {o.initial_position_m / MM:g}: outside the stroke, "
+    # mid-stroke by default: a piston resting on an end stop raises FAULT_END_STOP at the first sample
+    x0 = cfg.plant.stroke_m / 2 if o.initial_position_m is None else o.initial_position_m
+    if not 0.0 <= x0 <= cfg.plant.stroke_m:
+        raise ConfigError(f"--initial-position-mm {x0 / MM:g}: outside the stroke, "
                           f"0..{cfg.plant.stroke_m / MM:g} mm")
     opts = dict(cfg.driver.options)
     node_id = o.node_id if o.node_id is not None else int(opts.get("node_id", 1))
@@ -111,7 +113,7 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
         node_id=node_id, loop_rate_hz=o.loop_rate_hz, feedback_rate_hz=feedback_hz,
         heartbeat_rate_hz=o.heartbeat_rate_hz, watchdog_s=o.watchdog_s,
         safe_current_a=cfg.limits.safe_current_a, safe_action=_safe_action(cfg, o.safe_action),
-        x0_m=o.initial_position_m)
+        x0_m=x0)
     if o.transport == "can":
         channel = o.channel or opts.get("channel")
         if not channel:

@@ -43,8 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="HEARTBEAT frames per second")
     p.add_argument("--watchdog-ms", type=bounded_float(0.0, 60_000.0), default=100.0, metavar="MS",
                    help="safe current after this long without a valid command")
-    p.add_argument("--initial-position-mm", type=finite_float, default=0.0, metavar="MM",
-                   help="where the simulated piston starts, within the stroke")
+    p.add_argument("--initial-position-mm", type=finite_float, metavar="MM",
+                   help="where the simulated piston starts, within the stroke (default: mid-stroke)")
     p.add_argument("--safe-action", choices=("hold", "center", "zero-current"), metavar="ACTION",
                    help="what the DSP does outside ENABLED: hold, center or zero-current "
                         "(default: the config's limits.safe_action)")
@@ -79,11 +79,12 @@ def options(args: argparse.Namespace):
     from rtctl.core.units import MM, MS
     from rtctl.hil.dsp.cli import DspOptions
 
+    x0_m = None if args.initial_position_mm is None else args.initial_position_mm * MM
     return DspOptions(transport=args.transport, config=args.config, port=args.port, baud=args.baud,
                       interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       node_id=args.node_id, loop_rate_hz=args.loop_rate_hz,
                       feedback_rate_hz=args.feedback_rate_hz, heartbeat_rate_hz=args.heartbeat_rate_hz,
-                      watchdog_s=args.watchdog_ms * MS, initial_position_m=args.initial_position_mm * MM,
+                      watchdog_s=args.watchdog_ms * MS, initial_position_m=x0_m,
                       force_n=args.force_n, safe_action=args.safe_action, duration_s=args.duration_s, faults=tuple(args.inject),
                       seed=args.seed, sched_fifo_priority=args.sched_fifo)
 
