@@ -21,7 +21,7 @@ from rtctl.core.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
 COMMANDS: tuple[str, ...] = ("run", "ctl", "hil", "compare", "robustness", "report", "identify", "identify_study",
-                             "tune", "tune_robust", "dsp", "init", "check_config", "list", "dbc", "completion")
+                             "tune", "tune_robust", "dsp", "conformance", "init", "check_config", "list", "dbc", "completion")
 
 DESCRIPTION = ("rtctl controls the hydraulic servo of a USV water-jet nozzle in real time (PID, SMC S-Ob or "
                "SMC S/D-Ob) and studies it on a simulated plant. `run` drives the servo through its DSP "
