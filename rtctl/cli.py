@@ -20,7 +20,7 @@ from rtctl.core.exit_codes import EXIT_CONFIG, EXIT_INTERNAL, EXIT_LINK, EXIT_OK
 from rtctl.core.text import first_line
 
 # Subcommand modules under rtctl.commands, in the order `rtctl --help` lists them.
-COMMANDS: tuple[str, ...] = ("run", "ctl", "hil", "compare", "robustness", "report", "identify", "identify_study",
+COMMANDS: tuple[str, ...] = ("run", "ctl", "commission", "hil", "compare", "robustness", "report", "identify", "identify_study",
                              "tune", "tune_robust", "dsp", "conformance", "init", "check_config", "list", "dbc", "completion")
 
 DESCRIPTION = ("rtctl controls the hydraulic servo of a USV water-jet nozzle in real time (PID, SMC S-Ob or "

@@ -33,7 +33,8 @@ class CanDriver(ProtocolDriver):
     def __init__(self, interface: str, channel: str | int, bitrate: int | None = None, *,
                  node_id: int = 1, tx_timeout_s: float | None = None, kernel_filter: bool = False,
                  resolution_mm: float | None = None, position_offset_mm: float = 0.0,
-                 handshake: bool = True, open_timeout_s: float = 1.0, **bus_options: Any) -> None:
+                 handshake: bool = True, open_timeout_s: float = 1.0, current_sign: int = 1,
+                 position_sign: int = 1, **bus_options: Any) -> None:
         _option(isinstance(interface, str) and bool(interface), "can: interface must be a name")
         _option(isinstance(channel, (str, int)) and not isinstance(channel, bool),
                 "can: channel must be a string or an integer")
@@ -59,7 +60,8 @@ class CanDriver(ProtocolDriver):
         self._pending = None
         self._msgs: dict[int, Any] = {}
         super().__init__(resolution_mm=resolution_mm, position_offset_mm=position_offset_mm,
-                         handshake=handshake, open_timeout_s=open_timeout_s)
+                         handshake=handshake, open_timeout_s=open_timeout_s, current_sign=current_sign,
+                         position_sign=position_sign)
 
     def _describe(self) -> str:
         return f"can {self.interface}:{self.channel} node {self.node_id}"

@@ -53,11 +53,18 @@ class ProtocolDriver(Driver):
                      "open_timeout_s": (1e-3, 60.0)}
 
     def __init__(self, *, resolution_mm: float | None = None, position_offset_mm: float = 0.0,
-                 handshake: bool = True, open_timeout_s: float = 1.0) -> None:
+                 handshake: bool = True, open_timeout_s: float = 1.0, current_sign: int = 1,
+                 position_sign: int = 1) -> None:
         _option(resolution_mm is None or (_is_num(resolution_mm) and resolution_mm > 0),
                 f"{self.name}: resolution_mm must be a positive number, got {resolution_mm!r}")
         _option(_is_num(position_offset_mm), f"{self.name}: position_offset_mm must be a number")
         _option(_is_num(open_timeout_s) and open_timeout_s > 0, f"{self.name}: open_timeout_s must be > 0")
+        for name, sign in (("current_sign", current_sign), ("position_sign", position_sign)):
+            _option(sign in (1, -1) and not isinstance(sign, bool),
+                    f"{self.name}: {name} must be 1 or -1, got {sign!r}")
+        # the rig's wiring, as `rtctl commission` found it: valve leads, encoder count direction
+        self._current_sign = float(current_sign)
+        self._position_sign = float(position_sign)
         _option(handshake or resolution_mm is not None,
                 f"{self.name}: resolution_mm is required when handshake is off")
         self._resolution_opt_m = None if resolution_mm is None else float(resolution_mm) * MM
@@ -185,7 +192,7 @@ class ProtocolDriver(Driver):
         if not self._status.open:
             raise DriverIOError(f"{self._describe()}: write on a closed driver")
         seq = (self._cmd_seq + 1) & _CMD_SEQ.mask
-        pack_command(self._cmd, 0, seq, enable, current_a)
+        pack_command(self._cmd, 0, seq, enable, current_a * self._current_sign)
         self._cmd_seq = seq
         self._tx_time[seq] = time.monotonic()
         self._send(CMD_COMMAND, self._cmd)
@@ -238,7 +245,8 @@ class ProtocolDriver(Driver):
             self._fb_time_raw = t_raw
             # Before the handshake has the resolution, a count is no position yet.
             res = self._resolution_m
-            fb.position_m = _FB_POS.raw(w) * res + self._offset_m if res > 0.0 else math.nan
+            fb.position_m = (self._position_sign * _FB_POS.raw(w) * res + self._offset_m if res > 0.0
+                             else math.nan)
             fb.device_faults = _FB_FAULTS.raw(w)
             fb.fresh = True
             self._fb_rx_s = rx_s

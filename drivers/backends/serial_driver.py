@@ -26,7 +26,7 @@ class SerialDriver(ProtocolDriver):
     def __init__(self, port: str, baud: int = 921600, *, low_latency: bool = True,
                  write_timeout_s: float = 0.01, resolution_mm: float | None = None,
                  position_offset_mm: float = 0.0, handshake: bool = True,
-                 open_timeout_s: float = 1.0) -> None:
+                 open_timeout_s: float = 1.0, current_sign: int = 1, position_sign: int = 1) -> None:
         _option(isinstance(port, str) and bool(port), "serial: port must be a device path or URL")
         _option(isinstance(baud, int) and not isinstance(baud, bool) and baud > 0,
                 f"serial: baud must be a positive integer, got {baud!r}")
@@ -42,7 +42,8 @@ class SerialDriver(ProtocolDriver):
         self._decoder = serial_codec.FrameDecoder(self._frame)
         self._rx_s = 0.0
         super().__init__(resolution_mm=resolution_mm, position_offset_mm=position_offset_mm,
-                         handshake=handshake, open_timeout_s=open_timeout_s)
+                         handshake=handshake, open_timeout_s=open_timeout_s, current_sign=current_sign,
+                         position_sign=position_sign)
 
     def _describe(self) -> str:
         return f"serial {self.port}"

@@ -37,6 +37,7 @@ from rtctl.hil.dsp.faults import FaultyLink
 from rtctl.hil.dsp.links import CanLink, SerialLink, SlcanLink
 from rtctl.hil.dsp.ports import open_port
 from rtctl.hil.dsp.runner import DspCore, DspSettings, Link, run
+from rtctl.hil.dsp.wiring import Wiring, apply as apply_wiring
 from rtctl.runtime import rt_os
 from rtctl.config.daemon import RtSettings
 from rtctl.config import Config
@@ -72,6 +73,8 @@ class DspOptions:
     faults: Sequence[FaultSpec] = ()
     seed: int = 0                       # of the injected bit errors
     sched_fifo_priority: int = 0        # 0: off
+    wiring: Wiring = Wiring()           # as designed; a first day's rig: rtctl.hil.dsp.wiring
+    null_bias_a: float | None = None    # the valve's null bias (None: the config's plant)
 
 
 def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None = None,
@@ -126,14 +129,26 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
         port, path = open_port(o.port, o.baud or int(opts.get("baud", 921600)))
         link = SerialLink(port, path) if o.transport == "serial" else SlcanLink(port, path, node_id)
     try:
-        core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
+        core = DspCore(_plant(cfg, o), cfg.encoder, settings, link.send,
                        disturbance=DisturbanceParams(constant_n=o.force_n), on_event=_print_event)
+        apply_wiring(core.servo, o.wiring)
         if o.faults:
             link = FaultyLink(link, core, list(o.faults), o.seed)
     except ValueError:
         link.close()
         raise
     return core, link
+
+
+def _plant(cfg: Config, o: DspOptions):
+    """The config's plant, with the valve's null bias of the options (ConfigError if beyond rated)."""
+    plant = cfg.plant
+    if o.null_bias_a is None:
+        return plant
+    if abs(o.null_bias_a) > plant.rated_current_a:
+        raise ConfigError(f"--null-bias-ma {o.null_bias_a / 1e-3:g}: beyond the valve's rated "
+                          f"{plant.rated_current_a / 1e-3:g} mA")
+    return dataclasses.replace(plant, valve_null_bias_a=o.null_bias_a)
 
 
 def _print_event(line: str) -> None:

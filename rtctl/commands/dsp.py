@@ -55,6 +55,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    type=fault_spec, help="inject a fault, SECONDS after the host first enables the valve "
                    "(repeatable; rtctl list faults; not the host-side overrun)")
     add_seed_arg(p, 0, "seed of the injected bit errors")
+    w = p.add_argument_group("a rig wired wrong (what `rtctl commission` must find)")
+    w.add_argument("--swap-valve-leads", action="store_true", help="positive current retracts the piston")
+    w.add_argument("--reverse-encoder", action="store_true", help="the encoder counts down as the piston extends")
+    w.add_argument("--encoder-zero-mm", type=finite_float, default=0.0, metavar="MM",
+                   help="what the encoder reads at the retracted end stop")
+    w.add_argument("--null-bias-ma", type=finite_float, metavar="MA",
+                   help="the valve's null bias (default: the config's plant.valve_null_bias_ma)")
     p.add_argument("--sched-fifo", type=whole_number(0, 99), default=0, metavar="PRIO",
                    help="run SCHED_FIFO at priority 1-99, as the real DSP's firmware runs unpreempted "
                         "(needs CAP_SYS_NICE; refused: a warning and on without it; default 0: off)")
@@ -79,14 +86,38 @@ def options(args: argparse.Namespace):
     from rtctl.core.units import MM, MS
     from rtctl.hil.dsp.cli import DspOptions
 
+    from rtctl.core.units import MA
+    from rtctl.hil.dsp.wiring import Wiring
+
     x0_m = None if args.initial_position_mm is None else args.initial_position_mm * MM
+    wiring = Wiring(valve_leads_swapped=args.swap_valve_leads, encoder_reversed=args.reverse_encoder,
+                    encoder_zero_counts=_zero_counts(args))
     return DspOptions(transport=args.transport, config=args.config, port=args.port, baud=args.baud,
                       interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                       node_id=args.node_id, loop_rate_hz=args.loop_rate_hz,
                       feedback_rate_hz=args.feedback_rate_hz, heartbeat_rate_hz=args.heartbeat_rate_hz,
                       watchdog_s=args.watchdog_ms * MS, initial_position_m=x0_m,
                       force_n=args.force_n, safe_action=args.safe_action, duration_s=args.duration_s, faults=tuple(args.inject),
-                      seed=args.seed, sched_fifo_priority=args.sched_fifo)
+                      seed=args.seed, sched_fifo_priority=args.sched_fifo, wiring=wiring,
+                      null_bias_a=None if args.null_bias_ma is None else args.null_bias_ma * MA)
+
+
+def _zero_counts(args: argparse.Namespace) -> int:
+    """--encoder-zero-mm in counts of the config's encoder; ConfigError beyond what FEEDBACK carries."""
+    from rtctl.commands.common import load
+    from rtctl.core.schema import ConfigError
+    from rtctl.core.units import MM
+    from rtctl.drivers.wire.protocol import FEEDBACK
+
+    if not args.encoder_zero_mm:
+        return 0
+    cfg = load(args)
+    counts = round(args.encoder_zero_mm * MM / cfg.encoder.resolution_m)
+    span = round(cfg.plant.stroke_m / cfg.encoder.resolution_m)
+    if abs(counts) + span > FEEDBACK.field("position").raw_max:
+        raise ConfigError(f"--encoder-zero-mm {args.encoder_zero_mm:g}: the readings would leave the "
+                          f"24-bit position field")
+    return counts
 
 
 def main(args: argparse.Namespace) -> int:
