@@ -25,7 +25,8 @@ PACKAGE_DIRS = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["set
 CONTRACTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
 LINT = Path(sys.executable).with_name("lint-imports")
 # The only modules that import by a computed name, and the package each may reach that way.
-COMPUTED_IMPORTS = {"rtctl.cli": "rtctl.commands.", "rtctl.drivers.registry": "rtctl.drivers.backends."}
+COMPUTED_IMPORTS = {"rtctl.cli": "rtctl.commands.", "rtctl.drivers.registry": "rtctl.drivers.backends.",
+                    "rtctl.core.extras": "(third-party only)"}   # probes the extras' packages, no rtctl module
 
 
 def stage(dest: Path) -> Path:

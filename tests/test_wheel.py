@@ -26,7 +26,7 @@ from conftest import ROOT, SHIPPED_SCENARIOS
 
 pytestmark = pytest.mark.wheel
 
-SOURCES = ("rtctl", "drivers", "hil", "configs", "pyproject.toml", "README.md")
+SOURCES = ("rtctl", "drivers", "hil", "configs", "pyproject.toml", "README.md", "LICENSE")
 
 
 @pytest.fixture(scope="module")
@@ -133,3 +133,48 @@ def test_a_users_file_wins_over_a_shipped_name(run, tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["scenario"] == "mine" and out["cycles"] == 1000
+
+
+@pytest.fixture(scope="module")
+def bare_venv(wheel, tmp_path_factory) -> Path:
+    """A second fresh environment with the wheel and no extras: the dependencies seen through
+    the .pth as above, less the extras' packages (tests/support/no_extras.py, imported first
+    by a .pth line, makes them fail to import as if not installed)."""
+    env_dir = tmp_path_factory.mktemp("bare") / "env"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(env_dir)], check=True, timeout=120)
+    py = env_dir / "bin" / "python"
+    proc = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--quiet",
+                           "--disable-pip-version-check", str(wheel)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               capture_output=True, text=True, check=True).stdout.strip())
+    deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
+    shutil.copy2(ROOT / "tests" / "support" / "no_extras.py", site / "no_extras.py")
+    (site / "_rtctl_test_dependencies.pth").write_text("".join(f"{d}\n" for d in sorted(deps)) + "import no_extras\n")
+    return env_dir
+
+
+def test_a_fresh_install_without_extras_runs_the_loop_against_the_virtual_dsp(bare_venv, tmp_path):
+    """The issue's "Done when": `pip install <wheel>` (no extras), then `rtctl run` against `rtctl dsp`."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "RTCTL_DEBUG", "VIRTUAL_ENV")}
+    env["PATH"] = f"{bare_venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+    dsp = subprocess.Popen(["rtctl", "dsp", "--config", "serial-dsp.yaml", "--transport", "serial", "--port", "pty",
+                            "--sched-fifo", "49", "--duration-s", "60"], cwd=tmp_path, env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = dsp.stdout.readline()
+        assert "event=ready" in ready, ready + dsp.stderr.read()
+        port = dict(kv.split("=", 1) for kv in ready.split()[1:])["port"]
+        (tmp_path / "rig.yaml").write_text("extends: serial-dsp.yaml\ndaemon: {sched_fifo_priority: 50}\n"
+                                           "envelope: {host_stall_ms: 1000}\n")
+        proc = subprocess.run(["rtctl", "run", "--config", "rig.yaml", "--port", port, "--duration-s", "1",
+                               "--socket", str(tmp_path / "s")], cwd=tmp_path, env=env, capture_output=True,
+                              text=True, timeout=120)
+        # exit 4 only for an overrun burst a shared host may cause (conftest.assert_daemon_ran)
+        assert proc.returncode == 0 or (proc.returncode == 4 and "overrun burst" in proc.stderr), proc.stderr
+        assert "running: pid at 1000 Hz on serial" in proc.stderr, proc.stderr
+        dbc = subprocess.run(["rtctl", "dbc"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+        assert dbc.returncode == 2 and "pip install 'rtctl[dbc]'" in dbc.stderr, dbc.stderr
+    finally:
+        dsp.kill()
+        dsp.wait()

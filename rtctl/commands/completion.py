@@ -17,6 +17,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from rtctl.core.extras import require
+
+    require("completion", "rtctl completion")
     import shtab
 
     print(shtab.complete(args.root_parser, shell=args.shell))

@@ -24,6 +24,9 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.drivers.base import ProtocolError
     from rtctl.core.schema import ConfigError
 
+    from rtctl.core.extras import require
+
+    require("dbc", "rtctl dbc")
     try:
         text = can_codec.dbc_text(args.node_id)
     except ProtocolError as exc:

@@ -63,6 +63,9 @@ def main(args: argparse.Namespace) -> int:
     from rtctl.commands.common import load
     from rtctl.core.text import dump_json
 
+    from rtctl.core.extras import require
+
+    require("study", "rtctl identify")
     config = load(args)
     model_path, plots = _outputs(args)
     log, result = _identify(args, config)

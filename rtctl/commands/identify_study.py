@@ -32,6 +32,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     import sys
 
+    from rtctl.core.extras import require
+
+    require("study", "rtctl identify-study")
+
     from rtctl.commands.common import load
     from rtctl.core.schema import ConfigError
     from rtctl.reference.scenario import load_scenario

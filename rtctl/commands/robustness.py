@@ -120,10 +120,11 @@ def _check_options(args: argparse.Namespace) -> int | None:
         raise ConfigError("--workers: the local process count; with --dask the cluster's workers run the tasks")
     if args.dask and (args.variant is not None or args.write_variant):
         raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
-    try:
-        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
-    except ImportError:
-        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
+    from rtctl.core.extras import missing
+
+    if missing("study"):   # the sampler's dependency, checked before any work
+        error(f"rtctl robustness needs {', '.join(missing('study'))}, which is not installed: "
+              "pip install 'rtctl[study]'")
         return EXIT_CONFIG
     return None
 

@@ -25,6 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from rtctl.config import default_config_path
+    from rtctl.core.extras import require
+
+    require("study", "rtctl tune")
     from rtctl.studies.tuning import study_lines
 
     for line in study_lines(args.config or default_config_path(), args.rate_hz, args.quick):

@@ -53,7 +53,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from rtctl.core.extras import require
     from rtctl.core.schema import ConfigError
+
+    require("study", "rtctl tune-robust")
     from rtctl.core.text import dump_json
     from rtctl.studies.tuning_robust import Candidate, evaluate_candidate, parse_overrides, report_lines, \
         result_document

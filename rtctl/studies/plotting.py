@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rtctl.core.schema import ConfigError
 from rtctl.core.units import MA, MM
 
 if TYPE_CHECKING:
@@ -31,11 +30,9 @@ _OTHER = "#CC79A7"
 
 def require_matplotlib(option: str) -> None:
     """ConfigError (exit 2, one line) when matplotlib is not installed."""
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        raise ConfigError(f"{option} needs matplotlib, which is not installed: "
-                          "pip install 'rtctl[plot]'") from None
+    from rtctl.core.extras import require
+
+    require("plot", option)
 
 
 def _corner_text(runs: Sequence["HilRun"], config: "Config | None") -> str:
