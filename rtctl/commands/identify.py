@@ -62,6 +62,8 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
 def main(args: argparse.Namespace) -> int:
     from rtctl.commands.common import load
     from rtctl.core.text import dump_json
+    from rtctl.studies.identification.checks import refusals, wider_than_prior
+    from rtctl.studies.identification.output import NARROW_SIGMAS
 
     from rtctl.core.extras import require
 
@@ -69,34 +71,48 @@ def main(args: argparse.Namespace) -> int:
     config = load(args)
     model_path, plots = _outputs(args)
     log, result = _identify(args, config)
-    files = _write_outputs(args, config, result, model_path, plots)
+    refused = refusals(result)
+    files = [] if refused else _write_outputs(args, config, result, model_path, plots)
     summary = result.summary()
+    summary["refused"] = refused
+    summary["not_narrowed"] = wider_than_prior(result, config.uncertainty, NARROW_SIGMAS)
     if summary["validation"]:
         summary["validation"] = {k: v for k, v in summary["validation"].items() if k != "trace"}
     summary["files"] = files
     if args.json:
         print(dump_json(summary))
-        return 0
-    _print_result(log, result, files)
+    else:
+        _print_result(log, result, files)
+        for k, why in summary["not_narrowed"].items():
+            print(f"  {k}: {why}")
+    if refused:
+        from rtctl.commands.common import error
+        from rtctl.core.exit_codes import EXIT_CONFIG
+        error(f"{log.source}: not written: {refused[0]}" + (f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""))
+        return EXIT_CONFIG
     return 0
 
 
 def _identify(args: argparse.Namespace, config):
     """Read the log (and the validation log), check their excitation, fit the model."""
     from rtctl.studies.identification.fit import held_spread, identify
+    from rtctl.studies.identification.checks import check_force, force_limit_n
     from rtctl.studies.identification.log import LogError, check_excitation, read_log
     from rtctl.core.schema import ConfigError
     from rtctl.runtime.supervisor import STATE_NAMES
 
     running = STATE_NAMES.index("running")
     period = config.loop.period_s
+    limit_n = force_limit_n(config.model, config.uncertainty, config.encoder.resolution_m)
     try:
         log = read_log(args.log, period, running_state=running)
+        check_force(args.log, limit_n)   # before the fit: a disturbed log costs no fit
         check_excitation(log, resolution_m=config.encoder.resolution_m,
                          current_limit_a=config.limits.current_limit_a, min_duration_s=2.0)
         validation = None
         if args.validate:
             validation = read_log(args.validate, period, running_state=running)
+            check_force(args.validate, limit_n)
             check_excitation(validation, resolution_m=config.encoder.resolution_m,
                              current_limit_a=config.limits.current_limit_a, min_duration_s=1.0)
         result = identify(log, config.model, resolution_m=config.encoder.resolution_m,

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from rtctl.studies.identification.checks import wider_than_prior
 from rtctl.studies.identification.fit import DELAY_KEY, FitResult
 from rtctl.core.resources import extends_reference, resolve_config_path
 from rtctl.core.units import MM
@@ -53,7 +54,10 @@ def overlay_text(result: FitResult, base_config: str | Path, out_path: str | Pat
               "", "uncertainty: # narrowed around the identified values: +-3 standard errors"]
     basis = (f"rtctl identify on {Path(result.source).name}: +-{NARROW_SIGMAS:g} standard errors "
              "(fit and held parameters)")
-    for k in keys:
+    wider = wider_than_prior(result, base_uncertainty, NARROW_SIGMAS)
+    for k, why in wider.items():
+        lines.append(f"  # {k}: {why}")
+    for k in [k for k in keys if k not in wider]:
         v, s = result.values[k], NARROW_SIGMAS * result.total_se(k)
         if kinds.get(k, "factor") == "factor" and v != 0.0:
             lo, hi = max(0.0, 1.0 - s / abs(v)), 1.0 + s / abs(v)
@@ -63,7 +67,7 @@ def overlay_text(result: FitResult, base_config: str | Path, out_path: str | Pat
             if k != "valve_null_bias_ma":
                 lo = max(lo, 0.0)
             lines.append(f"  {k}: {{range: [{_fmt(lo)}, {_fmt(hi)}], basis: \"{basis}\"}}")
-    if DELAY_KEY in kinds:
+    if DELAY_KEY in kinds and DELAY_KEY not in wider:
         d_lo = max(0, math.floor(delay - NARROW_SIGMAS * result.total_se(DELAY_KEY) + 0.5))
         d_hi = max(d_lo, math.floor(delay + NARROW_SIGMAS * result.total_se(DELAY_KEY) + 0.5))
         lines.append(f"  {DELAY_KEY}: {{range: [{d_lo}, {d_hi}], basis: \"{basis} (whole periods)\"}}")
