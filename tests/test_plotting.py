@@ -51,10 +51,11 @@ def test_reference_is_dashed_and_on_top(runs):
 def test_disturbance_run_shows_the_force_and_d_hat(runs):
     fig = build_figure(list(runs.values()), config=shipped_config())
     labels = [ax.get_ylabel() for ax in fig.axes]
-    assert "force (N)" in labels and "d, d^ (m/s^3)" in labels
-    d_ax = fig.axes[labels.index("d, d^ (m/s^3)")]
+    d_label = r"$d$, $\hat d$ (m/s$^3$)"       # math, not "d^" in plain text
+    assert "force (N)" in labels and d_label in labels
+    d_ax = fig.axes[labels.index(d_label)]
     names = {line.get_label() for line in d_ax.get_lines()}
-    assert f"d^ {LABELS['smc-sdob']}" in names and "d from F_d (model)" in names
+    assert rf"$\hat d$ {LABELS['smc-sdob']}" in names and r"$d$ from $F_d$ (model)" in names
     f_ax = fig.axes[labels.index("force (N)")]
     y = f_ax.get_lines()[0].get_ydata()
     assert y.max() - y.min() == pytest.approx(400.0, abs=1e-6)   # the scenario's 400 N step
@@ -68,3 +69,21 @@ def test_corner_names_version_config_and_scenario(runs, tmp_path):
     written = write_outputs(runs, tmp_path, shipped_config())
     pngs = [p for p in written if p.suffix == ".png"]
     assert len(pngs) == 3 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+
+
+def test_each_controllers_error_is_on_its_own_scale(runs):
+    """PID's error (mm) and the SMCs' (um) each fill an axis of their own, none a flat line."""
+    import numpy as np
+
+    fig = build_figure(list(runs.values()), config=shipped_config())
+    err_axes = [ax for ax in fig.axes if "x_d - y" in ax.get_ylabel()]
+    assert len(err_axes) == 3
+    for ax, name in zip(err_axes, runs):
+        (line,) = [ln for ln in ax.get_lines() if ln.get_label() == LABELS[name]]
+        y = np.asarray(line.get_ydata())
+        lo, hi = ax.get_ylim()
+        assert (np.nanmax(y) - np.nanmin(y)) > 0.5 * (hi - lo), name   # the trace spans its axis
+    spans = [np.ptp(ax.get_ylim()) for ax in err_axes]
+    assert max(spans) / min(spans) > 10.0      # scales that one shared axis could not show together
+    for ax in fig.axes:
+        assert "_" not in ax.get_ylabel().replace("$x_d - y$", "").replace("$F_d$", "")   # no raw keys

@@ -138,7 +138,10 @@ def _write_outputs(args: argparse.Namespace, config, result, model_path: Path | 
     if plots is not None:
         from rtctl.studies.identification.output import plot_residuals
 
-        files += plot_residuals(result, plots)
+        from rtctl.studies.plotting import provenance
+        footer = provenance(config.source, f"log {Path(args.log).name}",
+                            *([f"validation {Path(args.validate).name}"] if args.validate else []))
+        files += plot_residuals(result, plots, footer)
     return files
 
 

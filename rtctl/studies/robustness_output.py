@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from rtctl.studies.plotting import COLORS, LABELS
+from rtctl.studies.plotting import COLORS, LABELS, add_footer, axis_name, provenance
 from rtctl.studies.robustness import Campaign, iter_runs
 from rtctl.studies.metrics import BELOW_ONE_COUNT
 from rtctl.studies.robustness_report import (COUNTS, METRICS, SCATTER, WORST_BY, Metric, fmt, markdown_table,
@@ -24,8 +24,8 @@ def _axis(c: Campaign, scenario: str, pname: str) -> tuple[str, Callable[[Any], 
     """A parameter's axis: its factor on the nominal value, or its value where the nominal is 0
     (null bias, noise, delay: a factor is undefined)."""
     if all(pname in v.factors for v in c.variants[scenario]):
-        return f"{pname} (x nominal)", lambda v: v.factors[pname]
-    return pname, lambda v: v.values.get(pname, math.nan)
+        return f"{axis_name(pname).split(' (')[0]} (x nominal)", lambda v: v.factors[pname]
+    return axis_name(pname), lambda v: v.values.get(pname, math.nan)
 
 
 def write_samples_csv(c: Campaign, path: Path) -> None:
@@ -51,22 +51,29 @@ def _plot_metrics(agg: dict[str, Any], scenario: str) -> list[Metric]:
     return [m for m in METRICS if m.key in keys]
 
 
-def write_figures(c: Campaign, agg: dict[str, Any], out: Path) -> list[Path]:
+def write_figures(c: Campaign, agg: dict[str, Any], out: Path,
+                  progress: Callable[[int, int, str], None] | None = None) -> list[Path]:
     """Per scenario: each metric's distribution per controller (empirical CDF, log scale where
-    it spans decades, the encoder count marked), and each metric against each parameter."""
+    it spans decades, the encoder count marked), and each metric against each parameter;
+    `progress(done, total, name)` after each figure (drawing them takes tens of seconds)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    paths = []
+    jobs: list[Callable[[], Path]] = []
     for sc in c.scenarios:
         ms = _plot_metrics(agg, sc.name)
         if not ms:
             continue
-        paths.append(_distribution_figure(plt, c, sc.name, ms, agg["resolution_mm"], out))
-        paths += [_scatter_figure(plt, c, sc.name, m, agg["resolution_mm"], out)
-                  for m in ms if m.key in SCATTER]
+        jobs.append(lambda sc=sc, ms=ms: _distribution_figure(plt, c, sc.name, ms, agg["resolution_mm"], out))
+        jobs += [lambda sc=sc, m=m: _scatter_figure(plt, c, sc.name, m, agg["resolution_mm"], out)
+                 for m in ms if m.key in SCATTER]
+    paths = []
+    for job in jobs:
+        paths.append(job())
+        if progress is not None:
+            progress(len(paths), len(jobs), paths[-1].name)
     return paths
 
 
@@ -94,7 +101,7 @@ def _distribution_figure(plt, c: Campaign, scenario: str, ms: list[Metric], res:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
     return _save(plt, fig, f"{scenario}: distribution over {c.samples} samples (dotted: nominal plant)",
-                 out / f"{scenario}-distribution.png", dpi=110)
+                 out / f"{scenario}-distribution.png", dpi=110, footer=_footer(c))
 
 
 def _scatter_figure(plt, c: Campaign, scenario: str, m: Metric, res: float, out: Path) -> Path:
@@ -121,13 +128,20 @@ def _scatter_figure(plt, c: Campaign, scenario: str, m: Metric, res: float, out:
         ax.axis("off")
     axes[0, 0].legend(fontsize=6)
     return _save(plt, fig, f"{scenario}: {m.label} against each parameter",
-                 out / f"{scenario}-{m.key}-vs-parameters.png", dpi=100)
+                 out / f"{scenario}-{m.key}-vs-parameters.png", dpi=100, footer=_footer(c))
 
 
-def _save(plt, fig, title: str, path: Path, dpi: int) -> Path:
-    """Title the figure, write it to `path` and free it."""
+def _footer(c: Campaign) -> str:
+    return provenance(c.config.source, f"{c.samples} samples, seed {c.seed}")
+
+
+def _save(plt, fig, title: str, path: Path, dpi: int, footer: str = "") -> Path:
+    """Title the figure above its panels (the layout keeps clear of it), the provenance below,
+    write it to `path` and free it."""
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03, 1, 0.97))
+    if footer:
+        add_footer(fig, footer)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
@@ -174,13 +188,14 @@ def markdown_report(c: Campaign, agg: dict[str, Any], figures: Sequence[Path], c
     return "\n".join(lines)
 
 
-def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command: str) -> list[Path]:
+def write_report(c: Campaign, agg: dict[str, Any], out_dir: str | Path, command: str,
+                 progress: Callable[[int, int, str], None] | None = None) -> list[Path]:
     """report.md, campaign.json, samples.csv and the figures in out_dir."""
     from rtctl.core.text import dump_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(c, agg, out)
+    figures = write_figures(c, agg, out, progress)
     (out / "campaign.json").write_text(dump_json(agg) + "\n", encoding="utf-8")
     write_samples_csv(c, out / "samples.csv")
     (out / "report.md").write_text(markdown_report(c, agg, figures, command), encoding="utf-8")

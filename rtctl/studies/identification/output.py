@@ -78,18 +78,17 @@ def overlay_text(result: FitResult, base_config: str | Path, out_path: str | Pat
     return "\n".join(lines) + "\n"
 
 
-def plot_residuals(result: FitResult, out_dir: str | Path) -> list[str]:
-    """Residual plots: over time, histogram, and the validation error; returns the files."""
+def plot_residuals(result: FitResult, out_dir: str | Path, footer: str = "") -> list[str]:
+    """Residual plots (over time, histogram) and, with a validation log, its measured and
+    simulated positions overlaid with their difference; each with `footer` (provenance)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = []
     tr = result.residual_trace
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6))
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.4))
     axes[0].plot(tr["t_s"], tr["residual_m"] / MM, ".", ms=1)
     axes[0].set_xlabel("time (s)")
     axes[0].set_ylabel("residual (mm)")
@@ -97,22 +96,43 @@ def plot_residuals(result: FitResult, out_dir: str | Path) -> list[str]:
     axes[1].hist(tr["residual_m"] / MM, bins=80)
     axes[1].set_xlabel("residual (mm)")
     axes[1].set_ylabel("samples")
-    fig.tight_layout()
-    path = out / "residuals.png"
+    files = [_save(plt, fig, out / "residuals.png", footer)]
+    if result.validation:
+        files.append(_save(plt, _validation_figure(plt, result), out / "validation.png", footer))
+    return files
+
+
+def _validation_figure(plt, result: FitResult):
+    """Measured and simulated position of each validation simulation, and their difference."""
+    import numpy as np
+
+    v = result.validation["trace"]
+    n = int(v.get("segment_length", len(v["t_s"])))
+    t, ys, yp, err = (np.asarray(v[k]).reshape(-1, n) for k in ("t_s", "measured_m", "simulated_m", "error_m"))
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    for i in range(t.shape[0]):   # each simulation on its own, started from the measured position
+        axes[0].plot(t[i], ys[i] / MM, color="black", lw=1.6, label="measured" if i == 0 else None)
+        axes[0].plot(t[i], yp[i] / MM, color="#0072B2", lw=0.9, ls="--", label="simulated" if i == 0 else None)
+        axes[1].plot(t[i], err[i] / MM, color="#D55E00", lw=0.8)
+    axes[0].set_ylabel("position (mm)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].axhline(0.0, color="black", lw=0.6)
+    axes[1].set_ylabel("simulated - measured (mm)")
+    axes[1].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(f"validation on {Path(result.validation['log']).name}: fit "
+                      f"{result.validation['fit_percent']:.2f} %, {t.shape[0]} simulations of "
+                      f"{result.validation['segment_s']:g} s from the measured position", fontsize=10)
+    return fig
+
+
+def _save(plt, fig, path: Path, footer: str) -> str:
+    from rtctl.studies.plotting import add_footer
+
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    if footer:
+        add_footer(fig, footer)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    files.append(str(path))
-    if result.validation:
-        v = result.validation["trace"]
-        fig, ax = plt.subplots(figsize=(9, 3.5))
-        ax.plot(v["t_s"], np.asarray(v["error_m"]) / MM, ".", ms=1)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("simulation error (mm)")
-        ax.set_title(f"validation on {Path(result.validation['log']).name}: "
-                     f"fit {result.validation['fit_percent']:.2f} %, {result.validation['segment_s']:g} s simulations")
-        fig.tight_layout()
-        path = out / "validation.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        files.append(str(path))
-    return files
+    return str(path)

@@ -46,4 +46,5 @@ def validate(log: IdentLog, params: HydraulicParams, delay: float, stroke_m: flo
     return {"log": log.source, "fit_percent": nrmse_fit_percent(err, y, w), "segments": seg.count,
             "segment_s": VALIDATION_SEGMENT_S, "rms_error_um": float(np.sqrt(np.mean(err[w] ** 2)) * 1e6),
             "max_error_um": float(np.max(np.abs(err[w])) * 1e6),
-            "trace": {"t_s": log.t_s[rows].ravel(), "error_m": err.ravel()}}
+            "trace": {"t_s": log.t_s[rows].ravel(), "error_m": err.ravel(), "measured_m": y.ravel(),
+                      "simulated_m": pred[0].ravel(), "segment_length": seg.length}}
