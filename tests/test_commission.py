@@ -110,6 +110,18 @@ def test_a_board_holding_position_is_refused_before_the_polarity_pulse(tmp_path)
     assert "current_sign" not in rig.read_text()
 
 
+def test_a_wrong_port_fails_at_once_before_the_real_time_check(tmp_path):
+    import time
+
+    rig = _rig(tmp_path)
+    t0 = time.perf_counter()
+    proc = run_cli("commission", str(rig), "--port", str(tmp_path / "no-such-port"), "--yes", "--moved", "extend",
+                   "--realtime-s", "30")
+    assert proc.returncode == 3 and "cannot open" in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+    assert time.perf_counter() - t0 < 20.0          # the 30 s real-time check did not run
+    assert "current_sign" not in rig.read_text()
+
+
 @pytest.mark.parametrize("argv, message", [
     (["commission", "serial-dsp.yaml", "--yes", "--moved", "extend"], "file not found"),
     (["commission", "{loopback}", "--yes", "--moved", "extend"], "commissioning talks to a board"),

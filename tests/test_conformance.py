@@ -88,6 +88,11 @@ def test_a_port_with_no_device_is_exit_3_not_a_hang(tmp_path):
     assert proc.returncode == 3 and "does not answer" in proc.stdout, proc.stdout + proc.stderr
 
 
+def test_a_port_that_does_not_exist_is_one_line_and_exit_3(tmp_path):
+    proc = run_cli("conformance", "--port", str(tmp_path / "no-such-port"))
+    assert proc.returncode == 3 and "cannot open" in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
 @pytest.mark.parametrize("args, message", [
     (["--can", "udp_multicast"], "give INTERFACE:CHANNEL"),
     (["--port", "/dev/pts/9", "--rule", "nonsense"], "invalid choice"),

@@ -41,7 +41,7 @@ from rtctl.hil.dsp.wiring import Wiring, apply as apply_wiring
 from rtctl.runtime import rt_os
 from rtctl.config.daemon import RtSettings
 from rtctl.config import Config
-from rtctl.core.params import DisturbanceParams
+from rtctl.core.params import DisturbanceParams, HydraulicParams
 from rtctl.core.safe_action import SAFE_ACTIONS, SafeAction
 from rtctl.core.schema import ConfigError
 from rtctl.core.units import MM
@@ -140,7 +140,7 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
     return core, link
 
 
-def _plant(cfg: Config, o: DspOptions):
+def _plant(cfg: Config, o: DspOptions) -> HydraulicParams:
     """The config's plant, with the valve's null bias of the options (ConfigError if beyond rated)."""
     plant = cfg.plant
     if o.null_bias_a is None:

@@ -43,7 +43,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def _prepare(args: argparse.Namespace):
+def _prepare(args: argparse.Namespace) -> tuple:
     """Everything checked before any work: (rig path, config, limits, state path, state)."""
     from rtctl.commands.common import check_output_file, input_file
     from rtctl.commission import STEPS

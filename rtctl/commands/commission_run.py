@@ -6,7 +6,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+
+from rtctl.drivers.base import Driver
 
 # The keys each step writes into the rig config, from its result.
 WRITES = {
@@ -27,7 +30,7 @@ def _record(step: str, result: dict, rig: Path, state_path: Path, state: dict) -
     state_path.write_text(json.dumps(state, indent=2, sort_keys=True) + "\n", encoding="utf-8")
 
 
-def _ask_moved(args: argparse.Namespace):
+def _ask_moved(args: argparse.Namespace) -> Callable[[], str]:
     def moved() -> str:
         if args.moved:
             return args.moved
@@ -60,7 +63,7 @@ def _link(driver, pending: list[str]) -> dict:
             "faults": P.device_fault_names(driver.feedback.device_faults), "parameters": params}
 
 
-def _open(config, args: argparse.Namespace):
+def _open(config, args: argparse.Namespace) -> Driver:
     """The config's driver, raw: no sign, no offset (the steps measure the wiring as it is)."""
     from rtctl.drivers.registry import make_driver
 
@@ -78,14 +81,14 @@ def run_steps(args, rig: Path, config, limits, state_path: Path, state: dict, pe
     from rtctl.commission import motion, realtime
     from rtctl.core.exit_codes import EXIT_FAULT
 
+    moving = [s for s in pending if s not in ("realtime",)]
+    driver = _open(config, args) if moving else None   # first: a wrong port costs no real-time check
     if "realtime" in pending:
         v = realtime.measure(config, args.realtime_s)
         _record("realtime", v.as_dict(), rig, state_path, state)
         print(f"realtime: {v.line()}", file=sys.stderr)
-    moving = [s for s in pending if s not in ("realtime",)]
-    if not moving:
+    if driver is None:
         return 0
-    driver = _open(config, args)
     rig_ = None
     try:
         if "link" in moving:

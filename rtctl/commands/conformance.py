@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from rtctl.commands.common import add_config_arg, whole_number
+from rtctl.conformance.link import CanTester, SerialTester
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -38,8 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def _open(args: argparse.Namespace):
-    from rtctl.conformance.link import CanTester, SerialTester
+def _open(args: argparse.Namespace) -> CanTester | SerialTester:
     from rtctl.core.schema import ConfigError
 
     if args.port:

@@ -103,11 +103,13 @@ def main(args: argparse.Namespace) -> int:
     if args.out:
         command = "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
             if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
-        def figure_done(done: int, total: int, name: str) -> None:
-            print(f"figure {done}/{total}: {name}", file=sys.stderr, flush=True)
-        paths = write_report(campaign, agg, args.out, command, None if args.no_progress else figure_done)
+        paths = write_report(campaign, agg, args.out, command, None if args.no_progress else _figure_done)
         print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
     return 0
+
+
+def _figure_done(done: int, total: int, name: str) -> None:
+    print(f"figure {done}/{total}: {name}", file=sys.stderr, flush=True)
 
 
 def _check_options(args: argparse.Namespace) -> int | None:

@@ -42,6 +42,8 @@ def run_conformance(link, rig: Rig, names: Sequence[str] = tuple(RULES),
     if not s.wait(lambda: bool(s.fb), 1.0):   # framing says why; nothing else can be judged
         return [run_rule(n, s, rig) if n in ("version", "parameters", "framing")
                 else Result(n, "inconclusive", "no valid FEEDBACK") for n in ordered]
-    results = [run_rule(n, s, rig) for n in ordered]
-    s.to_idle()
-    return results
+    try:
+        return [run_rule(n, s, rig) for n in ordered]
+    finally:   # also on Ctrl-C: the device back to its safe action, not left to its watchdog
+        for _ in range(3):
+            s.command(False)

@@ -102,7 +102,7 @@ def plot_residuals(result: FitResult, out_dir: str | Path, footer: str = "") -> 
     return files
 
 
-def _validation_figure(plt, result: FitResult):
+def _validation_figure(plt, result: FitResult) -> Any:
     """Measured and simulated position of each validation simulation, and their difference."""
     import numpy as np
 
