@@ -57,7 +57,10 @@ def test_a_miswired_rig_is_found_out_written_and_then_runs_right(tmp_path):
         assert cfg.model.valve_null_bias_a * 1e3 == pytest.approx(0.3, abs=0.02)
         assert cfg.limits.safe_current_a == pytest.approx(-cfg.model.valve_null_bias_a)
         record = json.loads((tmp_path / "rig.yaml.commission.json").read_text())
-        assert record["realtime"]["verdict"] in ("PASS", "MARGINAL", "FAIL")
+        rt = record["realtime"]   # the verdict is the load's; it must follow from what was measured
+        assert sum(rt["histogram"].values()) == rt["wakeups"] > 0
+        assert rt["verdict"] == ("PASS" if rt["max_us"] <= 1e3 * rt["blind_at_limit_ms"] else
+                                 "MARGINAL" if rt["max_us"] <= 1e3 * rt["blind_at_rest_ms"] else "FAIL")
         assert record["jog"]["final_mm"] == pytest.approx(37.5, abs=0.05)
         assert "# rtctl commission, polarity" in rig.read_text()    # the user's lines stay, results commented
         # the daemon on the commissioned rig: positions true, + current extends, a set-point reached

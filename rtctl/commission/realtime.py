@@ -37,14 +37,16 @@ class Verdict:
     blind_at_rest_ms: float     # t_b at rest
     cyclictest_max_us: float | None
     cyclictest_p99_us: float | None
+    histogram: dict[str, int]   # wake-ups by lateness: < T/10, < T, within t_b - T at the limit, at rest, beyond
 
     def line(self) -> str:
         ct = ("" if self.cyclictest_max_us is None else
               f"; cyclictest p99 {self.cyclictest_p99_us:.0f} us, max {self.cyclictest_max_us:.0f} us")
+        bands = ", ".join(f"{k}: {v}" for k, v in self.histogram.items())
         return (f"{self.verdict}: {self.wakeups} wake-ups at {self.rate_hz:g} Hz, SCHED_FIFO {self.priority or 'off'}: "
                 f"late p50 {self.p50_us:.0f} / p99 {self.p99_us:.0f} / p99.9 {self.p999_us:.0f} / max "
                 f"{self.max_us:.0f} us; a wake-up may be late by t_b - T = {self.blind_at_limit_ms:.1f} ms at the "
-                f"current limit, {self.blind_at_rest_ms:.1f} ms at rest{ct}")
+                f"current limit, {self.blind_at_rest_ms:.1f} ms at rest{ct}; late {bands}")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -77,8 +79,21 @@ def measure(config, seconds: float) -> Verdict:
     t_rest = bounds.blind_limit_s(null)
     worst = s["max"] * 1e-6 + period
     verdict = "PASS" if worst <= t_lim else "MARGINAL" if worst <= t_rest else "FAIL"
+    edges = {"T/10": 0.1 * period, "T": period, "t_b(limit) - T": t_lim - period, "t_b(rest) - T": t_rest - period}
     return Verdict(verdict, config.loop.rate_hz, priority, int(s["count"]), s["p50"], s["p99"], s["p99.9"],
-                   s["max"], (t_lim - period) / MS, (t_rest - period) / MS, *cyclic)
+                   s["max"], (t_lim - period) / MS, (t_rest - period) / MS, *cyclic, _buckets(hist, edges))
+
+
+def _buckets(hist, edges: dict[str, float]) -> dict[str, int]:
+    """Wake-ups per lateness band up to each named edge (in order), and beyond the last."""
+    counts = hist.counts()
+    out, lo = {}, 0
+    for name, e in edges.items():
+        hi = max(lo, min(len(counts), int(e / hist.resolution_s)))
+        out[f"<= {name} ({e * 1e6:.0f} us)"] = int(counts[lo:hi].sum())
+        lo = hi
+    out["beyond"] = int(counts[lo:].sum())
+    return out
 
 
 def _cyclictest(seconds: float, period_s: float, priority: int) -> tuple[float | None, float | None]:
