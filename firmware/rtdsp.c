@@ -210,7 +210,7 @@ void rt_receive(rt_device *d, uint8_t cmd_id, const uint8_t *payload, size_t len
 
 void rt_can_receive(rt_device *d, uint32_t id, int extended, int remote, const uint8_t *data, size_t dlc) {
     if (extended || remote || id > 0x7FF) {
-        if (!extended && (int)(id >> RT_NODE_SHIFT) == d->p.node_id)
+        if ((id >> RT_NODE_SHIFT) == (uint32_t)d->p.node_id)   /* as the Python DSP counts them */
             d->rx_errors++;
         return;
     }

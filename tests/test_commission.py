@@ -138,3 +138,28 @@ def test_bad_input_is_one_line_and_exit_2_before_any_work(tmp_path, argv, messag
     proc = run_cli(*[a.format(rig=rig, loopback=loopback) for a in argv])
     assert proc.returncode == 2 and message in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
     assert not (tmp_path / "rig.yaml.commission.json").exists()
+
+
+def test_over_can_a_reversed_encoder_is_found_too(tmp_path):
+    """The CAN config between two processes (udp_multicast, a bus of this test's own), the
+    encoder counting down as the piston extends and reading 60 mm at the retracted stop."""
+    import os
+    import random
+
+    from rtctl.config import load_config
+
+    group = f"239.74.164.{random.Random(os.getpid()).randrange(10, 250)}"
+    rig = tmp_path / "rig.yaml"
+    assert run_cli("init", str(rig), "--from", "can-dsp").returncode == 0
+    text = rig.read_text().replace("interface: slcan", "interface: udp_multicast")
+    rig.write_text(text.replace("channel: /dev/ttyACM0", f"channel: {group}")
+                   + "daemon:\n  sched_fifo_priority: 50\n")
+    with DspProcess("--config", str(rig), "--transport", "can", *ZERO_CURRENT, "--reverse-encoder",
+                    "--encoder-zero-mm", "60", "--null-bias-ma", "-0.2"):
+        proc = run_cli("commission", str(rig), "--yes", "--moved", "extend", "--realtime-s", REALTIME_S, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    cfg = load_config(rig)
+    opts = cfg.driver.options
+    assert (opts["current_sign"], opts["position_sign"]) == (1, -1)
+    assert opts["position_offset_mm"] == pytest.approx(60.0, abs=0.02)
+    assert cfg.model.valve_null_bias_a * 1e3 == pytest.approx(-0.2, abs=0.02)

@@ -50,6 +50,16 @@ def test_crc_cobs_frames_and_can_ids_agree_with_the_hosts_codecs(lib):
     assert lib.rt_cobs_decode(b"\x05\x01", 2, back, 32) == -1      # a code running past the end
 
 
+def test_the_cores_unit_checks_pass(tmp_path):
+    """firmware/test_rtdsp.c: CAN frame checks, COMMAND layout, clamp, watchdog, latch, hold."""
+    exe = tmp_path / "test_rtdsp"
+    build = subprocess.run([firmware.compiler(), *firmware.CFLAGS, "-o", str(exe), str(firmware.FIRMWARE / "rtdsp.c"),
+                            str(firmware.FIRMWARE / "test_rtdsp.c"), "-lm"], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stdout
+
+
 def test_the_host_runs_against_the_c_device_over_a_pty(tmp_path):
     """`rtctl run` with the shipped serial config, its handshake and its 1 kHz loop, against
     the C reference: it runs, holds, and stops cleanly (the device saw its commands)."""
