@@ -37,10 +37,11 @@ from rtctl.hil.dsp.faults import FaultyLink
 from rtctl.hil.dsp.links import CanLink, SerialLink, SlcanLink
 from rtctl.hil.dsp.ports import open_port
 from rtctl.hil.dsp.runner import DspCore, DspSettings, Link, run
+from rtctl.hil.dsp.wiring import Wiring, apply as apply_wiring
 from rtctl.runtime import rt_os
 from rtctl.config.daemon import RtSettings
 from rtctl.config import Config
-from rtctl.core.params import DisturbanceParams
+from rtctl.core.params import DisturbanceParams, HydraulicParams
 from rtctl.core.safe_action import SAFE_ACTIONS, SafeAction
 from rtctl.core.schema import ConfigError
 from rtctl.core.units import MM
@@ -65,13 +66,15 @@ class DspOptions:
     feedback_rate_hz: float | None = None
     heartbeat_rate_hz: float = 10.0
     watchdog_s: float = 0.1
-    initial_position_m: float = 0.0
+    initial_position_m: float | None = None   # None: mid-stroke
     force_n: float = 0.0                # constant disturbance force
     safe_action: str | None = None      # None: the config's limits.safe_action
     duration_s: float | None = None     # None: until SIGTERM/SIGINT
     faults: Sequence[FaultSpec] = ()
     seed: int = 0                       # of the injected bit errors
     sched_fifo_priority: int = 0        # 0: off
+    wiring: Wiring = Wiring()           # as designed; a first day's rig: rtctl.hil.dsp.wiring
+    null_bias_a: float | None = None    # the valve's null bias (None: the config's plant)
 
 
 def make_core(send: Callable[[int, bytes], None], settings: DspSettings | None = None,
@@ -98,8 +101,10 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
     from rtctl.config import default_config_path, load_config
 
     cfg = load_config(o.config or default_config_path())
-    if not 0.0 <= o.initial_position_m <= cfg.plant.stroke_m:
-        raise ConfigError(f"--initial-position-mm {o.initial_position_m / MM:g}: outside the stroke, "
+    # mid-stroke by default: a piston resting on an end stop raises FAULT_END_STOP at the first sample
+    x0 = cfg.plant.stroke_m / 2 if o.initial_position_m is None else o.initial_position_m
+    if not 0.0 <= x0 <= cfg.plant.stroke_m:
+        raise ConfigError(f"--initial-position-mm {x0 / MM:g}: outside the stroke, "
                           f"0..{cfg.plant.stroke_m / MM:g} mm")
     opts = dict(cfg.driver.options)
     node_id = o.node_id if o.node_id is not None else int(opts.get("node_id", 1))
@@ -111,7 +116,7 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
         node_id=node_id, loop_rate_hz=o.loop_rate_hz, feedback_rate_hz=feedback_hz,
         heartbeat_rate_hz=o.heartbeat_rate_hz, watchdog_s=o.watchdog_s,
         safe_current_a=cfg.limits.safe_current_a, safe_action=_safe_action(cfg, o.safe_action),
-        x0_m=o.initial_position_m)
+        x0_m=x0)
     if o.transport == "can":
         channel = o.channel or opts.get("channel")
         if not channel:
@@ -124,14 +129,26 @@ def open_dsp(o: DspOptions) -> tuple[DspCore, Link]:
         port, path = open_port(o.port, o.baud or int(opts.get("baud", 921600)))
         link = SerialLink(port, path) if o.transport == "serial" else SlcanLink(port, path, node_id)
     try:
-        core = DspCore(cfg.plant, cfg.encoder, settings, link.send,
+        core = DspCore(_plant(cfg, o), cfg.encoder, settings, link.send,
                        disturbance=DisturbanceParams(constant_n=o.force_n), on_event=_print_event)
+        apply_wiring(core.servo, o.wiring)
         if o.faults:
             link = FaultyLink(link, core, list(o.faults), o.seed)
     except ValueError:
         link.close()
         raise
     return core, link
+
+
+def _plant(cfg: Config, o: DspOptions) -> HydraulicParams:
+    """The config's plant, with the valve's null bias of the options (ConfigError if beyond rated)."""
+    plant = cfg.plant
+    if o.null_bias_a is None:
+        return plant
+    if abs(o.null_bias_a) > plant.rated_current_a:
+        raise ConfigError(f"--null-bias-ma {o.null_bias_a / 1e-3:g}: beyond the valve's rated "
+                          f"{plant.rated_current_a / 1e-3:g} mA")
+    return dataclasses.replace(plant, valve_null_bias_a=o.null_bias_a)
 
 
 def _print_event(line: str) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rtctl.commands.common import add_overwrite_arg
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="fit the valve and cylinder model to a logged run (grey box)",
@@ -22,6 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR|YAML", help="directory for the residual plots (and model.yaml "
                    "when --model-out is not given); a path ending in .yaml is taken as --model-out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_overwrite_arg(p, "--model-out, the --out files")
     p.set_defaults(func=main)
 
 
@@ -44,52 +47,72 @@ def _outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
     if model is not None and model.is_dir():
         raise ConfigError(f"--model-out {model}: is a directory")
     # before the fit: an output that cannot be written costs no fit
+    from rtctl.commands.common import check_output_file, check_output_files
+
     if plots is not None:
         from rtctl.studies.plotting import require_matplotlib
-        from rtctl.telemetry.logfile import check_output_dir
         require_matplotlib("--out")
-        check_output_dir(plots, "--out")
+        check_output_files(plots, ["residuals.png"] + (["validation.png"] if args.validate else []), "--out",
+                           args.overwrite)
     if model is not None:
-        from rtctl.telemetry.logfile import check_output_path
-        check_output_path(model, "--model-out" if args.model_out else "--out", overwrite=True)
+        check_output_file(model, "--model-out" if args.model_out else "--out", args.overwrite)
     return model, plots
 
 
 def main(args: argparse.Namespace) -> int:
     from rtctl.commands.common import load
     from rtctl.core.text import dump_json
+    from rtctl.studies.identification.checks import refusals, wider_than_prior
+    from rtctl.studies.identification.output import NARROW_SIGMAS
 
+    from rtctl.core.extras import require
+
+    require("study", "rtctl identify")
     config = load(args)
     model_path, plots = _outputs(args)
     log, result = _identify(args, config)
-    files = _write_outputs(args, config, result, model_path, plots)
+    refused = refusals(result)
+    files = [] if refused else _write_outputs(args, config, result, model_path, plots)
     summary = result.summary()
+    summary["refused"] = refused
+    summary["not_narrowed"] = wider_than_prior(result, config.uncertainty, NARROW_SIGMAS)
     if summary["validation"]:
         summary["validation"] = {k: v for k, v in summary["validation"].items() if k != "trace"}
     summary["files"] = files
     if args.json:
         print(dump_json(summary))
-        return 0
-    _print_result(log, result, files)
+    else:
+        _print_result(log, result, files)
+        for k, why in summary["not_narrowed"].items():
+            print(f"  {k}: {why}")
+    if refused:
+        from rtctl.commands.common import error
+        from rtctl.core.exit_codes import EXIT_CONFIG
+        error(f"{log.source}: not written: {refused[0]}" + (f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""))
+        return EXIT_CONFIG
     return 0
 
 
 def _identify(args: argparse.Namespace, config):
     """Read the log (and the validation log), check their excitation, fit the model."""
     from rtctl.studies.identification.fit import held_spread, identify
+    from rtctl.studies.identification.checks import check_force, force_limit_n
     from rtctl.studies.identification.log import LogError, check_excitation, read_log
     from rtctl.core.schema import ConfigError
     from rtctl.runtime.supervisor import STATE_NAMES
 
     running = STATE_NAMES.index("running")
     period = config.loop.period_s
+    limit_n = force_limit_n(config.model, config.uncertainty, config.encoder.resolution_m)
     try:
         log = read_log(args.log, period, running_state=running)
+        check_force(args.log, limit_n)   # before the fit: a disturbed log costs no fit
         check_excitation(log, resolution_m=config.encoder.resolution_m,
                          current_limit_a=config.limits.current_limit_a, min_duration_s=2.0)
         validation = None
         if args.validate:
             validation = read_log(args.validate, period, running_state=running)
+            check_force(args.validate, limit_n)
             check_excitation(validation, resolution_m=config.encoder.resolution_m,
                              current_limit_a=config.limits.current_limit_a, min_duration_s=1.0)
         result = identify(log, config.model, resolution_m=config.encoder.resolution_m,
@@ -115,7 +138,10 @@ def _write_outputs(args: argparse.Namespace, config, result, model_path: Path | 
     if plots is not None:
         from rtctl.studies.identification.output import plot_residuals
 
-        files += plot_residuals(result, plots)
+        from rtctl.studies.plotting import provenance
+        footer = provenance(config.source, f"log {Path(args.log).name}",
+                            *([f"validation {Path(args.validate).name}"] if args.validate else []))
+        files += plot_residuals(result, plots, footer)
     return files
 
 

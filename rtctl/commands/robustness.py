@@ -7,7 +7,8 @@ import shlex
 import sys
 
 from rtctl.commands.common import (add_config_arg, add_duration_arg, add_rate_arg, add_samples_arg, add_seed_arg,
-                                   add_workers_arg, bounded_float, load, wait_float, whole_number)
+                                   add_overwrite_arg, add_workers_arg, bounded_float, load, wait_float,
+                                   whole_number)
 from rtctl.controllers import CONTROLLER_NAMES
 from rtctl.core.text import dump_json, format_figure
 
@@ -41,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "--seed) alone, or 'nominal', and print its factors and every run's summary")
     p.add_argument("--write-variant", nargs=2, metavar=("K", "FILE"),
                    help="write sample K as a config FILE for `rtctl hil --config` (and its scenarios)")
+    add_overwrite_arg(p, "the --out files, --write-variant")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--envelope", action="store_true",
                    help="the safety study instead: false trips over the rigs (samples, nominal and the "
@@ -107,10 +109,10 @@ def main(args: argparse.Namespace) -> int:
     if args.write_variant:
         return _write_variant(args, config, scenarios)
     if args.out and not args.envelope:   # before the campaign: a report that cannot be written costs no run
+        from rtctl.commands.common import check_output_files
         from rtctl.studies.plotting import require_matplotlib
-        from rtctl.telemetry.logfile import check_output_dir
         require_matplotlib("--out")
-        check_output_dir(args.out, "--out")
+        check_output_files(args.out, ["report.md", "campaign.json", "samples.csv"], "--out", args.overwrite)
     if args.dask:
         from rtctl.studies.robustness import _import_distributed
         try:
@@ -141,9 +143,13 @@ def main(args: argparse.Namespace) -> int:
     if args.out:
         command = "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
             if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
-        paths = write_report(campaign, agg, args.out, command)
+        paths = write_report(campaign, agg, args.out, command, None if args.no_progress else _figure_done)
         print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
     return 0
+
+
+def _figure_done(done: int, total: int, name: str) -> None:
+    print(f"figure {done}/{total}: {name}", file=sys.stderr, flush=True)
 
 
 def _check_options(args: argparse.Namespace) -> int | None:
@@ -164,10 +170,11 @@ def _check_options(args: argparse.Namespace) -> int | None:
         raise ConfigError("--rates, --fault-samples and --fault-kinds belong to --envelope")
     if args.dask and (args.variant is not None or args.write_variant):
         raise ConfigError("--dask runs a campaign; --variant/--write-variant run one sample here")
-    try:
-        import scipy.stats  # noqa: F401 - the sampler's dependency, checked before any work
-    except ImportError:
-        error("rtctl robustness needs scipy, a dependency of rtctl: pip install scipy")
+    from rtctl.core.extras import missing
+
+    if missing("study"):   # the sampler's dependency, checked before any work
+        error(f"rtctl robustness needs {', '.join(missing('study'))}, which is not installed: "
+              "pip install 'rtctl[study]'")
         return EXIT_CONFIG
     return None
 
@@ -257,7 +264,7 @@ def _write_variant(args, config, scenarios) -> int:
 
     spec, path = args.write_variant
     variant = select_variant(config, scenarios[0], spec, args.samples, args.seed)
-    check_output_path(path, "--write-variant", overwrite=True)
+    check_output_path(path, "--write-variant", overwrite=args.overwrite)
     written = write_variant(config, scenarios, variant, path)
     scen = [str(p) for p in written[1:]] or [sc.source for sc in scenarios]
     print(f"wrote {', '.join(str(p) for p in written)}")
