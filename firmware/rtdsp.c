@@ -101,6 +101,7 @@ void rt_init(rt_device *d, const rt_params *p, rt_send_fn send, void *ctx) {
     d->ctx = ctx;
     d->state = RT_IDLE;
     d->current_a = p->safe_current_a;
+    d->enabled_a = p->safe_current_a;
     d->last_seq = -1;
     d->last_cmd_period = INT64_MIN / 2;
 }
@@ -184,6 +185,7 @@ static void command(rt_device *d, uint8_t seq, int enable, double current_a) {
         current_a = copysign(rated, current_a);
     }
     d->current_a = current_a;
+    d->enabled_a = current_a;
 }
 
 /* The host's messages are checked field by field (length, reserved bits); the DSP's own
@@ -221,6 +223,22 @@ void rt_can_receive(rt_device *d, uint32_t id, int extended, int remote, const u
 
 static double clamp(double x, double lim) { return x > lim ? lim : (x < -lim ? -lim : x); }
 
+/* In ENABLED: how long the reading has stayed within RT_TAKEOVER_BAND_M of an anchor. */
+static void watch_still(rt_device *d, long counts) {
+    if (counts == RT_INVALID_COUNTS) {
+        d->has_anchor = 0;
+        d->still_s = 0.0;
+        return;
+    }
+    if (!d->has_anchor || fabs((double)(counts - d->anchor_counts)) * d->p.resolution_m > RT_TAKEOVER_BAND_M) {
+        d->has_anchor = 1;
+        d->anchor_counts = counts;
+        d->still_s = 0.0;
+    } else {
+        d->still_s += 1.0 / d->p.loop_rate_hz;
+    }
+}
+
 /* Outside ENABLED: the safe action's current from the device's own reading. */
 static void safe_output(rt_device *d, long counts) {
     const rt_params *p = &d->p;
@@ -230,16 +248,20 @@ static void safe_output(rt_device *d, long counts) {
         return;
     }
     double T = 1.0 / p->loop_rate_hz, x = counts * p->resolution_m;
+    double lim = p->hold_limit_a;
     if (!d->has_target) {
         d->has_target = 1;
         d->target_m = x;
-        d->integral_a = 0.0;
+        /* bumpless from the current that held a still piston (a load); a moving one's drove a
+         * move or a runaway, and the integral starts empty. 1 / w_h = k_p / (2 k_i). */
+        double window_s = p->hold_ki_a_per_m_s > 0.0 ? p->hold_kp_a_per_m / (2.0 * p->hold_ki_a_per_m_s) : 1e300;
+        d->integral_a = d->still_s >= window_s ? clamp(d->enabled_a - null, lim) : 0.0;
     }
     if (p->safe_action == RT_CENTER) {
         double step = p->center_rate_m_s * T;
         d->target_m += clamp(0.5 * p->stroke_m - d->target_m, step);
     }
-    double e = d->target_m - x, lim = p->hold_limit_a;
+    double e = d->target_m - x;
     d->integral_a = clamp(d->integral_a + p->hold_ki_a_per_m_s * e * T, lim);   /* no wind-up */
     d->current_a = clamp(null + clamp(p->hold_kp_a_per_m * e + d->integral_a, lim), p->rated_current_a);
 }
@@ -259,6 +281,8 @@ void rt_period(rt_device *d, long counts, int at_end_stop) {
         d->live &= (uint8_t)~RT_F_END_STOP;
     if (d->state != RT_ENABLED)
         safe_output(d, counts);
+    else
+        watch_still(d, counts);
 }
 
 void rt_send_feedback(rt_device *d, long counts) {

@@ -64,7 +64,15 @@ typedef struct {
     int64_t period;            /* device time: whole loop periods since power-up */
     int has_target;
     double target_m, integral_a;
+    double enabled_a;          /* the last current applied while ENABLED */
+    int has_anchor;            /* stillness: a reading, and how long the piston has stayed */
+    long anchor_counts;        /* within RT_TAKEOVER_BAND_M of it (the hold takes over a */
+    double still_s;            /* still piston's current) */
 } rt_device;
+
+/* The hold takes over the last current of a piston that moved less than this within 1 / w_h
+ * (docs/protocol.md "Safe action"). */
+#define RT_TAKEOVER_BAND_M 1e-3
 
 /* CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF). */
 uint16_t rt_crc16(const uint8_t *data, size_t n);

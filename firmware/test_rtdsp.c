@@ -55,14 +55,17 @@ int main(void) {
         rt_period(&d, 3750, 0);
     }
     CHECK(d.state == RT_SAFE_FAULT && (d.latched & RT_F_WATCHDOG) && d.watchdog_trips == 1);
+    /* the piston was still for the 100 ms before the trip (>= 1 / w_h = k_p / (2 k_i) = 98 ms):
+     * the hold took over the 1 mA that held it */
+    CHECK(fabs(d.integral_a - 0.001) < 1e-9);
     command(&d, 3, 1, 0.0);
     CHECK(d.state == RT_SAFE_FAULT);        /* only an enable edge leaves it */
     command(&d, 4, 0, 0.0);
     CHECK(d.state == RT_IDLE && d.latched == 0);
     /* the hold: the target is the first reading in the safe state; a drift is pushed back */
     rt_period(&d, 3750, 0);
-    rt_period(&d, 3760, 0);                  /* 0.1 mm beyond: a negative current */
-    CHECK(d.has_target && fabs(d.target_m - 0.0375) < 1e-9 && d.current_a < 0.0);
+    rt_period(&d, 3760, 0);                  /* 0.1 mm beyond: less than the current taken over */
+    CHECK(d.has_target && fabs(d.target_m - 0.0375) < 1e-9 && d.current_a < 0.001 - 2e-4);
     rt_period(&d, 2000, 0);                  /* far off: the clamp */
     CHECK(d.current_a <= p.safe_current_a + p.hold_limit_a + 1e-12);
     if (failures == 0)
