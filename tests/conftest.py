@@ -127,6 +127,18 @@ def run_main(*args: str) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(list(args), rc, out.getvalue(), err.getvalue())
 
 
+def run_captured(capsys, *argv: str) -> tuple[int, str, str]:
+    """`rtctl ARGV` in this process with pytest's capsys: (exit code, stdout, stderr)."""
+    from rtctl.cli import main
+
+    try:
+        rc = main(list(argv))
+    except SystemExit as exc:   # argparse's usage errors
+        rc = exc.code if isinstance(exc.code, int) else 2
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
 # --- fault-injection suite (tests/test_faults_suite.py): a summary table at the end of the run ---
 # Rows of (transport, fault, time to the safe state, logged cause), added by the suite's tests.
 FAULT_TABLE: list[tuple[str, str, str, str]] = []

@@ -8,18 +8,13 @@ import time
 
 import pytest
 
-from rtctl.cli import main
+from conftest import run_captured
 
 KEEP = "hand-edited, must survive\n"
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:
-        rc = exc.code if isinstance(exc.code, int) else 2
-    out, err = capsys.readouterr()
-    return rc, out, err
+    return run_captured(capsys, *argv)
 
 
 def _log(tmp_path):

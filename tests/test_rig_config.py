@@ -10,19 +10,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from rtctl.cli import main
+from conftest import run_captured
 from rtctl.config import configs_dir, load_config, load_config_data
 from rtctl.core.resources import extends_reference
 from rtctl.core.schema import ConfigError
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:
-        rc = exc.code if isinstance(exc.code, int) else 2
-    out, err = capsys.readouterr()
-    return rc, out, err
+    return run_captured(capsys, *argv)
 
 
 @pytest.mark.parametrize("name", ["serial-dsp.yaml", "can-dsp.yaml"])

@@ -141,9 +141,7 @@ def main(args: argparse.Namespace) -> int:
               f"{agg['rate_hz']:g} Hz, {where}: {campaign.wall_s:.1f} s")
         print(text_table(agg))
     if args.out:
-        command = "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
-            if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
-        paths = write_report(campaign, agg, args.out, command, None if args.no_progress else _figure_done)
+        paths = write_report(campaign, agg, args.out, _command(), None if args.no_progress else _figure_done)
         print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
     return 0
 
@@ -219,6 +217,7 @@ def _envelope(args: argparse.Namespace, config, controllers: list[str]) -> int:
 
 
 def _command() -> str:
+    """The command line as the user gave it, for the report."""
     return "rtctl robustness " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == "robustness" else "rtctl robustness"
 
