@@ -38,7 +38,7 @@ from rtctl.drivers.backends.serial_driver import SerialDriver
 from rtctl.runtime.clock import MonotonicClock
 from rtctl.config import load_config
 from rtctl.runtime.loop import ControlLoop
-from rtctl.reference import MinSnapStep, RefSample
+from rtctl.reference import MinSnapStep
 from rtctl.runtime.bounds import SafetyBounds
 from rtctl.runtime.runaway import RunawayMonitor
 from rtctl.runtime.safety import SafetyMonitor
@@ -148,19 +148,19 @@ def test_loopback_stale_and_frozen_encoder():
     assert row["cycles_to_detect"] == stale_cycles(run, row["injected_cycle"]) and row["safe_after_detection"] == 0
     loopback_row("stale (same frame)", row)
     # Within the shipped envelope no current proves a still reading frozen (a held 4.95 kN load
-    # needs 33 mA at the set's worst corner: tests/test_safety.py); during a move the runaway
-    # tracking bound catches it, once the reference has settled and 200 ms have passed: within
-    # the bound docs/safety.md documents for it (rtctl.studies.envelope_faults)
+    # needs 33 mA at the set's worst corner: tests/test_safety.py); during a move the PID drives
+    # the unseen piston on into the end stop, whose flag the reading then contradicts (or the
+    # runaway tracking bound trips first): within the bound docs/safety.md documents for it
     from rtctl.studies.envelope_faults import detection_bound_s
 
     assert not BOUNDS.freeze_possible
     run = hil("freeze@0.3", duration_s=1.5)
-    row = tripped(run, "runaway")
-    assert row["cause"].startswith("runaway: tracking-error of pid")
+    row = tripped(run, "frozen")
+    assert row["cause"].startswith("frozen: encoder disagrees with the end stop")
     bound = round(detection_bound_s(CFG, "freeze", PERIOD) / PERIOD)
-    assert round(CFG.safety.runaway_error_s / PERIOD) <= row["cycles_to_detect"] <= bound
+    assert 0 < row["cycles_to_detect"] <= bound
     assert row["safe_after_detection"] == 0
-    loopback_row("freeze (runaway bound)", row)
+    loopback_row("freeze (end-stop flag)", row)
 
 
 def test_loopback_encoder_jump_and_nan():
@@ -376,7 +376,7 @@ def ms(x: float) -> str:
 
 
 HOST_SIDE = [("rx-drop@0.3", "stale", "rx-drop (DSP->host)"), ("stale@0.3", "stale", "stale (same frame)"),
-             ("freeze@0.3", "runaway", "freeze (runaway bound)"), ("jump@0.3", "jump", "jump (5 mm)"),
+             ("freeze@0.3", "frozen", "freeze (end-stop flag)"), ("jump@0.3", "jump", "jump (5 mm)"),
              ("nan@0.3", "device-fault", "nan (invalid reading)")]
 
 
@@ -390,24 +390,11 @@ def jump_detectable(loop, t_inject_mono: float) -> tuple[bool, float]:
     return JUMP_M > SafetyBounds.from_config(shipped_config(), SP).jump_m(dt), dt
 
 
-def runaway_trip_s(loop, t_inject_mono: float) -> float:
-    """When the tracking bound trips on the reading frozen at the injection (loop time): the
-    runaway monitor replayed on the run's reference, the reading following it before."""
-    frozen = next(y for t, y in loop.positions if loop.t0_s + t >= t_inject_mono)
-    ref, r = MinSnapStep(*SERIAL_STEP), RefSample()
-    mon = RunawayMonitor(SAFETY, SP)    # a frozen reading makes no valve-limited move
-    t_freeze = t_inject_mono - loop.t0_s
-    for k in range(round(5.0 / SP)):
-        t = k * SP
-        ref.sample(t, r)
-        if mon.check(r.x_m, r.x_m if t < t_freeze else frozen, None, t):
-            return t
-    return math.inf
-
-
 @pytest.mark.parametrize("spec, key, name", HOST_SIDE, ids=[h[2] for h in HOST_SIDE])
 def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key, name):
-    loop, sup, events, logged, _ = serial_run(serial_cfg, spec, duration_s=1.5 if key == "runaway" else 0.8)
+    from rtctl.studies.envelope_faults import detection_bound_s
+
+    loop, sup, events, logged, _ = serial_run(serial_cfg, spec, duration_s=1.5 if key == "frozen" else 0.8)
     judge(loop)
     if key == "jump" and sup.latched is None:
         # A sample that came late may carry a 5 mm step the piston could have made meanwhile:
@@ -424,10 +411,10 @@ def test_serial_host_side_faults_are_safe_within_2_cycles(serial_cfg, spec, key,
     after = float(safe["t_mono"]) - t_detect
     assert 0.0 <= after <= 2 * SP + j, f"safe {ms(after)} after detection (jitter {ms(j)})"
     detect = t_detect - t_inject
-    if key == "runaway":   # the frozen check cannot fire within the envelope (tests/test_safety.py)
-        expected = loop.t0_s + runaway_trip_s(loop, t_inject) - t_inject
-        assert abs(detect - expected) <= 3 * SP + j, f"detected {ms(detect)} after onset, the bound {ms(expected)}"
-    assert -SP <= detect <= {"stale": (SERIAL["stale"] + 3) * SP, "runaway": 1.0}.get(key, 3 * SP) + j, (
+    # a frozen reading: the end stop's flag contradicts it once the unseen piston gets there,
+    # within the bound docs/safety.md documents (the frozen check cannot fire within the envelope)
+    freeze_s = detection_bound_s(CFG, "freeze", SP)
+    assert -SP <= detect <= {"stale": (SERIAL["stale"] + 3) * SP, "frozen": freeze_s}.get(key, 3 * SP) + j, (
         f"detected {ms(detect)} after onset (jitter {ms(j)})")
     if key == "device-fault":
         assert str(sup.latched).endswith("sensor")

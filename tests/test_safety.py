@@ -280,12 +280,25 @@ def test_frozen_needs_a_current_beyond_the_hold_and_no_motion(sc):
 
 def test_device_fault_bits_and_heartbeat(sc):
     ic = checks(sc)
-    assert ic.check(fb(0.03, 0, faults=FAULT_END_STOP), 0.0, 0.0) == S.OK
-    assert ic.check(fb(0.03, 1, faults=FAULT_WATCHDOG | FAULT_END_STOP), 0.0, DT) == S.DEVICE_FAULT
+    # an end stop is reported, not a fault (the soft limits handle it) where the reading agrees
+    assert ic.check(fb(0.0005, 0, faults=FAULT_END_STOP), 0.0, 0.0) == S.OK
+    assert ic.check(fb(0.0005, 1, faults=FAULT_WATCHDOG | FAULT_END_STOP), 0.0, DT) == S.DEVICE_FAULT
     assert ic.describe(S.DEVICE_FAULT) == "DSP reports a fault: watchdog"
     ic.reset()
     assert ic.check(fb(0.03, 0), 0.0, 0.0, heartbeat_age_s=0.3) == S.OK
     assert ic.check(fb(0.03, 1), 0.0, DT, heartbeat_age_s=0.36) == S.HEARTBEAT
+
+
+def test_an_end_stop_the_reading_contradicts_is_a_frozen_encoder(sc):
+    """The device's end-stop flag comes from its own switch or sensor: a reading mid-stroke while
+    it is set does not follow the piston (a frozen encoder driven on into the stop, unseen)."""
+    ic = checks(sc)
+    assert ic.check(fb(0.0374, 0), 0.0, 0.0) == S.OK
+    assert ic.check(fb(0.0374, 1, faults=FAULT_END_STOP), 0.02, DT) == S.FROZEN
+    assert ic.describe(S.FROZEN).startswith("encoder disagrees with the end stop: the device reports one "
+                                            "while the reading is 37.4 mm")
+    ic.reset()
+    assert ic.check(fb(0.0745, 0, faults=FAULT_END_STOP), 0.0, 0.0) == S.OK    # at the stop
 
 
 def test_overrun_burst_is_judged_by_the_drift_the_held_current_allows(sc):

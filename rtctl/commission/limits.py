@@ -18,6 +18,10 @@ LAG_TAUS = 3.0          # the spool reaches 95 % of a step in three time constan
 SETTLE_PERIODS = 5.0    # a second-order loop settles in ~5 / w_n
 JOG_SHARE = 0.25        # the jog's window: mid-stroke +- a quarter stroke, the middle half
 COUNT_MARGIN = 3        # counts: quantisation (1) + noise on a difference (2)
+# Bring-up drives no more than this share of the rating (5 mA on the test bed: at most 55 mm/s at
+# the set's highest flow gain, 55 mm of stroke in the operator's ~1 s to the E-stop) while the
+# wiring is not yet known; the device's own hold may use more (docs/protocol.md, its clamp).
+BRING_UP_SHARE = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,11 +57,12 @@ def derive(config) -> Limits:
     g_lo, g_hi = flow_lo / model.rated_flow_m3_s, flow_hi / model.rated_flow_m3_s
     b_lo, b_hi = set_edges(config.uncertainty, "valve_null_bias_ma", model.valve_null_bias_a, MA)
     bias_max = max(abs(b_lo), abs(b_hi))
-    i_c = sa.limit_a
+    i_c = min(sa.limit_a, BRING_UP_SHARE * model.rated_current_a)
     pulse = PULSE_TRAVEL_M / (g_lo * kv * PULSE_S)
     if not pulse < i_c or not bias_max < i_c:
         raise ValueError(f"the pulse ({pulse / MA:.3g} mA) or the null bias ({bias_max / MA:.3g} mA) of the set is "
-                         f"not below the hold clamp limits.hold_limit_share x rated ({i_c / MA:.3g} mA)")
+                         f"not below the bring-up limit ({i_c / MA:.3g} mA: the hold clamp "
+                         f"limits.hold_limit_share x rated, at most {BRING_UP_SHARE:g} x rated)")
     w_n = math.sqrt(g_lo * kv * sa.integral_a_per_m_s)
     return Limits(
         period_s=config.loop.period_s, current_limit_a=i_c, pulse_a=pulse, pulse_s=PULSE_S,

@@ -64,6 +64,9 @@ class InputChecks:
         self._floor_s = bounds.stall_floor_s
         self._slack_s = bounds.clock_slack_s
         self._freeze_on = bounds.freeze_possible
+        # a reading beyond a soft zone and the jump bound from both ends cannot be at an end stop
+        reach = cfg.soft_stroke_min_m + bounds.jump_m(bounds.period_s)
+        self._stop_lo, self._stop_hi = reach, cfg.soft_stroke_max_m - bounds.jump_m(bounds.period_s)
         self.value = 0.0
         self.limit = 0.0
         self.reset()
@@ -80,6 +83,7 @@ class InputChecks:
         self._fz_travel = 0.0
         self._blind_s = 0.0         # overrun: consecutive missed time and the drift it allowed
         self._drift_m = 0.0
+        self._stop_disagrees = False
         self.code = OK
 
     def _trip(self, code: str, value: float, limit: float) -> str:
@@ -131,8 +135,13 @@ class InputChecks:
         self._last_y = y
         self._last_dev_t = t_dev
         self._last_host_s = host
+        end_stop = fb.device_faults & FAULT_END_STOP
+        if end_stop and self._stop_lo < y < self._stop_hi:
+            # the device's end-stop flag (its own switch or sensor) and the encoder disagree
+            self._stop_disagrees = True
+            return self._trip(FROZEN, y, self._stop_lo)
         if self._freeze_on:
-            return self._frozen(y, u_last_a, t_s, dt, fb.device_faults & FAULT_END_STOP)
+            return self._frozen(y, u_last_a, t_s, dt, end_stop)
         return OK
 
     def _motion(self, y: float, last: float, gap_s: float, host_gap_s: float) -> str:
@@ -201,6 +210,9 @@ class InputChecks:
             if lim == 0.0:
                 return f"{base}: device time advanced {v3:.4g} ms while the sequence number advanced"
             return f"{base}: device time advanced {v3:.4g} ms, the host's clock explains {lim3:.4g} ms"
+        if code == FROZEN and self._stop_disagrees:
+            return (f"encoder disagrees with the end stop: the device reports one while the reading is "
+                    f"{v3:.4g} mm, more than {lim3:.3g} mm from either end (the reading does not follow the piston)")
         if code == FROZEN:
             return (f"{base}: still for {v3:.4g} ms while the current guaranteed {lim3:.3g} mm of travel "
                     f"(hold current {self.bounds.hold_current_a * 1e3:.3g} mA)")
