@@ -249,7 +249,7 @@ def test_an_accepted_scenario_is_read_off_the_loops_path(daemon, tmp_path):
     a = request(str(sock), {"cmd": "status"})
     result: list = []
     th = threading.Thread(target=lambda: result.append(
-        request(str(sock), {"cmd": "reference", "scenario": str(big)}, timeout_s=60.0)))
+        request(str(sock), {"cmd": "reference", "scenario": str(big)}, timeout_s=150.0)))
     with hostile("control socket: a large accepted scenario"):
         th.start()
         lat = []

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -13,10 +14,15 @@ from typing import Any, Callable
 
 from rtctl.core.params import DisturbanceParams
 
-READ_TIMEOUT_S = 10.0
-"""The longest a scenario's reading may take: an interpreter's start (~0.3 s) and the largest
-YAML file accepted (MAX_YAML_BYTES, ~2 s at the parser's measured 110-150 kB/s), four times
-over for a loaded 2-core host; past it the child is killed and the request refused."""
+READ_CPU_S = 10
+"""The CPU a scenario's reading may cost (RLIMIT_CPU): an interpreter's start (~0.3 s) and the
+largest YAML file accepted (MAX_YAML_BYTES, ~2 s at the parser's measured 110-150 kB/s), four
+times over; past it the child is killed and the request refused."""
+READ_TIMEOUT_S = 120.0
+"""The wall-clock bound behind it. The child runs at nice 10, whose scheduler weight (110
+against 1024) gives it ~10 % of a core another process keeps busy: the CPU bound's 10 s take up
+to ~100 s of a loaded host's time. The request waits in a thread of its own meanwhile; status
+and stop are served throughout."""
 READ_MEMORY_BYTES = 1 << 30
 """The child's address space (RLIMIT_AS): the interpreter with numpy takes ~400 MB of it
 (OpenBLAS held to one thread); a scenario within the YAML bounds builds a few MB more."""
@@ -30,7 +36,8 @@ def read_scenario(name: str, stroke_m: float) -> tuple[str, dict[str, Any], Dist
     """(name, reference spec, disturbance) of scenario `name`; ScenarioReadError (one line)."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     # the child sets its own address-space limit first (no preexec_fn in a threaded process)
-    cmd = [sys.executable, "-m", "rtctl.reference.scenario_worker", name, repr(stroke_m), str(READ_MEMORY_BYTES)]
+    cmd = [sys.executable, "-m", "rtctl.reference.scenario_worker", name, repr(stroke_m), str(READ_MEMORY_BYTES),
+           str(READ_CPU_S)]
     try:
         proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=READ_TIMEOUT_S,
                               env=env)
@@ -39,7 +46,9 @@ def read_scenario(name: str, stroke_m: float) -> tuple[str, dict[str, Any], Dist
     if proc.returncode != 0:
         lines = proc.stderr.decode("utf-8", "replace").strip().splitlines()
         why = lines[-1] if lines and proc.returncode == 2 else f"the reader failed (exit {proc.returncode})"
-        if proc.returncode < 0 or "MemoryError" in why:
+        if proc.returncode in (-signal.SIGXCPU, -signal.SIGKILL):
+            why = f"reading the scenario needed more than {READ_CPU_S} s of CPU; refused"
+        elif proc.returncode < 0 or "MemoryError" in why:
             why = f"reading the scenario needed more than {READ_MEMORY_BYTES >> 20} MiB; refused"
         raise ScenarioReadError(why)
     out = json.loads(proc.stdout)

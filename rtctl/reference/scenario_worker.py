@@ -42,6 +42,9 @@ def main(argv: list[str]) -> int:
 
     limit = int(argv[2])
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    if len(argv) > 3:   # SIGXCPU at the budget, SIGKILL a second later
+        cpu = int(argv[3])
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
     from rtctl.core.schema import ConfigError
 
     try:
