@@ -133,17 +133,27 @@ def main(args: argparse.Namespace) -> int:
         error(str(exc))
         return EXIT_LINK
     agg = aggregate(campaign)
+    headline = (f"{args.samples} samples of the uncertainty set of {config.source} (seed {args.seed}), "
+                f"{agg['rate_hz']:g} Hz, {_where(args, workers)}: {campaign.wall_s:.1f} s")
+    _show(args, agg, headline, text_table,
+          lambda: write_report(campaign, agg, args.out, _command(), None if args.no_progress else _figure_done))
+    return 0
+
+
+def _where(args: argparse.Namespace, workers: int) -> str:
+    return f"Dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
+
+
+def _show(args: argparse.Namespace, agg: dict, headline: str, table, write) -> None:
+    """The aggregate as JSON, or the headline and the table; then --out's files (`write()`)."""
     if args.json:
         print(dump_json(agg))
     else:
-        where = f"Dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
-        print(f"{args.samples} samples of the uncertainty set of {config.source} (seed {args.seed}), "
-              f"{agg['rate_hz']:g} Hz, {where}: {campaign.wall_s:.1f} s")
-        print(text_table(agg))
+        print(headline)
+        print(table(agg))
     if args.out:
-        paths = write_report(campaign, agg, args.out, _command(), None if args.no_progress else _figure_done)
+        paths = write()
         print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
-    return 0
 
 
 def _figure_done(done: int, total: int, name: str) -> None:
@@ -203,16 +213,9 @@ def _envelope(args: argparse.Namespace, config, controllers: list[str]) -> int:
         error(str(exc))
         return EXIT_LINK
     agg = aggregate(study)
-    if args.json:
-        print(dump_json(agg))
-    else:
-        where = f"Dask at {args.dask}" if args.dask else f"{workers} local worker(s)"
-        print(f"envelope study of {config.source} (seed {args.seed}), {where}: {len(study.tasks)} runs, "
-              f"{study.wall_s:.1f} s")
-        print(text_table(agg))
-    if args.out:
-        paths = write_report(study, agg, args.out, _command())
-        print(f"wrote {paths[0]} and {len(paths) - 1} more files", file=sys.stderr)
+    headline = (f"envelope study of {config.source} (seed {args.seed}), {_where(args, workers)}: "
+                f"{len(study.tasks)} runs, {study.wall_s:.1f} s")
+    _show(args, agg, headline, text_table, lambda: write_report(study, agg, args.out, _command()))
     return 0
 
 
